@@ -474,16 +474,18 @@ def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
     """``n_sub`` substeps of ``dt`` at constant commands, with the state held in locals.
 
     A fast pass integrates all substeps with one linearly implicit step each and no calls (so
-    the state stays in registers). If a substep moved a wheel's slip far along the creep curve
-    (Polach's gradient e changed by more than LIN_DE: the linearised creep force may be wrong
-    there, as when a wheel breaks away over the peak or is caught again), the fast result is
-    discarded and the control step is integrated again from its start by the careful pass:
-    such a substep is accepted if its linearised creep forces agree with the creep forces at
-    its end (within FORCE_TOL * mu0 * Q), else it is integrated in shorter steps (a quarter
-    each time, down to dt / REFINE_TICKS, growing back after). The end forces of a checked
-    step are the next step's start forces, so checking costs no extra creep-force evaluation
-    where it accepts. A control step that starts with a wheel spinning or sliding goes to the
-    careful pass directly."""
+    the state stays in registers). A substep that moved a wheel's slip far along the creep
+    curve (Polach's gradient e changed by more than LIN_DE: the linearised creep force may be
+    wrong there, as when a wheel breaks away over the peak or is caught again) is checked: its
+    linearised creep forces must agree with the creep forces at its end (within
+    FORCE_TOL * mu0 * Q). The end forces are the next substep's start forces, so the fast pass
+    checks at no extra cost (one creep-force evaluation after the last substep). If a check
+    fails, the fast result is discarded and the control step is integrated again from its
+    start by the careful pass, which makes the same checks and integrates a failing substep in
+    shorter steps (a quarter each time, down to dt / REFINE_TICKS, growing back after). Where
+    every check passes, the careful pass would accept every substep as the fast pass made it,
+    so the fast result is the careful one. A control step that starts with a wheel spinning or
+    sliding goes to the careful pass directly."""
     mass = p[P_MASS]
     inertia = p[P_INERTIA]
     r = p[P_RADIUS]
@@ -516,7 +518,9 @@ def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
     s1, l1 = _flags(w1, v, abs(v), r, veps, spin_creep, spin_vel)
     s2, l2 = _flags(w2, v, abs(v), r, veps, spin_creep, spin_vel)
     careful = s1 or l1 or s2 or l2  # a wheel spins or slides: its slip keeps moving
+    tol = FORCE_TOL * adh[A_MU0]
     if not careful:
+        check = False  # the last substep moved far along the creep curve: check its forces
         for _ in range(n_sub):
             if x < lo or x >= hi:
                 sec = section_index(track, x, sec)
@@ -525,6 +529,8 @@ def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
             res_run, q1, q2, f1, k1, e1, f2, k2, e2 = _forces(
                 v, w1, w2, acc, q_total, res_static, res_b, res_c, mh, r, veps, mu_inf, mu_fall,
                 b_fall, ka, ks, c_eps)
+            if check and (abs(f1 - fe1) > tol * q1 or abs(f2 - fe2) > tol * q2):
+                careful = True  # finish the pass (cheaper than leaving the loop), then redo
             dirv = _sign(v)
             free = False
             if not braking and dirv != 0.0:
@@ -536,8 +542,7 @@ def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
                 dw1, dw2, dv = _complementarity(dt, inv_dt, inertia, r, mass, tq, bcmd, braking,
                                                 v, w1, w2, f1, k1, f2, k2, grade_force,
                                                 res_run, res_static)
-            if e1 * abs(r * dw1 - dv) > LIN_DE or e2 * abs(r * dw2 - dv) > LIN_DE:
-                careful = True  # finish the pass (cheaper than leaving the loop), then redo
+            check = e1 * abs(r * dw1 - dv) > LIN_DE or e2 * abs(r * dw2 - dv) > LIN_DE
             (v, w1, w2, acc, dx, fe1, fe2, power, d_creep, d_brake, d_res, d_pot, s,
              sl) = _update(dt, inv_dt, alpha, r, inertia, mass, tq, braking, v, w1, w2, acc, f1,
                            k1, f2, k2, dw1, dw2, dv, grade_force, veps, spin_creep, spin_vel)
@@ -556,10 +561,21 @@ def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
             if sl:
                 slid = True
                 slide_time += dt
+        if check and not careful:  # the last substep's end forces (the careful pass's check)
+            sec_n, lo_n, hi_n, qt_n, rs_n = sec, lo, hi, q_total, res_static
+            if x < lo or x >= hi:
+                sec_n = section_index(track, x, sec)
+                lo_n, hi_n, qt_n, _gf, rs_n = _section(track, sec_n, weight, curve_a, curve_b,
+                                                       davis_a)
+            _res, q1_n, q2_n, f1_n, _k1, _e1, f2_n, _k2, _e2 = _forces_call(
+                v, w1, w2, acc, qt_n, rs_n, res_b, res_c, mh, r, veps, mu_inf, mu_fall, b_fall,
+                ka, ks, c_eps)
+            careful = abs(f1_n - fe1) > tol * q1_n or abs(f2_n - fe2) > tol * q2_n
+            if not careful:  # what the careful pass records after a checked last substep
+                sec, q1, q2 = sec_n, q1_n, q2_n
     if careful:
         # the careful pass, from the start state again (in this function: a call here would
         # cost the fast loop above its registers)
-        tol = FORCE_TOL * adh[A_MU0]
         tick = dt / REFINE_TICKS
         (x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res, e_brake,
          e_pot, spin_time, slide_time, spun, slid) = _load(state)
