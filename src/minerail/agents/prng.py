@@ -34,7 +34,7 @@ def _rotl(x, k):
     return (x << k) | (x >> (np.uint64(64) - k))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def next_u64(s):
     """The next 64-bit output; advances the state ``s`` (uint64[4]) in place."""
     s0 = s[0]
@@ -56,13 +56,13 @@ def next_u64(s):
     return result
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def uniform(s):
     """A float in [0, 1) with 53 random bits."""
     return float(next_u64(s) >> _U11) * _TWO_M53
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def below(s, n):
     """An integer uniformly in [0, n), n >= 1, without modulo bias."""
     m = np.uint64(n)

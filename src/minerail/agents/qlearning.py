@@ -86,7 +86,7 @@ def tree_build(q, tmax, tcnt):
             _combine(tmax, tcnt, s, node)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def tree_set(q, tmax, tcnt, s, a, value):
     """q[s, a] = value, keeping the tree in step."""
     q[s, a] = value
@@ -98,7 +98,7 @@ def tree_set(q, tmax, tcnt, s, a, value):
         node //= 2
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _kth_best(tmax, tcnt, s, k):
     """Index of the k-th (from 0, in action order) action whose value equals the row max."""
     width = tmax.shape[1] // 2
@@ -116,7 +116,7 @@ def _kth_best(tmax, tcnt, s, k):
     return node - width
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def greedy_action(q, tmax, tcnt, s, rng):
     """argmax_a q[s, a], ties broken uniformly at random (one draw only if tied)."""
     count = tcnt[s, 1]
@@ -125,7 +125,7 @@ def greedy_action(q, tmax, tcnt, s, rng):
     return _kth_best(tmax, tcnt, s, prng.below(rng, count))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def select_action(q, tmax, tcnt, s, epsilon, rng):
     """Epsilon-greedy: a uniform action with probability ``epsilon``, else greedy. Draws one
     uniform, then one integer if it explores or if the greedy choice is tied."""
@@ -134,7 +134,7 @@ def select_action(q, tmax, tcnt, s, epsilon, rng):
     return greedy_action(q, tmax, tcnt, s, rng)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def q_update(q, tmax, tcnt, s, a, reward, s_next, alpha, gamma, bootstrap):
     """One Q-learning update in place (paper eq. 2); returns the TD error."""
     target = reward

@@ -74,7 +74,7 @@ def speed_term(state, v_record, v_current, c, modes):
     return 0.0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def reward_terms(state, v_record, v_current, limit, gap, end_code, rc, modes, out):
     """Fill ``out`` (``R_*``) with the reward terms and return their sum. ``end_code`` is the
     episode end this step caused (see :mod:`minerail.control.task`)."""

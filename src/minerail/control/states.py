@@ -104,7 +104,7 @@ def _speed_class(v, limit, band, over, at_max, below):
     return below
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def lower_limit_ahead(track, sec):
     """(start position, limit) of the nearest section ahead with a lower limit than ``sec``;
     (inf, limit of sec) if none."""
@@ -115,7 +115,7 @@ def lower_limit_ahead(track, sec):
     return math.inf, lim
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def classify(x, v, gap, track, sec, c):
     """The state index for position ``x``, speed ``v``, obstacle gap ``gap`` (inf if none) in
     track section ``sec``, with thresholds ``c`` (``C_*``)."""

@@ -191,7 +191,7 @@ def task_reset(loco, track, obs, ep, cls):
     return s
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def task_pre(ep, kp, torque_nm):
     """The torque actually applied this step: clipped to the action range, then smoothed."""
     proposed = min(max(torque_nm, kp[K_TMIN]), kp[K_TMAX])
@@ -200,7 +200,7 @@ def task_pre(ep, kp, torque_nm):
     return proposed
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep, cls, rc, kp,
               modes, terms):
     """Everything after the physics of one step, for any backend: obstacle, state, reward,

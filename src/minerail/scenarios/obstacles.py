@@ -185,7 +185,7 @@ def sample_scenario(
     return o, mu0, kind
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def obstacle_step(o, t, dt, loco_x):
     """Advance the obstacle to time ``t`` (end of a control step of length ``dt``)."""
     kind = int(o[O_KIND])
@@ -234,7 +234,7 @@ def obstacle_step(o, t, dt, loco_x):
             o[O_DONE] = 1.0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def gap_ahead(o, loco_x):
     """Distance from the locomotive to the obstacle ahead; inf if none is on the track."""
     if o[O_ACTIVE] > 0.0:
