@@ -5,8 +5,9 @@
    wall time after compilation (target <= 5 s) and control steps per second (target >= 2 M,
    each step ten 1 ms physics substeps);
 2. the Gymnasium path's steps per second (the same agent functions, env.step per step);
-3. for scale, the compiled physics alone (``advance``) and the task step (``task_step``) at a
-   constant torque, in control steps per second.
+3. for scale, the same run's episodes replayed with the torques it applied: the compiled
+   physics alone (``advance``) and the task step (``task_step``: smoothing, physics, obstacle,
+   state, reward), so that fused = physics + task + learning can be read off the table.
 
     python benchmarks/bench_train.py [--episodes 500] [--schedule ieg] [--seed 0]
 """
@@ -26,23 +27,23 @@ from minerail.agents.qlearning import QLearningAgent
 from minerail.agents.schedules import exploration
 from minerail.config import load_config
 from minerail.control.task import task_step
-from minerail.experiments.fused import FusedTrainer
+from minerail.experiments.fused import TR_TORQUE, FusedTrainer
 from minerail.experiments.train import GymTrainer, train_run
 from minerail.physics.dynamics import advance
 
 
 @nb.njit(cache=True)
-def _physics_only(loco, p, adh, track, n_sub, dt, n, torque):
-    for _ in range(n):
-        advance(loco, p, adh, track, torque, 0.0, n_sub, dt)
+def _physics_only(loco, p, adh, track, n_sub, dt, torques):
+    for i in range(torques.shape[0]):
+        advance(loco, p, adh, track, torques[i], 0.0, n_sub, dt)
 
 
 @nb.njit(cache=True)
-def _task_only(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms, n, torque):
+def _task_only(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms, torques):
     total = 0.0
-    for _ in range(n):
-        total += task_step(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, torque,
-                           0.0, terms)[1]
+    for i in range(torques.shape[0]):
+        total += task_step(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes,
+                           torques[i], 0.0, terms)[1]
     return total
 
 
@@ -71,23 +72,34 @@ def gym_rate(cfg, episodes: int, seed: int) -> tuple[float, int]:
     return time.perf_counter() - t0, steps
 
 
-def kernel_rates(cfg, n: int = 300_000) -> tuple[float, float]:
+def kernel_rates(cfg, schedule: str, episodes: int, seed: int) -> tuple[float, float, int]:
+    """The run once more, recording the torque each episode applied; then every episode
+    replayed from the same reset with those torques, through ``advance`` and ``task_step``."""
     trainer = FusedTrainer(cfg)
     sim = trainer.sim
     lo, t = sim.loco, sim.task
+    agent = QLearningAgent(16, trainer.n_actions, seed=seed)
+    rng = np.random.default_rng(seed)
+    torques = [trainer.run(agent, rng, exploration(schedule, k, episodes), capture=True)[3]
+               [:, TR_TORQUE].copy() for k in range(episodes)]
+    steps = sum(len(tq) for tq in torques)
     rates = []
     for which in ("physics", "task"):
-        for _attempt in range(2):  # the first call may compile
-            sim.reset(np.random.default_rng(0), "none")
+        rng = np.random.default_rng(seed)  # the same scenario draws as the run
+        elapsed = 0.0
+        for k in range(-1, episodes):  # episode -1 compiles or loads the kernel
+            tq = torques[max(k, 0)][:2] if k < 0 else torques[k]
+            sim.reset(np.random.default_rng(0) if k < 0 else rng)
             t0 = time.perf_counter()
             if which == "physics":
-                _physics_only(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, n, 80.0)
+                _physics_only(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, tq)
             else:
                 _task_only(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, sim.obs,
-                           sim.ep, t.classifier, t.reward, t.task, t.modes, sim.terms, n, 80.0)
-            el = time.perf_counter() - t0
-        rates.append(n / el)
-    return rates[0], rates[1]
+                           sim.ep, t.classifier, t.reward, t.task, t.modes, sim.terms, tq)
+            if k >= 0:
+                elapsed += time.perf_counter() - t0
+        rates.append(steps / elapsed)
+    return rates[0], rates[1], steps
 
 
 def main() -> None:
@@ -121,9 +133,10 @@ def main() -> None:
     rows.append((f"Gymnasium path, first {args.gym_episodes} episodes", wall, steps,
                  steps / wall, ""))
 
-    phys, task = kernel_rates(cfg)
-    rows.append(("physics advance() alone, 80 Nm", float("nan"), 300_000, phys, "(scale)"))
-    rows.append(("task_step() alone, 80 Nm", float("nan"), 300_000, task, "(scale)"))
+    phys, task, steps = kernel_rates(cfg, args.schedule, args.episodes, args.seed)
+    rows.append(("the run replayed: physics advance() alone", steps / phys, steps, phys,
+                 "(scale)"))
+    rows.append(("the run replayed: task_step() alone", steps / task, steps, task, "(scale)"))
 
     print(f"{'what':58s} {'wall s':>8s} {'steps':>10s} {'steps/s':>12s}  target")
     for what, wall, steps, rate, target in rows:
