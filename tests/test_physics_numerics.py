@@ -139,7 +139,7 @@ def test_time_advances_by_whole_control_steps():
     assert states[-1, dyn.S_T] == pytest.approx(60.0, abs=1e-9)
 
 
-def test_batched_kernel_gives_the_single_vehicle_numbers():
+def test_batched_kernel_gives_the_single_vehicle_numbers_byte_for_byte():
     rng = np.random.default_rng(7)
     n = 150
     track = HILLY.to_array()
@@ -160,4 +160,31 @@ def test_batched_kernel_gives_the_single_vehicle_numbers():
         for j in range(n):
             dyn.advance(single[j], p, adh[j], track, torques[j], brakes[j], 10, 0.001)
         assert ok.all()
-    np.testing.assert_allclose(states, single, rtol=1e-9, atol=1e-9)
+        assert states.tobytes() == single.tobytes(), f"control step {step}"
+    assert single[:, dyn.S_SPIN_TIME].max() > 0.0  # the careful pass was exercised
+    assert single[:, dyn.S_E_BRAKE].max() > 0.0  # and the hydraulic brake
+
+
+def test_batched_rows_step_only_the_given_rows_exactly():
+    rng = np.random.default_rng(3)
+    n = 70  # more than one block of lanes
+    track = HILLY.to_array()
+    p = VEH.to_array()
+    states = np.zeros((n, dyn.N_STATE))
+    adh = np.zeros((n, 5))
+    for j in range(n):
+        dyn.init_state(states[j], rng.uniform(0, 150), rng.uniform(0.5, 3), VEH.wheel_radius_m,
+                       track)
+        adh[j] = polach_coefficients(rng.uniform(0.1, 0.5))
+    single = states.copy()
+    ok = np.ones(n, np.bool_)
+    for step in range(300):
+        rows = np.sort(rng.choice(n, size=rng.integers(1, n + 1), replace=False))
+        buf = np.full(n, -1, np.int64)
+        buf[:rows.size] = rows
+        torques = np.clip(rng.normal(60.0, 120.0, n), -300, 300)
+        brakes = np.zeros(n)
+        dyn.advance_rows(states, p, adh, track, torques, brakes, buf, rows.size, 10, 0.001, ok)
+        for j in rows:
+            dyn.advance(single[j], p, adh[j], track, torques[j], brakes[j], 10, 0.001)
+        assert states.tobytes() == single.tobytes(), f"control step {step}"

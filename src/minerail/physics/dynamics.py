@@ -19,10 +19,10 @@ balance (motor work = kinetic + rotational + potential + dissipation) holds to r
 The substep is written once, as inline pieces (:func:`_forces`, :func:`_solve_free`,
 :func:`_complementarity`, :func:`_update`), and driven two ways: :func:`advance` steps one
 vehicle with its state held in registers for all substeps of a control step; :func:`advance_batch`
-steps many independent vehicles (same vehicle and track parameters, own friction and commands)
-lane by lane, so that the compiler vectorises the common case (moving, no hydraulic brake) across
-vehicles and only the rare lanes needing the complementarity loop run scalar. Both give the same
-trajectories to rounding (tested). Speeds: ``benchmarks/bench_physics.py``.
+and :func:`advance_rows` step many independent vehicles (same vehicle and track parameters, own
+friction and commands) lane by lane, so that the compiler vectorises the fast pass across
+vehicles; a lane that leaves the fast pass is integrated by the single-vehicle code. Both give
+the same numbers, byte for byte (tested). Speeds: ``benchmarks/bench_physics.py``.
 
 State, parameters, adhesion and track are plain float64 arrays (indices ``S_*`` here, ``P_*``
 and ``A_*`` in :mod:`minerail.physics.params`, ``T_*`` in :mod:`minerail.physics.track`).
@@ -694,97 +694,15 @@ def advance(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
 def substep(state, p, adh, track, torque_nm, brake_nm, dt):
     """One physics step ``dt``; spin/slide flags accumulate (they are reset by :func:`advance`)."""
     _integrate(state, p, adh, track, torque_nm, brake_nm, np.int64(1), dt)  # not Literal[1]
-# Lanes of the batched kernel: vehicles are stepped CHUNK at a time in a scratch block of
+# Lanes of the batched kernel: vehicles are stepped LANES at a time in a scratch block of
 # structure-of-arrays rows with compile-time offsets, so that the compiler can prove the rows
 # independent and vectorise the common case without run-time alias checks.
 LANES = 64
-_L_TQ = 0 * LANES
-_L_BCMD = 1 * LANES
-_L_MU_INF = 2 * LANES
-_L_MU_FALL = 3 * LANES
-_L_B_FALL = 4 * LANES
-_L_KA = 5 * LANES
-_L_KS = 6 * LANES
-_L_X = 7 * LANES
-_L_V = 8 * LANES
-_L_W1 = 9 * LANES
-_L_W2 = 10 * LANES
-_L_ACC = 11 * LANES
-_L_FE1 = 12 * LANES
-_L_FE2 = 13 * LANES
-_L_Q1 = 14 * LANES
-_L_Q2 = 15 * LANES
-_L_POWER = 16 * LANES
-_L_E_TRAC = 17 * LANES
-_L_E_REGEN = 18 * LANES
-_L_E_CREEP = 19 * LANES
-_L_E_RES = 20 * LANES
-_L_E_BRAKE = 21 * LANES
-_L_E_POT = 22 * LANES
-_L_SPIN_TIME = 23 * LANES
-_L_SLIDE_TIME = 24 * LANES
-_L_SPUN = 25 * LANES
-_L_SLID = 26 * LANES
-_L_LO = 27 * LANES
-_L_HI = 28 * LANES
-_L_Q_TOTAL = 29 * LANES
-_L_GRADE_FORCE = 30 * LANES
-_L_RES_STATIC = 31 * LANES
-_L_FREE = 32 * LANES
-_L_SEC = 33 * LANES
-_L_SKIP = 34 * LANES  # 1: the lane runs the single-vehicle integrator for the whole step
+(_L_TQ, _L_TOL, _L_MU_INF, _L_MU_FALL, _L_B_FALL, _L_KA, _L_KS, _L_X, _L_V, _L_W1, _L_W2,
+ _L_ACC, _L_FE1, _L_FE2, _L_Q1, _L_Q2, _L_POWER, _L_E_TRAC, _L_E_REGEN, _L_E_CREEP, _L_E_RES,
+ _L_E_BRAKE, _L_E_POT, _L_SPIN_TIME, _L_SLIDE_TIME, _L_SPUN, _L_SLID, _L_LO, _L_HI, _L_Q_TOTAL,
+ _L_GRADE_FORCE, _L_RES_STATIC, _L_SEC, _L_CHECK, _L_REDO) = [k * LANES for k in range(35)]
 _N_LANE_FIELDS = 35
-
-
-@nb.njit(inline="always", **CORE)
-def _lane_load(lane, m, states, j0, torques, brakes, adh, track, weight, curve_a, curve_b,
-               davis_a, tmax, bmax, p, n_sub, dt):
-    r = p[P_RADIUS]
-    veps = p[P_VEPS]
-    for i in range(m):
-        s = states[j0 + i]
-        a = adh[j0 + i]
-        lane[_L_TQ + i], lane[_L_BCMD + i] = _commands(torques[j0 + i], brakes[j0 + i], tmax,
-                                                        bmax)
-        mu_inf = a[A_MU0] * a[A_A]
-        lane[_L_MU_INF + i] = mu_inf
-        lane[_L_MU_FALL + i] = a[A_MU0] - mu_inf
-        lane[_L_B_FALL + i] = a[A_B]
-        lane[_L_KA + i] = a[A_KA]
-        lane[_L_KS + i] = a[A_KS]
-        lane[_L_X + i] = s[S_X]
-        lane[_L_V + i] = _flush(s[S_V])
-        lane[_L_W1 + i] = _flush(s[S_W1])
-        lane[_L_W2 + i] = _flush(s[S_W2])
-        lane[_L_ACC + i] = _flush(s[S_ACC])
-        lane[_L_FE1 + i] = s[S_F1]
-        lane[_L_FE2 + i] = s[S_F2]
-        lane[_L_Q1 + i] = s[S_Q1]
-        lane[_L_Q2 + i] = s[S_Q2]
-        lane[_L_POWER + i] = s[S_POWER]
-        lane[_L_E_TRAC + i] = s[S_E_TRAC]
-        lane[_L_E_REGEN + i] = s[S_E_REGEN]
-        lane[_L_E_CREEP + i] = s[S_E_CREEP]
-        lane[_L_E_RES + i] = s[S_E_RES]
-        lane[_L_E_BRAKE + i] = s[S_E_BRAKE]
-        lane[_L_E_POT + i] = s[S_E_POT]
-        lane[_L_SPIN_TIME + i] = s[S_SPIN_TIME]
-        lane[_L_SLIDE_TIME + i] = s[S_SLIDE_TIME]
-        lane[_L_SPUN + i] = 0.0
-        lane[_L_SLID + i] = 0.0
-        sec = section_index(track, s[S_X], int(s[S_SEC]))
-        _lane_section(lane, i, track, sec, weight, curve_a, curve_b, davis_a)
-        # a wheel spinning or sliding keeps its slip moving: the whole control step by the
-        # single-vehicle integrator (its careful pass), the lane is skipped below
-        s1, l1 = _flags(s[S_W1], s[S_V], abs(s[S_V]), r, veps, p[P_SPIN_CREEP], p[P_SPIN_VEL])
-        s2, l2 = _flags(s[S_W2], s[S_V], abs(s[S_V]), r, veps, p[P_SPIN_CREEP], p[P_SPIN_VEL])
-        lane[_L_SKIP + i] = 1.0 if (s1 or l1 or s2 or l2) else 0.0
-        if s1 or l1 or s2 or l2:
-            s[S_SPIN] = 0.0
-            s[S_SLIDE] = 0.0
-            s[S_TORQUE] = torques[j0 + i]
-            s[S_BRAKE] = brakes[j0 + i]
-            _integrate(s, p, a, track, torques[j0 + i], brakes[j0 + i], n_sub, dt)
 
 
 @nb.njit(inline="always", **CORE)
@@ -799,12 +717,66 @@ def _lane_section(lane, i, track, sec, weight, curve_a, curve_b, davis_a):
     lane[_L_RES_STATIC + i] = res_static
 
 
+@nb.njit(inline="always", **CORE)
+def _lane_load(lane, i, s, a, torque_nm, brake_nm, track, weight, curve_a, curve_b, davis_a,
+               tmax, bmax, r, veps, spin_creep, spin_vel):
+    """Lane ``i`` from state row ``s`` as :func:`advance` and :func:`_integrate` start; the lane
+    is marked for the single-vehicle integrator if that would not take the free fast pass
+    (a wheel spinning or sliding, or the hydraulic brake commanded)."""
+    s[S_SPIN] = 0.0
+    s[S_SLIDE] = 0.0
+    s[S_TORQUE] = torque_nm
+    s[S_BRAKE] = brake_nm
+    tq, bcmd = _commands(torque_nm, brake_nm, tmax, bmax)
+    mu_inf = a[A_MU0] * a[A_A]
+    lane[_L_TQ + i] = tq
+    lane[_L_TOL + i] = FORCE_TOL * a[A_MU0]
+    lane[_L_MU_INF + i] = mu_inf
+    lane[_L_MU_FALL + i] = a[A_MU0] - mu_inf
+    lane[_L_B_FALL + i] = a[A_B]
+    lane[_L_KA + i] = a[A_KA]
+    lane[_L_KS + i] = a[A_KS]
+    (x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res, e_brake, e_pot,
+     spin_time, slide_time, spun, slid) = _load(s)
+    lane[_L_X + i] = x
+    lane[_L_V + i] = v
+    lane[_L_W1 + i] = w1
+    lane[_L_W2 + i] = w2
+    lane[_L_ACC + i] = acc
+    lane[_L_FE1 + i] = fe1
+    lane[_L_FE2 + i] = fe2
+    lane[_L_POWER + i] = power
+    lane[_L_Q1 + i] = q1
+    lane[_L_Q2 + i] = q2
+    lane[_L_E_TRAC + i] = e_trac
+    lane[_L_E_REGEN + i] = e_regen
+    lane[_L_E_CREEP + i] = e_creep
+    lane[_L_E_RES + i] = e_res
+    lane[_L_E_BRAKE + i] = e_brake
+    lane[_L_E_POT + i] = e_pot
+    lane[_L_SPIN_TIME + i] = spin_time
+    lane[_L_SLIDE_TIME + i] = slide_time
+    lane[_L_SPUN + i] = 1.0 if spun else 0.0
+    lane[_L_SLID + i] = 1.0 if slid else 0.0
+    _lane_section(lane, i, track, section_index(track, x, int(s[S_SEC])), weight, curve_a,
+                  curve_b, davis_a)
+    s1, l1 = _flags(w1, v, abs(v), r, veps, spin_creep, spin_vel)
+    s2, l2 = _flags(w2, v, abs(v), r, veps, spin_creep, spin_vel)
+    lane[_L_CHECK + i] = 0.0
+    lane[_L_REDO + i] = 1.0 if (s1 or l1 or s2 or l2 or bcmd > 0.0) else 0.0
+
+
 @nb.njit(**CORE)
-def _integrate_batch(states, p, adh, track, torques, brakes, n_sub, dt):
-    """:func:`_integrate` for each row of ``states``, lanes inner: the common case runs as a
-    vectorisable loop over vehicles, the complementarity cases as a scalar pass over the few
-    lanes that need them. The same inline pieces as the single-vehicle loop, in the same order."""
-    n = states.shape[0]
+def _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok):
+    """:func:`advance` on each row ``rows[:n_rows]`` of ``states``, byte for byte, with the
+    vehicles in the inner loop so that the compiler vectorises the fast pass across them.
+
+    The fast pass of :func:`_integrate` runs for every lane at once, as the same operations in
+    the same order (its branches as selects), with no brake, no stop and every linearisation
+    check passing. A lane where any of these fails (or that starts spinning or sliding, or
+    braking) is left as it was and integrated afterwards by :func:`_integrate` itself, which
+    takes the same decisions on it. Nothing here computes a number the single-vehicle path
+    would not."""
     mass = p[P_MASS]
     inertia = p[P_INERTIA]
     r = p[P_RADIUS]
@@ -824,161 +796,110 @@ def _integrate_batch(states, p, adh, track, torques, brakes, n_sub, dt):
     alpha = min(1.0, dt / ACCEL_FILTER_S)
     inv_dt = 1.0 / dt
     lane = np.empty(_N_LANE_FIELDS * LANES)
-    tmp = np.zeros(N_STATE)
-    for j0 in range(0, n, LANES):
-        m = min(LANES, n - j0)
-        _lane_load(lane, m, states, j0, torques, brakes, adh, track, weight, curve_a, curve_b,
-                   davis_a, tmax, bmax, p, n_sub, dt)
+    for b0 in range(0, n_rows, LANES):
+        m = min(LANES, n_rows - b0)
+        for i in range(m):
+            j = rows[b0 + i]
+            _lane_load(lane, i, states[j], adh[j], torques[j], brakes[j], track, weight,
+                       curve_a, curve_b, davis_a, tmax, bmax, r, veps, spin_creep, spin_vel)
         for _ in range(n_sub):
-            # the common case for every lane at once; a lane that needs the complementarity
-            # conditions (braked, at rest, or stopping in this substep) is left untouched
-            for i in range(m):
-                vj = lane[_L_V + i]
-                w1j = lane[_L_W1 + i]
-                w2j = lane[_L_W2 + i]
-                accj = lane[_L_ACC + i]
-                tqj = lane[_L_TQ + i]
-                gf = lane[_L_GRADE_FORCE + i]
-                res_run, q1j, q2j, f1, k1, e1, f2, k2, e2 = _forces(
-                    vj, w1j, w2j, accj, lane[_L_Q_TOTAL + i], lane[_L_RES_STATIC + i], res_b,
-                    res_c, mh, r, veps, lane[_L_MU_INF + i], lane[_L_MU_FALL + i],
-                    lane[_L_B_FALL + i], lane[_L_KA + i], lane[_L_KS + i], c_eps)
-                dirv = _sign(vj)
-                dw1, dw2, dv = _solve_free(dt, inertia, r, mass, tqj, f1, k1, tqj, f2, k2,
-                                           -gf - dirv * res_run)
-                # the scalar pass takes lanes that are braked, at rest, stopping, or whose
-                # slip moves far along the creep curve (the single-vehicle loop's check)
-                ok = (lane[_L_BCMD + i] <= 0.0 and dirv != 0.0 and (vj + dv) * dirv >= 0.0
-                      and e1 * abs(r * dw1 - dv) <= LIN_DE and e2 * abs(r * dw2 - dv) <= LIN_DE
-                      and lane[_L_SKIP + i] == 0.0)
-                (vn, w1n, w2n, accn, dx, fe1j, fe2j, pw, d_creep, d_brake, d_res, d_pot, s,
-                 sl) = _update(dt, inv_dt, alpha, r, inertia, mass, tqj, False, vj, w1j, w2j,
-                               accj, f1, k1, f2, k2, dw1, dw2, dv, gf, veps, spin_creep,
-                               spin_vel)
-                # branch-free commit (selects), so that the loop vectorises
-                okf = 1.0 if ok else 0.0
-                lane[_L_FREE + i] = okf
-                lane[_L_V + i] = vn if ok else vj
-                lane[_L_W1 + i] = w1n if ok else w1j
-                lane[_L_W2 + i] = w2n if ok else w2j
-                lane[_L_ACC + i] = accn if ok else accj
-                lane[_L_X + i] += okf * dx
-                lane[_L_FE1 + i] = fe1j if ok else lane[_L_FE1 + i]
-                lane[_L_FE2 + i] = fe2j if ok else lane[_L_FE2 + i]
-                lane[_L_Q1 + i] = q1j if ok else lane[_L_Q1 + i]
-                lane[_L_Q2 + i] = q2j if ok else lane[_L_Q2 + i]
-                lane[_L_POWER + i] = pw if ok else lane[_L_POWER + i]
-                lane[_L_E_TRAC + i] += okf * max(pw, 0.0) * dt
-                lane[_L_E_REGEN + i] += okf * max(-pw, 0.0) * dt
-                lane[_L_E_CREEP + i] += okf * d_creep
-                lane[_L_E_RES + i] += okf * d_res
-                lane[_L_E_POT + i] += okf * d_pot
-                fs = okf if s else 0.0
-                fl = okf if sl else 0.0
-                lane[_L_SPUN + i] = max(lane[_L_SPUN + i], fs)
-                lane[_L_SLID + i] = max(lane[_L_SLID + i], fl)
-                lane[_L_SPIN_TIME + i] += fs * dt
-                lane[_L_SLIDE_TIME + i] += fl * dt
-            for i in range(m):
-                if lane[_L_SKIP + i] != 0.0:
-                    continue
-                if lane[_L_FREE + i] == 0.0:
-                    _lane_scalar(lane, i, tmp, p, adh[j0 + i], track, dt, weight, curve_a,
-                                 curve_b, davis_a)
+            for i in range(m):  # the section at the start of the substep, as in _integrate
                 x = lane[_L_X + i]
                 if x < lane[_L_LO + i] or x >= lane[_L_HI + i]:
-                    sec = section_index(track, x, int(lane[_L_SEC + i]))
-                    _lane_section(lane, i, track, sec, weight, curve_a, curve_b, davis_a)
-        _lane_store(lane, m, states, j0, torques, brakes, n_sub, dt, r, veps)
+                    _lane_section(lane, i, track, section_index(track, x, int(lane[_L_SEC + i])),
+                                  weight, curve_a, curve_b, davis_a)
+            for i in range(m):  # the free fast pass, all lanes at once
+                v = lane[_L_V + i]
+                w1 = lane[_L_W1 + i]
+                w2 = lane[_L_W2 + i]
+                acc = lane[_L_ACC + i]
+                tq = lane[_L_TQ + i]
+                gf = lane[_L_GRADE_FORCE + i]
+                tol = lane[_L_TOL + i]
+                res_run, q1, q2, f1, k1, e1, f2, k2, e2 = _forces(
+                    v, w1, w2, acc, lane[_L_Q_TOTAL + i], lane[_L_RES_STATIC + i], res_b, res_c,
+                    mh, r, veps, lane[_L_MU_INF + i], lane[_L_MU_FALL + i], lane[_L_B_FALL + i],
+                    lane[_L_KA + i], lane[_L_KS + i], c_eps)
+                failed = lane[_L_CHECK + i] != 0.0 and (abs(f1 - lane[_L_FE1 + i]) > tol * q1
+                                                        or abs(f2 - lane[_L_FE2 + i]) > tol * q2)
+                dirv = _sign(v)
+                dw1, dw2, dv = _solve_free(dt, inertia, r, mass, tq, f1, k1, tq, f2, k2,
+                                           -gf - dirv * res_run)
+                free = dirv != 0.0 and (v + dv) * dirv >= 0.0
+                redo = lane[_L_REDO + i] != 0.0 or failed or not free
+                lane[_L_REDO + i] = 1.0 if redo else 0.0
+                check = e1 * abs(r * dw1 - dv) > LIN_DE or e2 * abs(r * dw2 - dv) > LIN_DE
+                lane[_L_CHECK + i] = 1.0 if check else 0.0
+                (vn, w1n, w2n, accn, dx, fe1, fe2, power, d_creep, d_brake, d_res, d_pot, sp,
+                 sl) = _update(dt, inv_dt, alpha, r, inertia, mass, tq, False, v, w1, w2, acc, f1,
+                               k1, f2, k2, dw1, dw2, dv, gf, veps, spin_creep, spin_vel)
+                lane[_L_V + i] = vn
+                lane[_L_W1 + i] = w1n
+                lane[_L_W2 + i] = w2n
+                lane[_L_ACC + i] = accn
+                lane[_L_X + i] += dx
+                lane[_L_FE1 + i] = fe1
+                lane[_L_FE2 + i] = fe2
+                lane[_L_Q1 + i] = q1
+                lane[_L_Q2 + i] = q2
+                lane[_L_POWER + i] = power
+                e_trac = lane[_L_E_TRAC + i]
+                e_regen = lane[_L_E_REGEN + i]
+                lane[_L_E_TRAC + i] = e_trac + power * dt if power >= 0.0 else e_trac
+                lane[_L_E_REGEN + i] = e_regen if power >= 0.0 else e_regen - power * dt
+                lane[_L_E_CREEP + i] += d_creep
+                lane[_L_E_BRAKE + i] += d_brake
+                lane[_L_E_RES + i] += d_res
+                lane[_L_E_POT + i] += d_pot
+                spin_time = lane[_L_SPIN_TIME + i]
+                slide_time = lane[_L_SLIDE_TIME + i]
+                lane[_L_SPIN_TIME + i] = spin_time + dt if sp else spin_time
+                lane[_L_SLIDE_TIME + i] = slide_time + dt if sl else slide_time
+                lane[_L_SPUN + i] = 1.0 if sp else lane[_L_SPUN + i]
+                lane[_L_SLID + i] = 1.0 if sl else lane[_L_SLID + i]
+        for i in range(m):
+            j = rows[b0 + i]
+            if lane[_L_REDO + i] == 0.0 and lane[_L_CHECK + i] != 0.0:
+                _lane_end_check(lane, i, track, weight, curve_a, curve_b, davis_a, res_b, res_c,
+                                mh, r, veps, c_eps)
+            if lane[_L_REDO + i] != 0.0:
+                _integrate(states[j], p, adh[j], track, torques[j], brakes[j], n_sub, dt)
+            else:
+                _store(states[j], lane[_L_X + i], lane[_L_V + i], lane[_L_W1 + i],
+                       lane[_L_W2 + i], lane[_L_ACC + i], lane[_L_FE1 + i], lane[_L_FE2 + i],
+                       lane[_L_POWER + i], lane[_L_Q1 + i], lane[_L_Q2 + i],
+                       lane[_L_E_TRAC + i], lane[_L_E_REGEN + i], lane[_L_E_CREEP + i],
+                       lane[_L_E_RES + i], lane[_L_E_BRAKE + i], lane[_L_E_POT + i],
+                       lane[_L_SPIN_TIME + i], lane[_L_SLIDE_TIME + i],
+                       lane[_L_SPUN + i] != 0.0, lane[_L_SLID + i] != 0.0,
+                       int(lane[_L_SEC + i]), n_sub, dt, r, veps)
+            ok[j] = is_finite_state(states[j])
 
 
 @nb.njit(inline="always", **CORE)
-def _lane_scalar(lane, i, tmp, p, adh_row, track, dt, weight, curve_a, curve_b, davis_a):
-    """One substep of lane ``i`` by the single-vehicle integrator itself (complementarity,
-    refinement), on a scratch state vector."""
-    tmp[S_T] = 0.0
-    tmp[S_X] = lane[_L_X + i]
-    tmp[S_V] = lane[_L_V + i]
-    tmp[S_W1] = lane[_L_W1 + i]
-    tmp[S_W2] = lane[_L_W2 + i]
-    tmp[S_ACC] = lane[_L_ACC + i]
-    tmp[S_F1] = lane[_L_FE1 + i]
-    tmp[S_F2] = lane[_L_FE2 + i]
-    tmp[S_Q1] = lane[_L_Q1 + i]
-    tmp[S_Q2] = lane[_L_Q2 + i]
-    tmp[S_POWER] = lane[_L_POWER + i]
-    tmp[S_E_TRAC] = lane[_L_E_TRAC + i]
-    tmp[S_E_REGEN] = lane[_L_E_REGEN + i]
-    tmp[S_E_CREEP] = lane[_L_E_CREEP + i]
-    tmp[S_E_RES] = lane[_L_E_RES + i]
-    tmp[S_E_BRAKE] = lane[_L_E_BRAKE + i]
-    tmp[S_E_POT] = lane[_L_E_POT + i]
-    tmp[S_SPIN] = lane[_L_SPUN + i]
-    tmp[S_SLIDE] = lane[_L_SLID + i]
-    tmp[S_SPIN_TIME] = lane[_L_SPIN_TIME + i]
-    tmp[S_SLIDE_TIME] = lane[_L_SLIDE_TIME + i]
-    tmp[S_SEC] = lane[_L_SEC + i]
-    _integrate(tmp, p, adh_row, track, lane[_L_TQ + i], lane[_L_BCMD + i], np.int64(1), dt)
-    lane[_L_X + i] = tmp[S_X]
-    lane[_L_V + i] = tmp[S_V]
-    lane[_L_W1 + i] = tmp[S_W1]
-    lane[_L_W2 + i] = tmp[S_W2]
-    lane[_L_ACC + i] = tmp[S_ACC]
-    lane[_L_FE1 + i] = tmp[S_F1]
-    lane[_L_FE2 + i] = tmp[S_F2]
-    lane[_L_Q1 + i] = tmp[S_Q1]
-    lane[_L_Q2 + i] = tmp[S_Q2]
-    lane[_L_POWER + i] = tmp[S_POWER]
-    lane[_L_E_TRAC + i] = tmp[S_E_TRAC]
-    lane[_L_E_REGEN + i] = tmp[S_E_REGEN]
-    lane[_L_E_CREEP + i] = tmp[S_E_CREEP]
-    lane[_L_E_RES + i] = tmp[S_E_RES]
-    lane[_L_E_BRAKE + i] = tmp[S_E_BRAKE]
-    lane[_L_E_POT + i] = tmp[S_E_POT]
-    lane[_L_SPUN + i] = tmp[S_SPIN]
-    lane[_L_SLID + i] = tmp[S_SLIDE]
-    lane[_L_SPIN_TIME + i] = tmp[S_SPIN_TIME]
-    lane[_L_SLIDE_TIME + i] = tmp[S_SLIDE_TIME]
-    sec = int(tmp[S_SEC])
-    if sec != int(lane[_L_SEC + i]):
-        _lane_section(lane, i, track, sec, weight, curve_a, curve_b, davis_a)
-
-
-@nb.njit(inline="always", **CORE)
-def _lane_store(lane, m, states, j0, torques, brakes, n_sub, dt, r, veps):
-    for i in range(m):
-        if lane[_L_SKIP + i] != 0.0:
-            continue  # integrated in place by _lane_load
-        s = states[j0 + i]
-        s[S_T] = s[S_T] + n_sub * dt
-        v = lane[_L_V + i]
-        w1 = lane[_L_W1 + i]
-        w2 = lane[_L_W2 + i]
-        s[S_X] = lane[_L_X + i]
-        s[S_V] = v
-        s[S_W1] = w1
-        s[S_W2] = w2
-        s[S_ACC] = lane[_L_ACC + i]
-        s[S_F1] = lane[_L_FE1 + i]
-        s[S_F2] = lane[_L_FE2 + i]
-        s[S_Q1] = lane[_L_Q1 + i]
-        s[S_Q2] = lane[_L_Q2 + i]
-        s[S_POWER] = lane[_L_POWER + i]
-        s[S_E_TRAC] = lane[_L_E_TRAC + i]
-        s[S_E_REGEN] = lane[_L_E_REGEN + i]
-        s[S_E_CREEP] = lane[_L_E_CREEP + i]
-        s[S_E_RES] = lane[_L_E_RES + i]
-        s[S_E_BRAKE] = lane[_L_E_BRAKE + i]
-        s[S_E_POT] = lane[_L_E_POT + i]
-        s[S_SPIN] = lane[_L_SPUN + i]
-        s[S_SLIDE] = lane[_L_SLID + i]
-        s[S_SPIN_TIME] = lane[_L_SPIN_TIME + i]
-        s[S_SLIDE_TIME] = lane[_L_SLIDE_TIME + i]
-        s[S_SEC] = lane[_L_SEC + i]
-        s[S_CREEP1] = _creep(w1, v, r, veps)
-        s[S_CREEP2] = _creep(w2, v, r, veps)
-        s[S_TORQUE] = torques[j0 + i]
-        s[S_BRAKE] = brakes[j0 + i]
+def _lane_end_check(lane, i, track, weight, curve_a, curve_b, davis_a, res_b, res_c, mh, r,
+                    veps, c_eps):
+    """The check of the last substep against the creep forces at its end (as in
+    :func:`_integrate`); marks the lane for redoing if it fails, else records the end
+    section and loads as the careful pass would."""
+    x = lane[_L_X + i]
+    sec = int(lane[_L_SEC + i])
+    qt = lane[_L_Q_TOTAL + i]
+    rs = lane[_L_RES_STATIC + i]
+    if x < lane[_L_LO + i] or x >= lane[_L_HI + i]:
+        sec = section_index(track, x, sec)
+        _lo, _hi, qt, _gf, rs = _section(track, sec, weight, curve_a, curve_b, davis_a)
+    _res, q1, q2, f1, _k1, _e1, f2, _k2, _e2 = _forces_call(
+        lane[_L_V + i], lane[_L_W1 + i], lane[_L_W2 + i], lane[_L_ACC + i], qt, rs, res_b, res_c,
+        mh, r, veps, lane[_L_MU_INF + i], lane[_L_MU_FALL + i], lane[_L_B_FALL + i],
+        lane[_L_KA + i], lane[_L_KS + i], c_eps)
+    tol = lane[_L_TOL + i]
+    if abs(f1 - lane[_L_FE1 + i]) > tol * q1 or abs(f2 - lane[_L_FE2 + i]) > tol * q2:
+        lane[_L_REDO + i] = 1.0
+    else:
+        lane[_L_SEC + i] = sec
+        lane[_L_Q1 + i] = q1
+        lane[_L_Q2 + i] = q2
 
 
 @nb.njit(**JIT)
@@ -986,11 +907,17 @@ def advance_batch(states, p, adh, track, torques, brakes, n_sub, dt, ok):
     """One control step for each of ``len(states)`` independent vehicles: row ``j`` of
     ``states`` (shape (n, N_STATE)) under ``torques[j]``, ``brakes[j]`` and the adhesion row
     ``adh[j]`` (shape (n, N_ADHESION)); vehicle parameters ``p`` and the track are shared.
-    Same result as :func:`advance` on each row (to rounding). ``ok[j]`` is False where the
+    Exactly :func:`advance` on each row, byte for byte (tested). ``ok[j]`` is False where the
     state became non-finite."""
-    _integrate_batch(states, p, adh, track, torques, brakes, n_sub, dt)
-    for j in range(states.shape[0]):
-        ok[j] = is_finite_state(states[j])
+    rows = np.arange(states.shape[0])
+    _integrate_rows(states, p, adh, track, torques, brakes, rows, rows.shape[0], n_sub, dt, ok)
+
+
+@nb.njit(**JIT)
+def advance_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok):
+    """:func:`advance_batch` on the rows ``rows[:n_rows]`` only (the others, and their
+    ``torques``, ``brakes`` and ``ok`` entries, are left alone)."""
+    _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok)
 
 
 @nb.njit(**JIT)
