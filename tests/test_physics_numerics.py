@@ -178,13 +178,15 @@ def test_batched_rows_step_only_the_given_rows_exactly():
         adh[j] = polach_coefficients(rng.uniform(0.1, 0.5))
     single = states.copy()
     ok = np.ones(n, np.bool_)
+    scratch = dyn.lane_scratch()
     for step in range(300):
         rows = np.sort(rng.choice(n, size=rng.integers(1, n + 1), replace=False))
         buf = np.full(n, -1, np.int64)
         buf[:rows.size] = rows
         torques = np.clip(rng.normal(60.0, 120.0, n), -300, 300)
         brakes = np.zeros(n)
-        dyn.advance_rows(states, p, adh, track, torques, brakes, buf, rows.size, 10, 0.001, ok)
+        dyn.advance_rows(states, p, adh, track, torques, brakes, buf, rows.size, 10, 0.001, ok,
+                         scratch)
         for j in rows:
             dyn.advance(single[j], p, adh[j], track, torques[j], brakes[j], 10, 0.001)
         assert states.tobytes() == single.tobytes(), f"control step {step}"

@@ -766,8 +766,8 @@ def _lane_load(lane, i, s, a, torque_nm, brake_nm, track, weight, curve_a, curve
     lane[_L_REDO + i] = 1.0 if (s1 or l1 or s2 or l2 or bcmd > 0.0) else 0.0
 
 
-@nb.njit(**CORE)
-def _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok):
+@nb.njit(_nrt=False, **CORE)
+def _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, lane):
     """:func:`advance` on each row ``rows[:n_rows]`` of ``states``, byte for byte, with the
     vehicles in the inner loop so that the compiler vectorises the fast pass across them.
 
@@ -795,7 +795,6 @@ def _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub,
     bmax = p[P_BRAKE_MAX]
     alpha = min(1.0, dt / ACCEL_FILTER_S)
     inv_dt = 1.0 / dt
-    lane = np.empty(_N_LANE_FIELDS * LANES)
     for b0 in range(0, n_rows, LANES):
         m = min(LANES, n_rows - b0)
         for i in range(m):
@@ -902,6 +901,14 @@ def _lane_end_check(lane, i, track, weight, curve_a, curve_b, davis_a, res_b, re
         lane[_L_Q2 + i] = q2
 
 
+N_LANE_SCRATCH = _N_LANE_FIELDS * LANES
+
+
+def lane_scratch() -> np.ndarray:
+    """The scratch block :func:`advance_rows` needs (one per caller, reused every call)."""
+    return np.empty(N_LANE_SCRATCH)
+
+
 @nb.njit(**JIT)
 def advance_batch(states, p, adh, track, torques, brakes, n_sub, dt, ok):
     """One control step for each of ``len(states)`` independent vehicles: row ``j`` of
@@ -910,14 +917,18 @@ def advance_batch(states, p, adh, track, torques, brakes, n_sub, dt, ok):
     Exactly :func:`advance` on each row, byte for byte (tested). ``ok[j]`` is False where the
     state became non-finite."""
     rows = np.arange(states.shape[0])
-    _integrate_rows(states, p, adh, track, torques, brakes, rows, rows.shape[0], n_sub, dt, ok)
+    _integrate_rows(states, p, adh, track, torques, brakes, rows, rows.shape[0], n_sub, dt, ok,
+                    np.empty(N_LANE_SCRATCH))
 
 
 @nb.njit(**JIT)
-def advance_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok):
+def advance_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, scratch):
     """:func:`advance_batch` on the rows ``rows[:n_rows]`` only (the others, and their
-    ``torques``, ``brakes`` and ``ok`` entries, are left alone)."""
-    _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok)
+    ``torques``, ``brakes`` and ``ok`` entries, are left alone); ``scratch`` is
+    :func:`lane_scratch`'s block. Its loop keeps no reference counts (``_nrt=False``): it
+    allocates nothing, and the reference counting of per-row array views would cost as
+    much as a quarter of the physics."""
+    _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, scratch)
 
 
 @nb.njit(**JIT)
