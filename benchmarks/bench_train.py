@@ -4,12 +4,15 @@
    ``train_run`` (checkpoints, traces and the run folder included) and as the bare fused loop;
    wall time after compilation (target <= 5 s) and control steps per second (target >= 2 M,
    each step ten 1 ms physics substeps);
-2. the Gymnasium path's steps per second (the same agent functions, env.step per step);
-3. for scale, the same run's episodes replayed with the torques it applied: the compiled
+2. the lanes: the runs of ``minerail reproduce`` (``--lanes`` runs: seeds 0.. x linear and
+   IEG, 500 episodes each) stepped together on one core through ``train_group``, the way each
+   reproduce worker trains its share; control steps of all runs per second of wall time;
+3. the Gymnasium path's steps per second (the same agent functions, env.step per step);
+4. for scale, the same run's episodes replayed with the torques it applied: the compiled
    physics alone (``advance``) and the task step (``task_step``: smoothing, physics, obstacle,
    state, reward), so that fused = physics + task + learning can be read off the table.
 
-    python benchmarks/bench_train.py [--episodes 500] [--schedule ieg] [--seed 0]
+    python benchmarks/bench_train.py [--episodes 500] [--schedule ieg] [--seed 0] [--lanes 20]
 """
 
 from __future__ import annotations
@@ -27,8 +30,8 @@ from minerail.agents.qlearning import QLearningAgent
 from minerail.agents.schedules import exploration
 from minerail.config import load_config
 from minerail.control.task import task_step
-from minerail.experiments.fused import TR_TORQUE, FusedTrainer
-from minerail.experiments.train import GymTrainer, train_run
+from minerail.experiments.fused import TR_TORQUE, FusedTrainer, LaneTrainer
+from minerail.experiments.train import GymTrainer, train_group, train_run
 from minerail.physics.dynamics import advance
 
 
@@ -57,6 +60,40 @@ def bare_fused(cfg, schedule: str, episodes: int, seed: int) -> tuple[float, int
     t0 = time.perf_counter()
     for k in range(episodes):
         steps += trainer.run(agent, rng, exploration(schedule, k, episodes))[2]
+    return time.perf_counter() - t0, steps
+
+
+def lanes_rate(cfg, n_runs: int, episodes: int, out: Path) -> tuple[float, int]:
+    """Wall time (after compilation) and control steps of ``n_runs`` runs trained together."""
+    runs = [(("linear", "ieg")[k % 2], k // 2, out / f"lane{k}") for k in range(n_runs)]
+    train_group(cfg, [("ieg", 0, out / "warm")], 2, quiet=True)  # compile or load the kernel
+    res = train_group(cfg, runs, episodes, quiet=True)
+    return (max(r["timings"]["train_s"] for r in res),
+            sum(int(r["timings"]["steps"]) for r in res))
+
+
+def bare_lanes(cfg, n_runs: int, episodes: int) -> tuple[float, int]:
+    """The lanes loop alone (no metrics, traces or files), ``n_runs`` runs as in lanes_rate."""
+    lt = LaneTrainer(cfg, n_runs)
+    runs = [(("linear", "ieg")[k % 2], k // 2) for k in range(n_runs)]
+    lt.adopt(0, QLearningAgent(16, lt.n_actions, seed=99))  # a throwaway agent and episode
+    lt.start(0, np.random.default_rng(99), 0.5, max_steps=2)  # compile or load the kernel
+    lt.step()
+    rngs = []
+    for lane, (_, seed) in enumerate(runs):
+        lt.adopt(lane, QLearningAgent(16, lt.n_actions, seed=seed))
+        rngs.append(np.random.default_rng(seed))
+    done = [0] * n_runs
+    t0 = time.perf_counter()
+    for lane, (sched, _) in enumerate(runs):
+        lt.start(lane, rngs[lane], exploration(sched, 0, episodes))
+    steps = 0
+    while finished := lt.step():
+        for lane, _end, _failed, n, _rows in finished:
+            steps += n
+            done[lane] += 1
+            if done[lane] < episodes:
+                lt.start(lane, rngs[lane], exploration(runs[lane][0], done[lane], episodes))
     return time.perf_counter() - t0, steps
 
 
@@ -108,6 +145,8 @@ def main() -> None:
     ap.add_argument("--schedule", default="ieg")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--gym-episodes", type=int, default=20)
+    ap.add_argument("--lanes", type=int, default=20,
+                    help="runs trained together in the lanes row (0: skip it)")
     args = ap.parse_args()
     cfg = load_config("paper")
     rows = []
@@ -128,6 +167,22 @@ def main() -> None:
     if steps != tm["steps"]:
         raise SystemExit(f"bare loop took {steps} steps, train_run {tm['steps']}: not the same "
                          "run")
+
+    if args.lanes:
+        out = Path(tempfile.mkdtemp(prefix="bench_lanes_"))
+        try:
+            wall, steps = lanes_rate(cfg, args.lanes, args.episodes, out)
+        finally:
+            shutil.rmtree(out, ignore_errors=True)
+        rows.append((f"train_group, {args.lanes} runs in lanes, {args.episodes} ep. each, I/O",
+                     wall, steps, steps / wall, ""))
+        group_steps = steps
+        wall, steps = bare_lanes(cfg, args.lanes, args.episodes)
+        if steps != group_steps:
+            raise SystemExit(f"bare lanes took {steps} steps, train_group {group_steps}: not "
+                             "the same runs")
+        rows.append((f"lanes loop alone, {args.lanes} runs x {args.episodes} episodes", wall,
+                     steps, steps / wall, ">= 2 M steps/s"))
 
     wall, steps = gym_rate(cfg, args.gym_episodes, args.seed)
     rows.append((f"Gymnasium path, first {args.gym_episodes} episodes", wall, steps,

@@ -5,9 +5,11 @@ import pandas as pd
 import pytest
 
 from minerail.agents import QLearningAgent
+from minerail.agents.schedules import exploration
 from minerail.config import load_config
-from minerail.experiments.fused import FusedTrainer
-from minerail.experiments.train import GymTrainer, train_run
+from minerail.errors import ConfigError
+from minerail.experiments.fused import FusedTrainer, LaneTrainer
+from minerail.experiments.train import GymTrainer, train_group, train_run
 from minerail.physics.params import P_MASS
 
 FILES = ("metrics.parquet", "traces.parquet", "q_table.npz", "q_table.json")
@@ -114,3 +116,111 @@ def test_external_backends_and_the_shield_take_the_gymnasium_path():
     assert choose_path(cfg("builtin"), "gym", False) == "gym"
     with pytest.raises(ConfigError, match="fused trainer"):
         choose_path(cfg("fmu"), "fused", False)
+
+
+def _episodes_alone(cfg, schedule, seed, n_ep, capture_every, **kw):
+    tr = FusedTrainer(cfg, **kw)
+    agent = _agent(tr, seed)
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n_ep):
+        end, failed, steps, rows = tr.run(agent, rng, exploration(schedule, k, n_ep),
+                                          capture=k % capture_every == 0)
+        out.append((end, failed, steps, tr.sim.loco.state.tobytes(), tr.sim.ep.tobytes(),
+                    tr.term_sums.tobytes(), None if rows is None else rows.tobytes()))
+    return out, agent.q.tobytes(), agent.rng.tobytes()
+
+
+@pytest.mark.parametrize("extreme", [np.inf, 0.3])
+def test_lanes_give_each_run_exactly_its_episodes_alone(extreme):
+    """Three runs in lanes (different schedules, seeds, episode counts, so that lanes finish
+    and idle at different times) against each run on the single-run fused trainer; with a
+    tight extreme-reward bound some episodes fail and are rolled back in both."""
+    cfg = load_config("paper", ["mdp.run_time_s=12", "scenario.kind='mixed'"])
+    runs = [("ieg", 0, 9), ("linear", 1, 6), ("exponential", 2, 12)]
+    lt = LaneTrainer(cfg, len(runs), extreme_reward=extreme)
+    agents, rngs, got = [], [], [[] for _ in runs]
+    for lane, (_, seed, _) in enumerate(runs):
+        agents.append(_agent(lt, seed))
+        rngs.append(np.random.default_rng(seed))
+        lt.adopt(lane, agents[-1])
+    done_k = [0] * len(runs)
+
+    def begin(lane):
+        sched, _, n_ep = runs[lane]
+        if done_k[lane] < n_ep:
+            lt.start(lane, rngs[lane], exploration(sched, done_k[lane], n_ep),
+                     capture=done_k[lane] % 4 == 0)
+
+    for lane in range(len(runs)):
+        begin(lane)
+    while finished := lt.step():
+        for lane, end, failed, steps, rows in finished:
+            sim = lt.lanes[lane].sim
+            got[lane].append((end, failed, steps, sim.loco.state.tobytes(), sim.ep.tobytes(),
+                              lt.lanes[lane].term_sums.tobytes(),
+                              None if rows is None else rows.tobytes()))
+            done_k[lane] += 1
+            begin(lane)
+    failures = 0
+    for lane, (sched, seed, n_ep) in enumerate(runs):
+        alone, q, rng = _episodes_alone(cfg, sched, seed, n_ep, 4, extreme_reward=extreme)
+        assert got[lane] == alone, (sched, seed)
+        assert agents[lane].q.tobytes() == q and agents[lane].rng.tobytes() == rng
+        failures += sum(e[1] for e in alone)
+    assert (failures > 0) == (extreme < np.inf)
+
+
+def test_lanes_refuse_agents_that_do_not_fit():
+    cfg = load_config("paper", ["mdp.run_time_s=2"])
+    lt = LaneTrainer(cfg, 2)
+    lt.adopt(0, _agent(lt))
+    with pytest.raises(ConfigError, match="alpha"):
+        lt.adopt(1, QLearningAgent(16, lt.n_actions, alpha=0.5))
+    with pytest.raises(ConfigError, match="actions"):
+        lt.adopt(1, QLearningAgent(16, 7))
+    with pytest.raises(ConfigError, match="lane 5"):
+        lt.adopt(5, _agent(lt))
+
+
+def test_train_group_writes_each_run_as_train_run_does_and_resumes(tmp_path, monkeypatch):
+    from minerail.experiments import checkpoint as ck
+
+    cfg = load_config("paper", ["mdp.run_time_s=10", "training.trace_every=3",
+                                "training.checkpoint_every=3"])
+    runs = [("ieg", 0), ("linear", 0), ("ieg", 7)]
+    for sched, seed in runs:
+        train_run(cfg, sched, 9, seed, tmp_path / f"alone-{sched}{seed}", quiet=True)
+    real = ck.save_checkpoint
+    calls = {"n": 0}
+
+    class Crash(Exception):
+        pass
+
+    def crashing(*args, **kwargs):
+        calls["n"] += 1
+        out = real(*args, **kwargs)
+        if calls["n"] == 4:  # some runs checkpointed once, some not yet
+            raise Crash
+        return out
+
+    group = [(sched, seed, tmp_path / f"group-{sched}{seed}") for sched, seed in runs]
+    monkeypatch.setattr(ck, "save_checkpoint", crashing)
+    with pytest.raises(Crash):
+        train_group(cfg, group, 9, quiet=True)
+    monkeypatch.setattr(ck, "save_checkpoint", real)
+    with pytest.raises(ConfigError, match="--resume"):
+        train_group(cfg, group, 9, quiet=True)
+    seen = []
+    res = train_group(cfg, group, 9, quiet=True, resume=True, on_run_done=seen.append)
+    assert [r["seed"] for r in res] == [0, 0, 7] and len(seen) == 3
+    assert max(r["timings"]["resumed_from_episode"] for r in res) >= 3
+    assert {r["timings"]["lanes"] for r in res} == {3}
+    for sched, seed in runs:
+        for name in FILES:
+            a = (tmp_path / f"alone-{sched}{seed}" / name).read_bytes()
+            assert a == (tmp_path / f"group-{sched}{seed}" / name).read_bytes(), (sched, name)
+    again = train_group(cfg, group, 9, quiet=True, resume=True, lanes=2)
+    assert [r["summary"] for r in again] == [r["summary"] for r in res]
+    with pytest.raises(ConfigError, match="twice"):
+        train_group(cfg, [group[0], group[0]], 9, quiet=True)

@@ -88,10 +88,13 @@ def test_existing_run_needs_resume_and_resume_redoes_nothing(small_run):
                   ReproduceOptions(seeds=3, episodes=12, quiet=True, resume=True), out)
 
 
-def test_same_seeds_same_bytes_in_a_new_run(small_run, tmp_path):
-    out, _ = small_run
-    again = tmp_path / "again"
-    reproduce(small_cfg(), ReproduceOptions(seeds=3, episodes=12, quiet=True, workers=1), again)
+def test_same_seeds_same_bytes_in_a_new_run_with_or_without_lanes(small_run, tmp_path):
+    out, _ = small_run  # two workers, three runs stepped together in each
+    again = tmp_path / "again"  # one worker, one run at a time
+    reproduce(small_cfg(), ReproduceOptions(seeds=3, episodes=12, quiet=True, workers=1,
+                                            lanes=1), again)
+    assert json.loads((out / "runs/ieg-seed1/done.json").read_text())["lanes"] == 3
+    assert "lanes" not in json.loads((again / "runs/ieg-seed1/done.json").read_text())
     a = pd.read_parquet(out / "metrics.parquet")
     b = pd.read_parquet(again / "metrics.parquet")
     pd.testing.assert_frame_equal(a, b)
@@ -104,6 +107,7 @@ def test_same_seeds_same_bytes_in_a_new_run(small_run, tmp_path):
     (["--episodes", "0"], "--episodes"),
     (["--schedules", "ieg,greedy"], "greedy"),
     (["--set", "training.alpha=2"], "training.alpha"),
+    (["--lanes", "-1"], "--lanes"),
 ])
 def test_cli_bad_input(argv, fragment, tmp_path, capsys):
     assert main(["reproduce", "--out", str(tmp_path / "x"), "--quiet", *argv]) == 2

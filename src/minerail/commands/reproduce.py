@@ -27,6 +27,10 @@ def register(sub) -> None:
     p.add_argument("--address", default=None, help="Ray cluster address (default: local Ray)")
     p.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: all cores)")
+    p.add_argument("--lanes", type=int, default=0,
+                   help="runs stepped together in one worker, their physics vectorised "
+                        "(default 0: the runs split evenly over the workers; 1: one run at a "
+                        "time); results do not depend on it")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     add_quiet(p)
     p.set_defaults(func=run)
@@ -42,7 +46,7 @@ def run(args) -> int:
                             episodes=args.episodes,
                             schedules=tuple(s.strip() for s in args.schedules.split(",") if s),
                             backend=args.backend, address=args.address, workers=args.workers,
-                            resume=args.resume, quiet=args.quiet)
+                            lanes=args.lanes, resume=args.resume, quiet=args.quiet)
     summary = reproduce(cfg, opts, Path(args.out))
     if not args.quiet:
         print(f"\nrun folder: {args.out}  (report.html, summary.md, figures/)")

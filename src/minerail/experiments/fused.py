@@ -388,7 +388,9 @@ class LaneTrainer:
         self.agents[lane] = agent
 
     def start(self, lane: int, env_rng: np.random.Generator, epsilon: float,
-              capture: bool = False) -> None:
+              capture: bool = False, max_steps: int | None = None) -> None:
+        """Reset lane ``lane``'s task from ``env_rng`` and begin an episode (at most
+        ``max_steps`` steps; None: the task's run time)."""
         agent = self.agents[lane]
         if agent is None:
             raise ConfigError(f"lane {lane} has no agent; adopt one first.")
@@ -401,6 +403,8 @@ class LaneTrainer:
         self.terms[lane] = sim.terms
         self.epsilon[lane] = float(epsilon)
         self.capture[lane] = bool(capture)
+        self.limit[lane] = (self.max_steps if max_steps is None
+                            else min(int(max_steps), self.max_steps))
         self.steps[lane] = 0
         self.running[lane] = True
         self._live[lane] = True

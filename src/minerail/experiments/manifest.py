@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import subprocess
@@ -15,6 +16,11 @@ PACKAGES = ("minerail", "numpy", "numba", "gymnasium", "pandas", "pyarrow", "mat
 
 
 def package_versions() -> dict[str, str | None]:
+    return dict(_package_versions())
+
+
+@functools.cache
+def _package_versions() -> dict[str, str | None]:  # once per process: runs write many records
     out: dict[str, str | None] = {"python": platform.python_version()}
     for name in PACKAGES:
         try:
@@ -24,8 +30,10 @@ def package_versions() -> dict[str, str | None]:
     return out
 
 
+@functools.cache
 def git_commit() -> str | None:
-    """The commit of the source tree minerail runs from, if it is a git checkout."""
+    """The commit of the source tree minerail runs from, if it is a git checkout (looked up
+    once per process)."""
     here = Path(__file__).resolve().parent
     try:
         res = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True,

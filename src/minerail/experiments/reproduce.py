@@ -17,6 +17,7 @@ Run folder::
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +47,7 @@ class ReproduceOptions:
     backend: str = "local"
     address: str | None = None
     workers: int | None = None
+    lanes: int = 0  # runs stepped together per job; 0: the pending runs split over the workers
     resume: bool = False
     quiet: bool = False
 
@@ -59,6 +61,8 @@ class ReproduceOptions:
             raise ConfigError(f"--first-seed = {self.first_seed} must be >= 0.")
         if self.workers is not None and self.workers < 1:
             raise ConfigError(f"--workers = {self.workers} must be >= 1.")
+        if self.lanes < 0:
+            raise ConfigError(f"--lanes = {self.lanes} must be >= 0 (0: automatic).")
         from minerail.agents.schedules import KINDS
 
         for s in self.schedules:
@@ -90,17 +94,53 @@ def train_job(config_raw: dict, schedule: str, episodes: int, seed: int, out_dir
     return record
 
 
-def warm_up(cfg, schedule: str) -> None:
-    """Compile the fused trainer once in this process before the workers start: forked workers
-    inherit the compiled code and Ray workers load it from numba's on-disk cache, instead of
-    each compiling it again."""
+def group_job(config_raw: dict, runs: list[dict[str, Any]], episodes: int,
+              progress=None) -> dict[str, Any]:
+    """Several (schedule, seed) runs stepped together (:func:`train_group`), each marked done
+    as it finishes; importable top-level so workers can run it."""
+    from minerail.config import from_mapping
+    from minerail.experiments.train import train_group
+
+    cfg = from_mapping(config_raw)
+    started = time.perf_counter()
+    records: dict[str, Any] = {}
+
+    def mark(res: dict[str, Any]) -> None:
+        record = {"schedule": res["schedule"], "seed": res["seed"], "episodes": episodes,
+                  "wall_s": time.perf_counter() - started, "lanes": len(runs)}
+        atomic_write_json(Path(res["out_dir"]) / DONE_MARK, record)
+        records[run_name(res["schedule"], res["seed"])] = record
+
+    train_group(cfg, [(r["schedule"], r["seed"], r["out_dir"]) for r in runs], episodes,
+                resume=True, quiet=True, progress=progress, on_run_done=mark)
+    return {"runs": records}
+
+
+def warm_up(cfg, schedule: str, lanes: bool = False) -> None:
+    """Compile the fused trainer (and with ``lanes`` the lanes kernel) once in this process
+    before the workers start: forked workers inherit the compiled code and Ray workers load
+    it from numba's on-disk cache, instead of each compiling it again."""
     import tempfile
 
-    from minerail.experiments.train import train_run
+    from minerail.experiments.train import train_group, train_run
 
+    short = cfg.replace(**{"mdp.run_time_s": 0.1})
     with tempfile.TemporaryDirectory(prefix="minerail-warmup-") as tmp:
-        train_run(cfg.replace(**{"mdp.run_time_s": 0.1}), schedule=schedule, episodes=1, seed=0,
-                  out_dir=Path(tmp) / "run", quiet=True)
+        if lanes:
+            train_group(short, [(schedule, 0, Path(tmp) / "lanes")], 1, quiet=True)
+        else:
+            train_run(short, schedule=schedule, episodes=1, seed=0, out_dir=Path(tmp) / "run",
+                      quiet=True)
+
+
+def _groups(pending: list[tuple[str, int, Path]], lanes: int, workers: int) -> list[list]:
+    """The pending runs in jobs of ``lanes`` runs (0: as evenly as possible, one job per
+    worker), round robin so that each job mixes schedules."""
+    if not pending:
+        return []
+    n_jobs = (max(1, min(workers, len(pending))) if lanes == 0
+              else math.ceil(len(pending) / lanes))
+    return [pending[g::n_jobs] for g in range(n_jobs)]
 
 
 def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
@@ -128,13 +168,15 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
         "schedules": list(opts.schedules),
         "episodes": opts.episodes,
         "backend": opts.backend,
+        "lanes": opts.lanes,
         "versions": package_versions(),
         "git_commit": git_commit(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     atomic_write_json(manifest_path, manifest)
 
-    jobs, done = [], {}
+    done: dict[str, Any] = {}
+    pending = []
     for schedule in opts.schedules:
         for seed in seeds:
             run_dir = out / "runs" / run_name(schedule, seed)
@@ -142,22 +184,37 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
             if mark.exists():
                 done[run_name(schedule, seed)] = json.loads(mark.read_text())
                 continue
-            jobs.append(Job(run_name(schedule, seed), train_job,
-                            {"config_raw": cfg.raw, "schedule": schedule,
-                             "episodes": opts.episodes, "seed": seed, "out_dir": str(run_dir)},
-                            units=opts.episodes))
+            pending.append((schedule, seed, run_dir))
+    from minerail.experiments.parallel import default_workers
+
+    workers = opts.workers or default_workers()
+    groups = _groups(pending, opts.lanes, workers)
+    lanes = opts.lanes != 1 and any(len(g) > 1 for g in groups)
+    if lanes:
+        jobs = [Job(f"group{g}", group_job,
+                    {"config_raw": cfg.raw, "episodes": opts.episodes,
+                     "runs": [{"schedule": sc, "seed": sd, "out_dir": str(d)}
+                              for sc, sd, d in group]},
+                    units=len(group) * opts.episodes) for g, group in enumerate(groups)]
+    else:
+        jobs = [Job(run_name(sc, sd), train_job,
+                    {"config_raw": cfg.raw, "schedule": sc, "episodes": opts.episodes,
+                     "seed": sd, "out_dir": str(d)}, units=opts.episodes)
+                for sc, sd, d in pending]
     t0 = time.perf_counter()
     if jobs:
-        warm_up(cfg, opts.schedules[0])
+        warm_up(cfg, opts.schedules[0], lanes)
     bar = None
     if not opts.quiet and jobs:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(jobs) * opts.episodes, unit="ep", dynamic_ncols=True, mininterval=0.5,
-                   desc=f"reproduce {len(jobs)} runs ({len(done)} already done)")
+        how = f", {len(jobs)} jobs of lanes" if lanes else ""
+        bar = tqdm(total=len(pending) * opts.episodes, unit="ep", dynamic_ncols=True,
+                   mininterval=0.5,
+                   desc=f"reproduce {len(pending)} runs ({len(done)} already done{how})")
 
     def on_done(key: str, res: dict) -> None:
-        done[key] = res
+        done.update(res["runs"] if "runs" in res else {key: res})
         if bar is not None:
             bar.set_postfix_str(f"finished {len(done)}/{len(opts.schedules) * len(seeds)}")
 

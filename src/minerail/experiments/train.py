@@ -19,7 +19,7 @@ import importlib
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -233,67 +233,223 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
         trainer.close()
 
 
+def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
+                episodes: int | None = 500, resume: bool = False, quiet: bool = False, *,
+                lanes: int | None = None, progress: Callable[[int], None] | None = None,
+                on_run_done: Callable[[dict[str, Any]], None] | None = None
+                ) -> list[dict[str, Any]]:
+    """Train several Q-learning runs of one config, ``runs`` = [(schedule, seed, out_dir)],
+    stepped together on a :class:`~minerail.experiments.fused.LaneTrainer` (one lane per run,
+    at most ``lanes`` at a time; None: all). Every run ends with the same files, byte for
+    byte, as :func:`train_run` of that schedule and seed alone, and resumes the same way. A
+    config that the fused trainer cannot run (an external backend, ``training.path = "gym"``)
+    trains the runs one after the other with :func:`train_run`. Returns the runs' records in
+    the order given; ``on_run_done(record)`` is called as each finishes."""
+    base = effective_config(resolve_config(cfg), None, episodes, None)
+    keys = [(str(sched), int(seed)) for sched, seed, _ in runs]
+    if len(set(keys)) != len(keys):
+        raise ConfigError("train_group: a (schedule, seed) pair is given twice.")
+    if lanes is not None and lanes < 1:
+        raise ConfigError(f"lanes = {lanes} must be >= 1.")
+    specs = []
+    for sched, seed, out_dir in runs:
+        run_cfg = effective_config(base, sched, None, seed)
+        specs.append((run_cfg, Path(out_dir)))
+    results: dict[int, dict[str, Any]] = {}
+
+    def done(i: int, res: dict[str, Any]) -> None:
+        results[i] = res
+        if on_run_done is not None:
+            on_run_done(res)
+
+    if choose_path(base, None, False) != "fused":
+        for i, (run_cfg, out) in enumerate(specs):
+            done(i, train_run(run_cfg, None, None, None, out, resume, quiet, progress=progress))
+        return [results[i] for i in range(len(specs))]
+    pending = []
+    for i, (run_cfg, out) in enumerate(specs):
+        t = run_cfg.training
+        manifest = _check_out_dir(out, resume)
+        ident = {"kind": runio.RUN_KIND, "schedule": t.schedule, "seed": t.seed,
+                 "episodes": t.episodes, "identity_hash": runio.identity_hash(run_cfg),
+                 "shield": False}
+        if manifest is not None:  # finished before
+            _check_identity(manifest, ident, out)
+            ck.remove_checkpoint(out)
+            if progress is not None:
+                progress(t.episodes)
+            done(i, _result(manifest, out))
+        else:
+            pending.append((i, run_cfg, out, ident))
+    width = len(pending) if lanes is None else min(lanes, len(pending))
+    for g0 in range(0, len(pending), max(width, 1)):
+        _train_lanes(pending[g0:g0 + width], base, quiet, resume, progress, done)
+    return [results[i] for i in range(len(specs))]
+
+
+def _train_lanes(group, base, quiet: bool, resume: bool, progress, done) -> None:
+    from minerail.experiments.fused import LaneTrainer
+
+    wall0 = time.perf_counter()
+    t = base.training
+    lt = LaneTrainer(base, len(group), extreme_reward=t.extreme_reward)
+    try:
+        c0 = time.perf_counter()
+        _warm_up_lanes(lt)
+        compile_s = time.perf_counter() - c0
+        bar = _progress_bar(sum(r.training.episodes for _, r, _, _ in group), 0, quiet,
+                            f"{len(group)} runs in lanes")
+        runs = []
+        for lane, (_i, run_cfg, out, ident) in enumerate(group):
+            run = _Run(run_cfg, lt.n_actions, out, ident, resume, progress)
+            lt.adopt(lane, run.agent)
+            runs.append(run)
+            if bar is not None:
+                bar.update(run.start)
+
+        def begin(lane: int) -> bool:
+            run = runs[lane]
+            nxt = run.next_episode()
+            if nxt is None:
+                return False
+            lt.start(lane, run.env_rng, nxt[0], capture=nxt[1])
+            return True
+
+        t0 = time.perf_counter()
+        finished = 0
+        for lane in range(len(runs)):
+            if not begin(lane):
+                finished += 1
+                _finish_lane(runs[lane], lt, lane, group[lane], compile_s, t0, wall0, done)
+        while finished < len(runs):
+            for lane, end, failed, steps, rows in lt.step():
+                run = runs[lane]
+                sim = lt.lanes[lane].sim
+                run.record(sim, end, failed, steps, rows, lt.lanes[lane].term_sums)
+                if bar is not None:
+                    bar.update(1)
+                if not begin(lane):
+                    finished += 1
+                    _finish_lane(run, lt, lane, group[lane], compile_s, t0, wall0, done)
+        if bar is not None:
+            bar.close()
+    finally:
+        lt.close()
+
+
+def _finish_lane(run: _Run, lt, lane: int, entry, compile_s: float, t0: float, wall0: float,
+                 done) -> None:
+    i, run_cfg, out, ident = entry
+    train_s = time.perf_counter() - t0
+    done(i, _finish(run_cfg, lt.cfg, lt.path, out, ident, run,
+                    {"compile_s": compile_s, "train_s": train_s, "steps": run.steps_done,
+                     "steps_per_s": run.steps_done / train_s if train_s > 0 else None,
+                     "lanes": len(lt.lanes), "resumed_from_episode": run.start,
+                     "wall_s": time.perf_counter() - wall0}, False))
+
+
+def _warm_up_lanes(lt) -> None:
+    """Compile (or load) the lanes kernel on a throwaway agent and episode of two steps."""
+    t = lt.cfg.training
+    scratch = QLearningAgent(st.N_STATES, lt.n_actions, alpha=t.alpha, gamma=t.gamma, seed=0,
+                             bootstrap_on_terminal=t.bootstrap_on_terminal)
+    lt.adopt(0, scratch)
+    lt.start(0, np.random.default_rng(0), 0.5, capture=True, max_steps=2)
+    while lt.step():
+        pass
+    lt.agents[0] = None
+
+
+class _Run:
+    """One Q-learning run's bookkeeping around episodes computed elsewhere (by a trainer, or a
+    lane of a :class:`~minerail.experiments.fused.LaneTrainer`): the agent and the scenario
+    generator, the schedule, metrics, traces, checkpoints and the run folder. With ``resume``
+    it continues from the folder's last checkpoint."""
+
+    def __init__(self, cfg, n_actions: int, out: Path, ident: dict[str, Any], resume: bool,
+                 progress):
+        t = cfg.training
+        self.cfg, self.out, self.ident, self.progress = cfg, out, ident, progress
+        self.n_ep = t.episodes
+        self.agent = QLearningAgent(st.N_STATES, n_actions, alpha=t.alpha, gamma=t.gamma,
+                                    seed=t.seed, bootstrap_on_terminal=t.bootstrap_on_terminal)
+        self.env_rng = np.random.default_rng(t.seed)
+        self.store = MetricsStore(self.n_ep)
+        self.start = 0
+        loaded = ck.load_checkpoint(out) if resume else None
+        if loaded is not None:
+            state, arrays = loaded
+            _check_identity(state, ident, out)
+            self.agent.set_q(arrays["q"])
+            self.agent.rng = prng.state_from_json(state["agent_rng"])
+            self.env_rng = ck.restore_generator(state["env_rng"])
+            self.store = MetricsStore.from_arrays(self.n_ep, arrays)
+            self.start = int(state["episode"])
+            if self.store.count != self.start:
+                raise ConfigError(f"checkpoint in {str(out)!r} is inconsistent (episode "
+                                  f"{self.start}, {self.store.count} metric rows); start a new "
+                                  "run.")
+        out.mkdir(parents=True, exist_ok=True)
+        self.traced = traced_episodes(self.n_ep, t.trace_every, t.trace_last)
+        self._traced = set(self.traced)
+        self._sched_kw = {"constant_level": t.eps_constant_level, "decay_rate": t.eps_decay_rate}
+        self.k = self.start  # episodes done
+        self.steps_done = 0
+        self.eps = math.nan
+
+    def next_episode(self) -> tuple[float, bool] | None:
+        """(epsilon, capture the trace) of the next episode, None when the run is complete."""
+        if self.k >= self.n_ep:
+            return None
+        t = self.cfg.training
+        self.eps = exploration(t.schedule, self.k, self.n_ep, t.eps_initial, t.eps_final,
+                               **self._sched_kw)
+        return self.eps, (self.k + 1) in self._traced
+
+    def record(self, sim, end: int, failed: bool, steps: int, rows, term_sums,
+               shield_summary=None) -> dict[str, Any]:
+        """Book the episode just run (its final task state in ``sim``); returns its metrics."""
+        episode = self.k + 1
+        self.k = episode
+        self.steps_done += steps
+        row = episode_metrics(sim, episode, self.eps, end, failed, term_sums, shield_summary)
+        self.store.append(row)
+        out, t = self.out, self.cfg.training
+        if rows is not None:
+            ck.save_trace_part(out, episode, {"rows": rows, "mu0": np.array([sim.mu0])})
+        if episode == self.n_ep or (t.checkpoint_every and episode % t.checkpoint_every == 0):
+            _save_checkpoint(out, self.ident, episode, self.agent, self.env_rng, self.store)
+        if self.progress is not None:
+            self.progress(1)
+        return row
+
+
 def _train_loop(cfg, trainer, out: Path, ident: dict[str, Any], resume: bool, quiet: bool,
                 progress, wall0: float, shield: bool) -> dict[str, Any]:
     t = cfg.training
-    n_ep = t.episodes
-    task_cfg = trainer.cfg  # the environment's resolved task config
-    agent = QLearningAgent(st.N_STATES, trainer.n_actions, alpha=t.alpha, gamma=t.gamma,
-                           seed=t.seed, bootstrap_on_terminal=t.bootstrap_on_terminal)
-    env_rng = np.random.default_rng(t.seed)
-    store = MetricsStore(n_ep)
-    start = 0
-    loaded = ck.load_checkpoint(out) if resume else None
-    if loaded is not None:
-        state, arrays = loaded
-        _check_identity(state, ident, out)
-        agent.set_q(arrays["q"])
-        agent.rng = prng.state_from_json(state["agent_rng"])
-        env_rng = ck.restore_generator(state["env_rng"])
-        store = MetricsStore.from_arrays(n_ep, arrays)
-        start = int(state["episode"])
-        if store.count != start:
-            raise ConfigError(f"checkpoint in {str(out)!r} is inconsistent (episode {start}, "
-                              f"{store.count} metric rows); start a new run.")
-    out.mkdir(parents=True, exist_ok=True)
-
+    run = _Run(cfg, trainer.n_actions, out, ident, resume, progress)
     c0 = time.perf_counter()
     _warm_up(trainer)
     compile_s = time.perf_counter() - c0
-
-    traced = set(traced_episodes(n_ep, t.trace_every, t.trace_last))
-    sched_kw = {"constant_level": t.eps_constant_level, "decay_rate": t.eps_decay_rate}
-    steps_done = 0
-    bar = _progress_bar(n_ep, start, quiet, f"{t.schedule} seed {t.seed}")
+    bar = _progress_bar(run.n_ep, run.start, quiet, f"{t.schedule} seed {t.seed}")
     t0 = time.perf_counter()
-    for k in range(start, n_ep):
-        eps = exploration(t.schedule, k, n_ep, t.eps_initial, t.eps_final, **sched_kw)
-        episode = k + 1
-        capture = episode in traced
-        end, failed, steps, rows = trainer.run(agent, env_rng, eps, capture=capture)
-        steps_done += steps
-        row = episode_metrics(trainer.sim, episode, eps, end, failed, trainer.term_sums,
-                              trainer.shield_summary)
-        store.append(row)
-        if rows is not None:
-            ck.save_trace_part(out, episode, {"rows": rows,
-                                              "mu0": np.array([trainer.sim.mu0])})
-        if episode == n_ep or (t.checkpoint_every and episode % t.checkpoint_every == 0):
-            _save_checkpoint(out, ident, episode, agent, env_rng, store)
-        if progress is not None:
-            progress(1)
+    while (nxt := run.next_episode()) is not None:
+        eps, capture = nxt
+        end, failed, steps, rows = trainer.run(run.agent, run.env_rng, eps, capture=capture)
+        row = run.record(trainer.sim, end, failed, steps, rows, trainer.term_sums,
+                         trainer.shield_summary)
         if bar is not None:
             bar.update(1)
-            if episode % 10 == 0 or episode == n_ep:
+            if run.k % 10 == 0 or run.k == run.n_ep:
                 bar.set_postfix(eps=f"{eps:.3f}", ret=f"{row['return']:.1f}",
                                 end=_end_label(end), refresh=False)
     train_s = time.perf_counter() - t0
     if bar is not None:
         bar.close()
-    return _finish(cfg, task_cfg, trainer, out, ident, agent, store, sorted(traced),
-                   {"compile_s": compile_s, "train_s": train_s, "steps": steps_done,
-                    "steps_per_s": steps_done / train_s if train_s > 0 else None,
-                    "resumed_from_episode": start,
+    return _finish(cfg, trainer.cfg, trainer.path, out, ident, run,
+                   {"compile_s": compile_s, "train_s": train_s, "steps": run.steps_done,
+                    "steps_per_s": run.steps_done / train_s if train_s > 0 else None,
+                    "resumed_from_episode": run.start,
                     "wall_s": time.perf_counter() - wall0}, shield)
 
 
@@ -343,16 +499,16 @@ def qtable_meta(cfg, task_cfg, schedule: str | None, seed: int | None,
     }
 
 
-def _finish(cfg, task_cfg, trainer, out: Path, ident, agent, store: MetricsStore,
-            traced: list[int], timings: dict[str, Any], shield: bool) -> dict[str, Any]:
+def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict[str, Any],
+            shield: bool) -> dict[str, Any]:
     import pandas as pd
 
     t = cfg.training
     const = {"schedule": t.schedule, "seed": t.seed}
-    metrics = store.frame(**const)
+    metrics = run.store.frame(**const)
     runio.write_parquet(out / runio.METRICS, metrics)
     parts = []
-    for episode in traced:
+    for episode in run.traced:
         part = ck.load_trace_part(out, episode)
         rows = part["rows"]
         frame = pd.DataFrame(rows, columns=list(TRACE_FIELDS))
@@ -367,18 +523,18 @@ def _finish(cfg, task_cfg, trainer, out: Path, ident, agent, store: MetricsStore
     traces.insert(0, "schedule", t.schedule)
     runio.write_parquet(out / runio.TRACES, traces)
     grid = task_cfg.mdp.action_grid()
-    save_qtable(out / runio.QTABLE, agent.q, qtable_meta(cfg, task_cfg, t.schedule, t.seed,
-                                                          t.episodes), actions_nm=grid)
+    save_qtable(out / runio.QTABLE, run.agent.q, qtable_meta(cfg, task_cfg, t.schedule, t.seed,
+                                                              t.episodes), actions_nm=grid)
     summary = summarize(metrics)
     manifest = {
         **ident,
         "complete": True,
         "algo": "qlearning",
-        "path": trainer.path,
+        "path": path,
         "config": cfg.to_dict(),
         "config_hash": cfg.hash(),
         "task_hash": runio.task_hash(task_cfg),
-        "traced_episodes": traced,
+        "traced_episodes": run.traced,
         "files": {"metrics": runio.METRICS, "traces": runio.TRACES,
                   "q_table": runio.QTABLE, "q_table_meta": runio.QTABLE_META},
         "timings": timings,
