@@ -410,6 +410,7 @@ class LaneTrainer:
         self._live[lane] = True
 
     def step(self) -> list[tuple[int, int, bool, int, np.ndarray | None]]:
+        """Run the started lanes until at least one episode ends; [] if none is running."""
         if not self._live.any():
             return []
         a = self._learning
