@@ -63,6 +63,11 @@ def test_sweep_grid_and_table(tmp_path):
     summary = pd.read_csv(out / "summary.csv")
     assert list(summary["training.alpha"]) == [0.1, 0.4]
     assert (out / "sweep.png").exists()
+    alone = tmp_path / "alone"  # the same sweep, one run at a time instead of seeds in lanes
+    assert main(["sweep", "--alpha", "0.1,0.4", "--grid", "mdp.smoothing_threshold_nm=20",
+                 "--seeds", "2", "--episodes", "4", "--out", str(alone), "--quiet",
+                 "--workers", "1", "--lanes", "1", *sum((["--set", s] for s in SMALL), [])]) == 0
+    assert (alone / "results.parquet").read_bytes() == (out / "results.parquet").read_bytes()
 
 
 def test_sweep_rejects_bad_cells_before_training(tmp_path, capsys):

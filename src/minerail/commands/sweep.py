@@ -24,6 +24,9 @@ def register(sub) -> None:
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--address", default=None, help="Ray cluster address")
     p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--lanes", type=int, default=0,
+                   help="seeds of a cell stepped together in one worker (default 0: split over "
+                        "the workers; 1: one run at a time); results do not depend on it")
     add_quiet(p)
     p.set_defaults(func=run)
 
@@ -42,7 +45,7 @@ def run(args) -> int:
     grid = parse_grid(items)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     summary = run_sweep(cfg, grid, seeds, args.episodes, Path(args.out), args.backend,
-                        args.address, args.workers, args.quiet)
+                        args.address, args.workers, args.quiet, args.lanes)
     if not args.quiet:
         print(summary.to_string(index=False, float_format=lambda x: f"{x:.4g}"))
         print(f"\nwrote {args.out}/results.parquet, results.csv, summary.csv, sweep.png")

@@ -12,6 +12,7 @@ import copy
 import hashlib
 import itertools
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -32,8 +33,8 @@ from minerail.experiments.manifest import (
     git_commit,
     package_versions,
 )
-from minerail.experiments.parallel import Job, run_jobs
-from minerail.experiments.reproduce import DONE_MARK, train_job
+from minerail.experiments.parallel import Job, default_workers, run_jobs
+from minerail.experiments.reproduce import DONE_MARK, group_job, train_job, warm_up
 
 SHORTCUTS = {
     "alpha": "training.alpha",
@@ -86,13 +87,44 @@ def cell_name(overrides: dict[str, Any]) -> str:
     return f"{safe[:60]}-{digest}"
 
 
+def _jobs(pending_cells, episodes: int, lanes: int, workers: int | None) -> list[Job]:
+    """One job per run (``lanes`` 1), or the seeds of each cell in jobs of lanes (a cell's runs
+    share everything but the seed, so they can be stepped together): ``lanes`` 0 splits each
+    cell's seeds so that there are about as many jobs as workers."""
+    n_workers = workers or default_workers()
+    jobs = []
+    for overrides, cfg, pending in pending_cells:
+        name = cell_name(overrides)
+        if lanes == 0:
+            share = max(1, math.ceil(n_workers / len(pending_cells)))
+            groups = [pending[g::share] for g in range(min(share, len(pending)))]
+        else:
+            groups = [pending[g:g + lanes] for g in range(0, len(pending), lanes)]
+        for g, group in enumerate(groups):
+            if len(group) == 1:
+                sched, seed, run_dir = group[0]
+                jobs.append(Job(f"{name}/seed{seed}", train_job,
+                                {"config_raw": cfg.raw, "schedule": sched, "episodes": episodes,
+                                 "seed": seed, "out_dir": str(run_dir)}, units=episodes))
+            else:
+                jobs.append(Job(f"{name}/group{g}", group_job,
+                                {"config_raw": cfg.raw, "episodes": episodes,
+                                 "runs": [{"schedule": sc, "seed": sd, "out_dir": str(d)}
+                                          for sc, sd, d in group]},
+                                units=len(group) * episodes))
+    return jobs
+
+
 def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: int,
               out: Path, backend: str = "local", address: str | None = None,
-              workers: int | None = None, quiet: bool = False) -> pd.DataFrame:
+              workers: int | None = None, quiet: bool = False,
+              lanes: int = 0) -> pd.DataFrame:
     if not grid:
         raise ConfigError("sweep needs at least one --grid KEY=V1,V2 (or --alpha, --mu0, ...).")
     if episodes < 1 or not seeds:
         raise ConfigError("sweep needs --episodes >= 1 and --seeds >= 1.")
+    if lanes < 0:
+        raise ConfigError(f"--lanes = {lanes} must be >= 0 (0: automatic).")
     grid_cells = cells(base_cfg.raw, grid)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -101,21 +133,23 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
                 "versions": package_versions(), "git_commit": git_commit(),
                 "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     atomic_write_json(out / "manifest.json", manifest)
-    jobs = []
+    pending_cells = []
     for overrides, cfg in grid_cells:
-        for seed in seeds:
-            run_dir = out / "runs" / cell_name(overrides) / f"seed{seed}"
-            if (run_dir / DONE_MARK).exists():
-                continue
-            schedule = cfg.training.schedule
-            jobs.append(Job(f"{cell_name(overrides)}/seed{seed}", train_job,
-                            {"config_raw": cfg.raw, "schedule": schedule, "episodes": episodes,
-                             "seed": seed, "out_dir": str(run_dir)}, units=episodes))
+        cell_dir = out / "runs" / cell_name(overrides)
+        pending = [(cfg.training.schedule, seed, cell_dir / f"seed{seed}") for seed in seeds]
+        pending = [p for p in pending if not (p[2] / DONE_MARK).exists()]
+        if pending:
+            pending_cells.append((overrides, cfg, pending))
+    jobs = _jobs(pending_cells, episodes, lanes, workers)
+    if jobs:  # compile once in this process, before the workers fork
+        first = pending_cells[0]
+        warm_up(first[1], first[2][0][0], lanes=any(j.func is group_job for j in jobs))
     bar = None
     if not quiet and jobs:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(jobs) * episodes, unit="ep", dynamic_ncols=True, mininterval=0.5,
+        bar = tqdm(total=sum(len(p) for _, _, p in pending_cells) * episodes, unit="ep",
+                   dynamic_ncols=True, mininterval=0.5,
                    desc=f"sweep {len(grid_cells)} cells x {len(seeds)} seeds")
     try:
         run_jobs(jobs, backend=backend, workers=workers, address=address,
