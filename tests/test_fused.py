@@ -181,6 +181,10 @@ def test_lanes_refuse_agents_that_do_not_fit():
         lt.adopt(1, QLearningAgent(16, 7))
     with pytest.raises(ConfigError, match="lane 5"):
         lt.adopt(5, _agent(lt))
+    with pytest.raises(ConfigError, match="16 states"):
+        lt.adopt(1, QLearningAgent(4, lt.n_actions))  # would index other lanes' rows
+    with pytest.raises(ConfigError, match="16 states"):
+        FusedTrainer(cfg).run(QLearningAgent(4, lt.n_actions), np.random.default_rng(0), 0.5)
 
 
 def test_train_group_writes_each_run_as_train_run_does_and_resumes(tmp_path, monkeypatch):
@@ -224,3 +228,25 @@ def test_train_group_writes_each_run_as_train_run_does_and_resumes(tmp_path, mon
     assert [r["summary"] for r in again] == [r["summary"] for r in res]
     with pytest.raises(ConfigError, match="twice"):
         train_group(cfg, [group[0], group[0]], 9, quiet=True)
+    with pytest.raises(ConfigError, match="same out_dir"):
+        train_group(cfg, [group[0], ("linear", 3, group[0][2])], 9, quiet=True)
+
+
+def test_train_group_checks_every_checkpoint_before_training(tmp_path, monkeypatch):
+    from minerail.experiments import checkpoint as ck
+
+    cfg = load_config("paper", ["mdp.run_time_s=4", "training.checkpoint_every=2"])
+    real = ck.save_checkpoint
+
+    def crash_after_first(*args, **kwargs):
+        real(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ck, "save_checkpoint", crash_after_first)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(cfg, "ieg", 6, 1, tmp_path / "b", quiet=True)  # a checkpoint of 6 episodes
+    monkeypatch.setattr(ck, "save_checkpoint", real)
+    runs = [("ieg", 0, tmp_path / "a"), ("ieg", 1, tmp_path / "b")]
+    with pytest.raises(ConfigError, match="episodes"):
+        train_group(cfg, runs, 4, quiet=True, resume=True, lanes=1)
+    assert not (tmp_path / "a").exists()  # nothing trained before the error

@@ -190,3 +190,26 @@ def test_batched_rows_step_only_the_given_rows_exactly():
         for j in rows:
             dyn.advance(single[j], p, adh[j], track, torques[j], brakes[j], 10, 0.001)
         assert states.tobytes() == single.tobytes(), f"control step {step}"
+
+
+def test_batched_rows_refuse_bad_arguments():
+    track = HILLY.to_array()
+    p = VEH.to_array()
+    n = 4
+    states = np.zeros((n, dyn.N_STATE))
+    adh = np.tile(polach_coefficients(0.3), (n, 1))
+    for j in range(n):
+        dyn.init_state(states[j], 10.0, 1.0, VEH.wheel_radius_m, track)
+    before = states.copy()
+    tq, br, ok = np.zeros(n), np.zeros(n), np.ones(n, np.bool_)
+    scratch = dyn.lane_scratch()
+    cases = [(np.array([0, 0]), 2, scratch, "twice"),
+             (np.array([0, 4]), 2, scratch, "outside"),
+             (np.array([0, 1]), 3, scratch, "n_rows"),
+             (np.array([0, 1]), 2, np.zeros(10), "scratch")]
+    for rows, n_rows, scr, fragment in cases:
+        with pytest.raises(ValueError, match=fragment):
+            dyn.advance_rows(states, p, adh, track, tq, br, rows, n_rows, 10, 0.001, ok, scr)
+        assert states.tobytes() == before.tobytes()
+    with pytest.raises(ValueError, match="one entry per state row"):
+        dyn.advance_batch(states, p, adh[:2], track, tq, br, 10, 0.001, ok)

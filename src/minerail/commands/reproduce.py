@@ -29,8 +29,8 @@ def register(sub) -> None:
                    help="local worker processes (default: all cores)")
     p.add_argument("--lanes", type=int, default=0,
                    help="runs stepped together in one worker, their physics vectorised "
-                        "(default 0: the runs split evenly over the workers; 1: one run at a "
-                        "time); results do not depend on it")
+                        "(default 0: the runs split evenly over the local workers, one run "
+                        "per task on Ray; 1: one run at a time); results do not depend on it")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     add_quiet(p)
     p.set_defaults(func=run)

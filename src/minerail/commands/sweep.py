@@ -26,7 +26,8 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--lanes", type=int, default=0,
                    help="seeds of a cell stepped together in one worker (default 0: split over "
-                        "the workers; 1: one run at a time); results do not depend on it")
+                        "the local workers, one run per task on Ray; 1: one run at a time); "
+                        "results do not depend on it")
     add_quiet(p)
     p.set_defaults(func=run)
 

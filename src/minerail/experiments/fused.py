@@ -22,6 +22,7 @@ import numpy as np
 
 from minerail.agents.qlearning import q_update, select_action, tree_build
 from minerail.control import rewards as rw
+from minerail.control import states as st
 from minerail.control.sim import TaskSim
 from minerail.control.task import (
     END_RUNNING,
@@ -32,7 +33,7 @@ from minerail.control.task import (
     task_pre,
 )
 from minerail.errors import ConfigError
-from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, advance, advance_rows, lane_scratch
+from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, advance, integrate_rows, lane_scratch
 
 TRACE_FIELDS = ("step", "time_s", "position_m", "speed_mps", "torque_nm", "proposed_torque_nm",
                 "action", "state", "reward", "gap_m")
@@ -164,7 +165,7 @@ def fused_lanes(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, te
                 running, steps, end, failed, rows, proposed, torques, brakes, v_record, ok,
                 scratch):
     """:func:`fused_episode` for every lane ``k`` with ``running[k]``, all stepped together: the
-    physics of the running lanes is one :func:`~minerail.physics.dynamics.advance_rows` call
+    physics of the running lanes is one :func:`~minerail.physics.dynamics.advance_rows` step
     per control step (vectorised across lanes, byte for byte :func:`advance` on each).
 
     Lane ``k`` owns row ``k`` of ``locos``, ``adh``, ``obs``, ``ep``, ``terms``, ``rng`` and
@@ -214,7 +215,8 @@ def fused_lanes(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, te
             proposed[k], torques[k] = _act(q, tmax, tcnt, k * n_states + state[k], epsilon[k],
                                            rng[k], ep[k], kp, grid_min, grid_step)
             v_record[k] = locos[k, S_V]
-        advance_rows(locos, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, scratch)
+        integrate_rows(locos, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok,
+                       scratch)
         for i in range(n_rows):
             k = rows[i]
             r0 = k * n_states
@@ -235,6 +237,22 @@ def fused_lanes(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, te
                 end[k] = _close(q[r0:r0 + n_states], tmax[r0:r0 + n_states],
                                 tcnt[r0:r0 + n_states], q_start[r0:r0 + n_states], e, f, learn)
                 finished += 1
+
+
+def _check_agent(agent, n_actions: int) -> None:
+    """The compiled loops index the table by the task's states and actions without bounds
+    checks: an agent of another shape is refused here."""
+    want = (st.N_STATES, n_actions)
+    for name in ("q", "tmax", "tcnt"):
+        arr = getattr(agent, name)
+        if arr.ndim != 2 or arr.shape[0] != want[0]:
+            raise ConfigError(f"the agent's {name} has shape {arr.shape}; the paper's MDP needs "
+                              f"{want[0]} states.")
+    if agent.q.shape != want or agent.tmax.shape[1] < 2 * n_actions:
+        raise ConfigError(f"the agent's Q-table has shape {agent.q.shape}, the task needs {want} "
+                          "(states x actions).")
+    if agent.rng.shape != (4,):
+        raise ConfigError("the agent's generator state must be four uint64 words.")
 
 
 class FusedTrainer:
@@ -273,6 +291,7 @@ class FusedTrainer:
             capture: bool = False, scenario=None, mu0: float | None = None,
             max_steps: int | None = None):
         """One episode. Returns (end code, failed, steps, trace rows or None)."""
+        _check_agent(agent, self.n_actions)
         sim = self.sim
         state = sim.reset(env_rng, scenario, mu0)
         if self._q_start.shape != agent.q.shape:
@@ -360,9 +379,7 @@ class LaneTrainer:
         """Lane ``lane`` trains ``agent`` from now on: its arrays become views of the lane's."""
         if not 0 <= lane < len(self.lanes):
             raise ConfigError(f"lane {lane} is not one of 0..{len(self.lanes) - 1}.")
-        if agent.q.shape[1] != self.n_actions:
-            raise ConfigError(f"the agent has {agent.q.shape[1]} actions, the task "
-                              f"{self.n_actions}.")
+        _check_agent(agent, self.n_actions)
         learning = (float(agent.alpha), float(agent.gamma), bool(agent.bootstrap_on_terminal))
         if self._learning is not None and learning != self._learning:
             raise ConfigError(f"lane {lane}: alpha, gamma and bootstrap_on_terminal "
@@ -370,8 +387,6 @@ class LaneTrainer:
                               "lanes share them.")
         self._learning = learning
         if self.n_states != agent.q.shape[0]:
-            if any(a is not None for a in self.agents):
-                raise ConfigError("every lane's agent must have the same number of states.")
             n, ns = len(self.lanes), agent.q.shape[0]
             self.n_states = ns
             self.q = np.zeros((n * ns, agent.q.shape[1]))

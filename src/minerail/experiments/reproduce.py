@@ -188,8 +188,10 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     from minerail.experiments.parallel import default_workers
 
     workers = opts.workers or default_workers()
-    groups = _groups(pending, opts.lanes, workers)
-    lanes = opts.lanes != 1 and any(len(g) > 1 for g in groups)
+    # on Ray the cluster's size is unknown here: one run per task unless --lanes says otherwise
+    lanes_opt = 1 if opts.backend == "ray" and opts.lanes == 0 else opts.lanes
+    groups = _groups(pending, lanes_opt, workers)
+    lanes = lanes_opt != 1 and any(len(g) > 1 for g in groups)
     if lanes:
         jobs = [Job(f"group{g}", group_job,
                     {"config_raw": cfg.raw, "episodes": opts.episodes,

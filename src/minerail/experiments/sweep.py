@@ -140,6 +140,8 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
         pending = [p for p in pending if not (p[2] / DONE_MARK).exists()]
         if pending:
             pending_cells.append((overrides, cfg, pending))
+    if backend == "ray" and lanes == 0:  # the cluster's size is unknown here: a task per run
+        lanes = 1
     jobs = _jobs(pending_cells, episodes, lanes, workers)
     if jobs:  # compile once in this process, before the workers fork
         first = pending_cells[0]

@@ -249,6 +249,9 @@ def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
     keys = [(str(sched), int(seed)) for sched, seed, _ in runs]
     if len(set(keys)) != len(keys):
         raise ConfigError("train_group: a (schedule, seed) pair is given twice.")
+    dirs = [Path(out_dir).resolve() for _, _, out_dir in runs]
+    if len(set(dirs)) != len(dirs):
+        raise ConfigError("train_group: two runs are given the same out_dir.")
     if lanes is not None and lanes < 1:
         raise ConfigError(f"lanes = {lanes} must be >= 1.")
     specs = []
@@ -280,6 +283,8 @@ def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
                 progress(t.episodes)
             done(i, _result(manifest, out))
         else:
+            if resume:  # every checkpoint checked before any training starts
+                _load_resume(out, ident, t.episodes)
             pending.append((i, run_cfg, out, ident))
     width = len(pending) if lanes is None else min(lanes, len(pending))
     for g0 in range(0, len(pending), max(width, 1)):
@@ -360,6 +365,21 @@ def _warm_up_lanes(lt) -> None:
     lt.agents[0] = None
 
 
+def _load_resume(out: Path, ident: dict[str, Any], n_ep: int):
+    """The run folder's last checkpoint, checked against the run's identity: (state, arrays,
+    metrics so far), or None if it has none."""
+    loaded = ck.load_checkpoint(out)
+    if loaded is None:
+        return None
+    state, arrays = loaded
+    _check_identity(state, ident, out)
+    store = MetricsStore.from_arrays(n_ep, arrays)
+    if store.count != int(state["episode"]):
+        raise ConfigError(f"checkpoint in {str(out)!r} is inconsistent (episode "
+                          f"{state['episode']}, {store.count} metric rows); start a new run.")
+    return state, arrays, store
+
+
 class _Run:
     """One Q-learning run's bookkeeping around episodes computed elsewhere (by a trainer, or a
     lane of a :class:`~minerail.experiments.fused.LaneTrainer`): the agent and the scenario
@@ -376,19 +396,13 @@ class _Run:
         self.env_rng = np.random.default_rng(t.seed)
         self.store = MetricsStore(self.n_ep)
         self.start = 0
-        loaded = ck.load_checkpoint(out) if resume else None
+        loaded = _load_resume(out, ident, self.n_ep) if resume else None
         if loaded is not None:
-            state, arrays = loaded
-            _check_identity(state, ident, out)
+            state, arrays, self.store = loaded
             self.agent.set_q(arrays["q"])
             self.agent.rng = prng.state_from_json(state["agent_rng"])
             self.env_rng = ck.restore_generator(state["env_rng"])
-            self.store = MetricsStore.from_arrays(self.n_ep, arrays)
             self.start = int(state["episode"])
-            if self.store.count != self.start:
-                raise ConfigError(f"checkpoint in {str(out)!r} is inconsistent (episode "
-                                  f"{self.start}, {self.store.count} metric rows); start a new "
-                                  "run.")
         out.mkdir(parents=True, exist_ok=True)
         self.traced = traced_episodes(self.n_ep, t.trace_every, t.trace_last)
         self._traced = set(self.traced)

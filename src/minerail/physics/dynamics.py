@@ -767,7 +767,7 @@ def _lane_load(lane, i, s, a, torque_nm, brake_nm, track, weight, curve_a, curve
 
 
 @nb.njit(_nrt=False, **CORE)
-def _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, lane):
+def integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, lane):
     """:func:`advance` on each row ``rows[:n_rows]`` of ``states``, byte for byte, with the
     vehicles in the inner loop so that the compiler vectorises the fast pass across them.
 
@@ -776,7 +776,11 @@ def _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub,
     check passing. A lane where any of these fails (or that starts spinning or sliding, or
     braking) is left as it was and integrated afterwards by :func:`_integrate` itself, which
     takes the same decisions on it. Nothing here computes a number the single-vehicle path
-    would not."""
+    would not.
+
+    Unchecked and compiled without reference counting: the caller guarantees what
+    :func:`advance_rows` checks (distinct rows in range, one entry per row in every array,
+    ``lane`` of N_LANE_SCRATCH entries)."""
     mass = p[P_MASS]
     inertia = p[P_INERTIA]
     r = p[P_RADIUS]
@@ -917,18 +921,32 @@ def advance_batch(states, p, adh, track, torques, brakes, n_sub, dt, ok):
     Exactly :func:`advance` on each row, byte for byte (tested). ``ok[j]`` is False where the
     state became non-finite."""
     rows = np.arange(states.shape[0])
-    _integrate_rows(states, p, adh, track, torques, brakes, rows, rows.shape[0], n_sub, dt, ok,
-                    np.empty(N_LANE_SCRATCH))
+    advance_rows(states, p, adh, track, torques, brakes, rows, rows.shape[0], n_sub, dt, ok,
+                 np.empty(N_LANE_SCRATCH))
 
 
 @nb.njit(**JIT)
 def advance_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, scratch):
-    """:func:`advance_batch` on the rows ``rows[:n_rows]`` only (the others, and their
-    ``torques``, ``brakes`` and ``ok`` entries, are left alone); ``scratch`` is
-    :func:`lane_scratch`'s block. Its loop keeps no reference counts (``_nrt=False``): it
-    allocates nothing, and the reference counting of per-row array views would cost as
-    much as a quarter of the physics."""
-    _integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, scratch)
+    """:func:`advance_batch` on the rows ``rows[:n_rows]`` only (distinct indices into
+    ``states``; the other rows, and their ``torques``, ``brakes`` and ``ok`` entries, are left
+    alone); ``scratch`` is :func:`lane_scratch`'s block. The arguments are checked here, since
+    the kernel behind it keeps no reference counts and checks no bounds."""
+    n = states.shape[0]
+    if scratch.shape[0] < N_LANE_SCRATCH:
+        raise ValueError("advance_rows: scratch is shorter than lane_scratch()'s block")
+    if n_rows < 0 or n_rows > rows.shape[0]:
+        raise ValueError("advance_rows: n_rows must lie in [0, len(rows)]")
+    if adh.shape[0] < n or torques.shape[0] < n or brakes.shape[0] < n or ok.shape[0] < n:
+        raise ValueError("advance_rows: adh, torques, brakes and ok need one entry per state row")
+    seen = np.zeros(n, np.bool_)
+    for i in range(n_rows):
+        j = rows[i]
+        if j < 0 or j >= n:
+            raise ValueError("advance_rows: a row index lies outside the states")
+        if seen[j]:
+            raise ValueError("advance_rows: a row is given twice")
+        seen[j] = True
+    integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, scratch)
 
 
 @nb.njit(**JIT)
