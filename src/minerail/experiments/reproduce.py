@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,7 @@ from minerail.experiments.manifest import (
     git_commit,
     package_versions,
 )
-from minerail.experiments.parallel import Job, run_jobs
+from minerail.experiments.parallel import Job, default_workers, run_jobs
 
 DONE_MARK = "done.json"
 
@@ -116,31 +117,53 @@ def group_job(config_raw: dict, runs: list[dict[str, Any]], episodes: int,
     return {"runs": records}
 
 
-def warm_up(cfg, schedule: str, lanes: bool = False) -> None:
-    """Compile the fused trainer (and with ``lanes`` the lanes kernel) once in this process
-    before the workers start: forked workers inherit the compiled code and Ray workers load
-    it from numba's on-disk cache, instead of each compiling it again."""
+def warm_up(cfg, schedule: str, jobs: list[Job]) -> None:
+    """Compile the kernels ``jobs`` will run (the single-run fused trainer for a
+    :func:`train_job`, the lanes kernel for a :func:`group_job`) once in this process before
+    the workers start: forked workers inherit the compiled code and Ray workers load it from
+    numba's on-disk cache, instead of each compiling it again."""
     import tempfile
 
     from minerail.experiments.train import train_group, train_run
 
     short = cfg.replace(**{"mdp.run_time_s": 0.1})
     with tempfile.TemporaryDirectory(prefix="minerail-warmup-") as tmp:
-        if lanes:
+        if any(job.func is group_job for job in jobs):
             train_group(short, [(schedule, 0, Path(tmp) / "lanes")], 1, quiet=True)
-        else:
+        if any(job.func is train_job for job in jobs):
             train_run(short, schedule=schedule, episodes=1, seed=0, out_dir=Path(tmp) / "run",
                       quiet=True)
 
 
-def _groups(pending: list[tuple[str, int, Path]], lanes: int, workers: int) -> list[list]:
-    """The pending runs in jobs of ``lanes`` runs (0: as evenly as possible, one job per
-    worker), round robin so that each job mixes schedules."""
+def training_jobs(pending: list[tuple[str, int, Path]], config_raw: dict, episodes: int,
+                  lanes: int, workers: int, backend: str, name: Callable[[str, int], str],
+                  prefix: str = "") -> list[Job]:
+    """The jobs that train ``pending`` runs [(schedule, seed, run dir)] of one config: groups of
+    ``lanes`` runs stepped together (0: the runs split as evenly as possible over ``workers``
+    jobs; on Ray, whose cluster size is not known here, one run per task), round robin so
+    that a group mixes schedules. A group of one run is a :func:`train_job` named
+    ``name(schedule, seed)``, a larger one a :func:`group_job` named ``prefix + "group<g>"``."""
     if not pending:
         return []
+    if lanes == 0 and backend == "ray":
+        lanes = 1
     n_jobs = (max(1, min(workers, len(pending))) if lanes == 0
               else math.ceil(len(pending) / lanes))
-    return [pending[g::n_jobs] for g in range(n_jobs)]
+    jobs = []
+    for g in range(n_jobs):
+        group = pending[g::n_jobs]
+        if len(group) == 1:
+            sc, sd, d = group[0]
+            jobs.append(Job(name(sc, sd), train_job,
+                            {"config_raw": config_raw, "schedule": sc, "episodes": episodes,
+                             "seed": sd, "out_dir": str(d)}, units=episodes))
+        else:
+            jobs.append(Job(f"{prefix}group{g}", group_job,
+                            {"config_raw": config_raw, "episodes": episodes,
+                             "runs": [{"schedule": sc, "seed": sd, "out_dir": str(d)}
+                                      for sc, sd, d in group]},
+                            units=len(group) * episodes))
+    return jobs
 
 
 def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
@@ -185,27 +208,11 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
                 done[run_name(schedule, seed)] = json.loads(mark.read_text())
                 continue
             pending.append((schedule, seed, run_dir))
-    from minerail.experiments.parallel import default_workers
-
-    workers = opts.workers or default_workers()
-    # on Ray the cluster's size is unknown here: one run per task unless --lanes says otherwise
-    lanes_opt = 1 if opts.backend == "ray" and opts.lanes == 0 else opts.lanes
-    groups = _groups(pending, lanes_opt, workers)
-    lanes = lanes_opt != 1 and any(len(g) > 1 for g in groups)
-    if lanes:
-        jobs = [Job(f"group{g}", group_job,
-                    {"config_raw": cfg.raw, "episodes": opts.episodes,
-                     "runs": [{"schedule": sc, "seed": sd, "out_dir": str(d)}
-                              for sc, sd, d in group]},
-                    units=len(group) * opts.episodes) for g, group in enumerate(groups)]
-    else:
-        jobs = [Job(run_name(sc, sd), train_job,
-                    {"config_raw": cfg.raw, "schedule": sc, "episodes": opts.episodes,
-                     "seed": sd, "out_dir": str(d)}, units=opts.episodes)
-                for sc, sd, d in pending]
+    jobs = training_jobs(pending, cfg.raw, opts.episodes, opts.lanes,
+                         opts.workers or default_workers(), opts.backend, run_name)
+    lanes = any(job.func is group_job for job in jobs)
     t0 = time.perf_counter()
-    if jobs:
-        warm_up(cfg, opts.schedules[0], lanes)
+    warm_up(cfg, opts.schedules[0], jobs)
     bar = None
     if not opts.quiet and jobs:
         from tqdm import tqdm

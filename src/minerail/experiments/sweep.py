@@ -34,7 +34,7 @@ from minerail.experiments.manifest import (
     package_versions,
 )
 from minerail.experiments.parallel import Job, default_workers, run_jobs
-from minerail.experiments.reproduce import DONE_MARK, group_job, train_job, warm_up
+from minerail.experiments.reproduce import DONE_MARK, training_jobs, warm_up
 
 SHORTCUTS = {
     "alpha": "training.alpha",
@@ -87,31 +87,19 @@ def cell_name(overrides: dict[str, Any]) -> str:
     return f"{safe[:60]}-{digest}"
 
 
-def _jobs(pending_cells, episodes: int, lanes: int, workers: int | None) -> list[Job]:
-    """One job per run (``lanes`` 1), or the seeds of each cell in jobs of lanes (a cell's runs
-    share everything but the seed, so they can be stepped together): ``lanes`` 0 splits each
-    cell's seeds so that there are about as many jobs as workers."""
+def _jobs(pending_cells, episodes: int, lanes: int, workers: int | None,
+          backend: str) -> list[Job]:
+    """The training jobs of every cell (a cell's runs share everything but the seed, so its
+    seeds can be stepped together in lanes); ``lanes`` 0 splits each cell's seeds so that
+    there are about as many jobs as workers."""
     n_workers = workers or default_workers()
+    share = max(1, math.ceil(n_workers / max(len(pending_cells), 1)))
     jobs = []
     for overrides, cfg, pending in pending_cells:
         name = cell_name(overrides)
-        if lanes == 0:
-            share = max(1, math.ceil(n_workers / len(pending_cells)))
-            groups = [pending[g::share] for g in range(min(share, len(pending)))]
-        else:
-            groups = [pending[g:g + lanes] for g in range(0, len(pending), lanes)]
-        for g, group in enumerate(groups):
-            if len(group) == 1:
-                sched, seed, run_dir = group[0]
-                jobs.append(Job(f"{name}/seed{seed}", train_job,
-                                {"config_raw": cfg.raw, "schedule": sched, "episodes": episodes,
-                                 "seed": seed, "out_dir": str(run_dir)}, units=episodes))
-            else:
-                jobs.append(Job(f"{name}/group{g}", group_job,
-                                {"config_raw": cfg.raw, "episodes": episodes,
-                                 "runs": [{"schedule": sc, "seed": sd, "out_dir": str(d)}
-                                          for sc, sd, d in group]},
-                                units=len(group) * episodes))
+        jobs += training_jobs(pending, cfg.raw, episodes, lanes, share, backend,
+                              lambda _sched, seed, name=name: f"{name}/seed{seed}",
+                              prefix=f"{name}/")
     return jobs
 
 
@@ -140,12 +128,10 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
         pending = [p for p in pending if not (p[2] / DONE_MARK).exists()]
         if pending:
             pending_cells.append((overrides, cfg, pending))
-    if backend == "ray" and lanes == 0:  # the cluster's size is unknown here: a task per run
-        lanes = 1
-    jobs = _jobs(pending_cells, episodes, lanes, workers)
+    jobs = _jobs(pending_cells, episodes, lanes, workers, backend)
     if jobs:  # compile once in this process, before the workers fork
         first = pending_cells[0]
-        warm_up(first[1], first[2][0][0], lanes=any(j.func is group_job for j in jobs))
+        warm_up(first[1], first[2][0][0], jobs)
     bar = None
     if not quiet and jobs:
         from tqdm import tqdm

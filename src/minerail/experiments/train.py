@@ -354,7 +354,8 @@ def _finish_lane(run: _Run, lt, lane: int, entry, compile_s: float, t0: float, w
 
 
 def _warm_up_lanes(lt) -> None:
-    """Compile (or load) the lanes kernel on a throwaway agent and episode of two steps."""
+    """Compile (or load) the lanes kernel on a throwaway agent and episode of two steps (the
+    first run's agent replaces it in lane 0)."""
     t = lt.cfg.training
     scratch = QLearningAgent(st.N_STATES, lt.n_actions, alpha=t.alpha, gamma=t.gamma, seed=0,
                              bootstrap_on_terminal=t.bootstrap_on_terminal)
@@ -362,7 +363,6 @@ def _warm_up_lanes(lt) -> None:
     lt.start(0, np.random.default_rng(0), 0.5, capture=True, max_steps=2)
     while lt.step():
         pass
-    lt.agents[0] = None
 
 
 def _load_resume(out: Path, ident: dict[str, Any], n_ep: int):

@@ -469,6 +469,20 @@ def _load(state):
             state[S_SPIN] > 0.0, state[S_SLIDE] > 0.0)
 
 
+@nb.njit(inline="always", **CORE)
+def _vehicle(p, dt):
+    """The vehicle's constants of a substep ``dt`` (both integrators): mass, wheelset inertia,
+    wheel radius, weight, load-transfer factor M h / wheelbase, Davis b and c times the weight,
+    Davis a, curve-resistance A and B, v_eps, pi G a b c11 / 4, the spin thresholds, the
+    acceleration filter's weight and 1 / dt."""
+    mass = p[P_MASS]
+    weight = mass * p[P_G]
+    return (mass, p[P_INERTIA], p[P_RADIUS], weight, mass * p[P_HCG] / p[P_WHEELBASE],
+            weight * p[P_DAVIS_B], weight * p[P_DAVIS_C], p[P_DAVIS_A], p[P_CURVE_A],
+            p[P_CURVE_B], p[P_VEPS], 0.25 * math.pi * p[P_CONTACT], p[P_SPIN_CREEP],
+            p[P_SPIN_VEL], min(1.0, dt / ACCEL_FILTER_S), 1.0 / dt)
+
+
 @nb.njit(**CORE)
 def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
     """``n_sub`` substeps of ``dt`` at constant commands, with the state held in locals.
@@ -486,24 +500,10 @@ def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
     every check passes, the careful pass would accept every substep as the fast pass made it,
     so the fast result is the careful one. A control step that starts with a wheel spinning or
     sliding goes to the careful pass directly."""
-    mass = p[P_MASS]
-    inertia = p[P_INERTIA]
-    r = p[P_RADIUS]
-    weight = mass * p[P_G]
-    mh = mass * p[P_HCG] / p[P_WHEELBASE]
-    res_b = weight * p[P_DAVIS_B]
-    res_c = weight * p[P_DAVIS_C]
-    davis_a = p[P_DAVIS_A]
-    curve_a = p[P_CURVE_A]
-    curve_b = p[P_CURVE_B]
-    veps = p[P_VEPS]
-    c_eps = 0.25 * math.pi * p[P_CONTACT]
-    spin_creep = p[P_SPIN_CREEP]
-    spin_vel = p[P_SPIN_VEL]
+    (mass, inertia, r, weight, mh, res_b, res_c, davis_a, curve_a, curve_b, veps, c_eps,
+     spin_creep, spin_vel, alpha, inv_dt) = _vehicle(p, dt)
     tq, bcmd = _commands(torque_nm, brake_nm, p[P_TORQUE_MAX], p[P_BRAKE_MAX])
     braking = bcmd > 0.0
-    alpha = min(1.0, dt / ACCEL_FILTER_S)
-    inv_dt = 1.0 / dt
     mu_inf = adh[A_MU0] * adh[A_A]
     mu_fall = adh[A_MU0] - mu_inf
     b_fall = adh[A_B]
@@ -781,24 +781,10 @@ def integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, 
     Unchecked and compiled without reference counting: the caller guarantees what
     :func:`advance_rows` checks (distinct rows in range, one entry per row in every array,
     ``lane`` of N_LANE_SCRATCH entries)."""
-    mass = p[P_MASS]
-    inertia = p[P_INERTIA]
-    r = p[P_RADIUS]
-    weight = mass * p[P_G]
-    mh = mass * p[P_HCG] / p[P_WHEELBASE]
-    res_b = weight * p[P_DAVIS_B]
-    res_c = weight * p[P_DAVIS_C]
-    davis_a = p[P_DAVIS_A]
-    curve_a = p[P_CURVE_A]
-    curve_b = p[P_CURVE_B]
-    veps = p[P_VEPS]
-    c_eps = 0.25 * math.pi * p[P_CONTACT]
-    spin_creep = p[P_SPIN_CREEP]
-    spin_vel = p[P_SPIN_VEL]
+    (mass, inertia, r, weight, mh, res_b, res_c, davis_a, curve_a, curve_b, veps, c_eps,
+     spin_creep, spin_vel, alpha, inv_dt) = _vehicle(p, dt)
     tmax = p[P_TORQUE_MAX]
     bmax = p[P_BRAKE_MAX]
-    alpha = min(1.0, dt / ACCEL_FILTER_S)
-    inv_dt = 1.0 / dt
     for b0 in range(0, n_rows, LANES):
         m = min(LANES, n_rows - b0)
         for i in range(m):
