@@ -470,6 +470,25 @@ def _load(state):
 
 
 @nb.njit(inline="always", **CORE)
+def _accumulate(h, dx, power, d_creep, d_brake, d_res, d_pot, spin, slide, x, e_trac, e_regen,
+                e_creep, e_brake, e_res, e_pot, spun, slid, spin_time, slide_time):
+    """A substep of length ``h`` added to the position, the energy integrals (traction and
+    regeneration split by the sign of the shaft power) and the spin/slide records."""
+    if power >= 0.0:
+        e_trac += power * h
+    else:
+        e_regen -= power * h
+    if spin:
+        spun = True
+        spin_time += h
+    if slide:
+        slid = True
+        slide_time += h
+    return (x + dx, e_trac, e_regen, e_creep + d_creep, e_brake + d_brake, e_res + d_res,
+            e_pot + d_pot, spun, slid, spin_time, slide_time)
+
+
+@nb.njit(inline="always", **CORE)
 def _vehicle(p, dt):
     """The vehicle's constants of a substep ``dt`` (both integrators): mass, wheelset inertia,
     wheel radius, weight, load-transfer factor M h / wheelbase, Davis b and c times the weight,
@@ -546,21 +565,10 @@ def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
             (v, w1, w2, acc, dx, fe1, fe2, power, d_creep, d_brake, d_res, d_pot, s,
              sl) = _update(dt, inv_dt, alpha, r, inertia, mass, tq, braking, v, w1, w2, acc, f1,
                            k1, f2, k2, dw1, dw2, dv, grade_force, veps, spin_creep, spin_vel)
-            x += dx
-            if power >= 0.0:
-                e_trac += power * dt
-            else:
-                e_regen -= power * dt
-            e_creep += d_creep
-            e_brake += d_brake
-            e_res += d_res
-            e_pot += d_pot
-            if s:
-                spun = True
-                spin_time += dt
-            if sl:
-                slid = True
-                slide_time += dt
+            (x, e_trac, e_regen, e_creep, e_brake, e_res, e_pot, spun, slid, spin_time,
+             slide_time) = _accumulate(dt, dx, power, d_creep, d_brake, d_res, d_pot, s, sl, x,
+                                       e_trac, e_regen, e_creep, e_brake, e_res, e_pot, spun,
+                                       slid, spin_time, slide_time)
         if check and not careful:  # the last substep's end forces (the careful pass's check)
             sec_n, lo_n, hi_n, qt_n, rs_n = sec, lo, hi, q_total, res_static
             if x < lo or x >= hi:
@@ -637,21 +645,10 @@ def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
                  sl) = _update_call(h, inv_h, alpha_h, r, inertia, mass, tq, braking, v, w1, w2,
                                     acc, f1, k1, f2, k2, dw1, dw2, dv, grade_force, veps,
                                     spin_creep, spin_vel)
-                x += dx
-                if power >= 0.0:
-                    e_trac += power * h
-                else:
-                    e_regen -= power * h
-                e_creep += d_creep
-                e_brake += d_brake
-                e_res += d_res
-                e_pot += d_pot
-                if s:
-                    spun = True
-                    spin_time += h
-                if sl:
-                    slid = True
-                    slide_time += h
+                (x, e_trac, e_regen, e_creep, e_brake, e_res, e_pot, spun, slid, spin_time,
+                 slide_time) = _accumulate(h, dx, power, d_creep, d_brake, d_res, d_pot, s, sl,
+                                           x, e_trac, e_regen, e_creep, e_brake, e_res, e_pot,
+                                           spun, slid, spin_time, slide_time)
                 have = checked
                 if checked:
                     sec, lo, hi = sec_n, lo_n, hi_n
