@@ -16,9 +16,11 @@ from typing import Any
 
 ENV_ID = "minerail/MineLoco-v0"
 ENTRY_POINT = "minerail.envs.mine_loco:MineLocoEnv"
+VECTOR_ENTRY_POINT = "minerail.envs.vector:MineLocoVectorEnv"
 PAPER_EPISODE_STEPS = 15000  # paper preset: run_time_s 150 / dt_control_s 0.01
 
-__all__ = ["ENV_ID", "MineLocoEnv", "make", "max_episode_steps", "register_envs"]
+__all__ = ["ENV_ID", "MineLocoEnv", "MineLocoVectorEnv", "make", "make_vec",
+           "max_episode_steps", "register_envs"]
 
 
 def register_envs() -> None:
@@ -27,8 +29,8 @@ def register_envs() -> None:
     from gymnasium.envs.registration import register, registry
 
     if ENV_ID not in registry:
-        register(id=ENV_ID, entry_point=ENTRY_POINT, max_episode_steps=PAPER_EPISODE_STEPS,
-                 kwargs={"config": "paper"})
+        register(id=ENV_ID, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT,
+                 max_episode_steps=PAPER_EPISODE_STEPS, kwargs={"config": "paper"})
 
 
 def max_episode_steps(config: Any = "paper") -> int:
@@ -48,9 +50,24 @@ def make(config: Any = "paper", **kwargs: Any):
     return gymnasium.make(ENV_ID, config=config, **kwargs)
 
 
+def make_vec(num_envs: int, config: Any = "paper", **kwargs: Any):
+    """``gymnasium.make_vec(ENV_ID, num_envs, config=config, **kwargs)`` (the native
+    :class:`~minerail.envs.vector.MineLocoVectorEnv`) with ``max_episode_steps`` set from the
+    config's run time (unless given)."""
+    import gymnasium
+
+    register_envs()
+    kwargs.setdefault("max_episode_steps", max_episode_steps(config))
+    return gymnasium.make_vec(ENV_ID, num_envs=num_envs, config=config, **kwargs)
+
+
 def __getattr__(name: str):
     if name == "MineLocoEnv":
         from minerail.envs.mine_loco import MineLocoEnv
 
         return MineLocoEnv
+    if name == "MineLocoVectorEnv":
+        from minerail.envs.vector import MineLocoVectorEnv
+
+        return MineLocoVectorEnv
     raise AttributeError(f"module 'minerail.envs' has no attribute {name!r}")

@@ -1,0 +1,113 @@
+"""Stable-Baselines3 on the native vector env, without subprocesses (the ``deep`` extra).
+
+:class:`MineLocoSB3VecEnv` presents a :class:`~minerail.envs.vector.MineLocoVectorEnv` (run in
+Gymnasium's same-step autoreset mode) through SB3's ``VecEnv`` interface: ``reset()`` returns
+the observations only, ``step_wait()`` returns (obs, rewards, dones, infos) with ``dones`` =
+terminated or truncated, and for each lane that ended, ``infos[i]`` holds SB3's
+``terminal_observation`` and ``TimeLimit.truncated`` plus the episode's ``end_reason`` name,
+while ``obs[i]`` is already the next episode's first observation. Seeds given through
+``seed()`` apply at the next ``reset()``, lane ``i`` of an int seed ``s`` getting ``s + i``.
+
+>>> from minerail.envs.sb3_vec import MineLocoSB3VecEnv          # doctest: +SKIP
+>>> venv = MineLocoSB3VecEnv(16, "paper", observation="continuous", action="continuous",
+...                          action_repeat=10, scale_observation=True)      # doctest: +SKIP
+>>> model = stable_baselines3.PPO("MlpPolicy", venv)                        # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from minerail.control.task import END_LABELS
+from minerail.envs.vector import MineLocoVectorEnv
+from minerail.errors import ConfigError
+
+try:
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+except ModuleNotFoundError as exc:  # the optional extra
+    raise ConfigError("the SB3 vector env needs the 'deep' extra: pip install "
+                      f"'minerail[deep]' (missing: {exc.name}).") from None
+
+
+class MineLocoSB3VecEnv(VecEnv):
+    """``num_envs`` lanes of the native vector env as an SB3 ``VecEnv``; the keyword arguments
+    are :class:`MineLocoVectorEnv`'s (``autoreset_mode`` is fixed to same-step, SB3's)."""
+
+    def __init__(self, num_envs: int, config: Any = "paper", **kwargs: Any):
+        if "autoreset_mode" in kwargs:
+            raise ConfigError("autoreset_mode: SB3 resets a lane in the step that ended it; "
+                              "the adapter sets it.")
+        self.venv = MineLocoVectorEnv(num_envs, config, autoreset_mode="same_step", **kwargs)
+        self.render_mode = None
+        super().__init__(self.venv.num_envs, self.venv.single_observation_space,
+                         self.venv.single_action_space)
+        self._actions: np.ndarray | None = None
+        self._discrete = self.venv._discrete_action
+
+    # --- the VecEnv interface ----------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        seeds = self._seeds
+        seed = None if all(s is None for s in seeds) else list(seeds)
+        obs, _ = self.venv.reset(seed=seed)
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def seed(self, seed: int | None = None) -> Sequence[None | int]:
+        if seed is None:
+            seed = int(np.random.randint(0, 2**31 - 1))
+        self._seeds = [int(seed) + i for i in range(self.num_envs)]
+        return self._seeds
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions)
+        if self._discrete:
+            a = a.reshape(self.num_envs).astype(np.int64, copy=False)
+        else:
+            a = a.reshape(self.num_envs, 1).astype(np.float64, copy=False)
+        self._actions = a
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async().")
+        obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
+        self._actions = None
+        dones = terminated | truncated
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if dones.any():
+            final = info["final_obs"]
+            codes = info["end_reason"]
+            for k in np.flatnonzero(dones).tolist():
+                infos[k] = {"terminal_observation": final[k],
+                            "TimeLimit.truncated": bool(truncated[k] and not terminated[k]),
+                            "end_reason": END_LABELS[int(codes[k])]}
+        return obs, rewards.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        if attr_name == "render_mode":
+            return [None for _ in self._indices(indices)]
+        return [getattr(self.venv.envs[i], attr_name) for i in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        raise AttributeError(f"set_attr({attr_name!r}): the lanes' settings are fixed at "
+                             "construction; make a new MineLocoSB3VecEnv.")
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs):
+        raise AttributeError(f"env_method({method_name!r}): the lanes are stepped together "
+                             "and have no per-lane methods to call.")
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._indices(indices)]

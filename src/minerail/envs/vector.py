@@ -1,0 +1,404 @@
+"""N locomotives stepped together: a native Gymnasium ``VectorEnv`` on the batched physics.
+
+``gymnasium.make_vec("minerail/MineLoco-v0", num_envs=N)`` builds :class:`MineLocoVectorEnv`
+(the id's ``vector_entry_point``); :func:`minerail.envs.make_vec` does the same with the time
+limit taken from the config's run time, as :func:`minerail.envs.make` does for one env.
+
+Each lane is one :class:`~minerail.envs.mine_loco.MineLocoEnv`'s task: its own
+:class:`~minerail.control.sim.TaskSim` draws the lane's scenarios from the lane's own generator
+(seeded ``seed + i`` by ``reset(seed=seed)``, as Gymnasium's ``SyncVectorEnv`` seeds its
+sub-environments), and one compiled call per step runs every lane's smoothing, physics
+(:func:`~minerail.physics.dynamics.integrate_rows`, vectorised across lanes and byte for byte
+:func:`~minerail.physics.dynamics.advance` on each), obstacle, state, reward and episode end
+(:func:`~minerail.control.task.task_pre` and :func:`~minerail.control.task.task_post`, the
+single env's own). So lane ``i`` gives exactly the observations, rewards and ends of a single
+``MineLocoEnv`` reset with seed ``seed + i`` and fed the same actions (tested).
+
+Autoreset follows Gymnasium 1.x: ``autoreset_mode="next_step"`` (default; the step after an
+episode ended resets that lane, ignores its action and returns reward 0),
+``"same_step"`` (the lane is reset in the step that ended it; the final observation is in
+``info["final_obs"]``) or ``"disabled"`` (reset lanes with ``reset(options={"reset_mask":
+mask})``).
+
+``info`` is lean by default: ``end_reason`` codes (indices into
+:data:`~minerail.control.task.END_LABELS`, with ``time_limit`` for a truncation) as one int
+array. ``info="full"`` adds per lane the reward terms (``terms``: an array (N, terms) with
+``term_names``), time, position, speed, applied torque, gap, state and mu0, as arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numba as nb
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from minerail.config import Config
+from minerail.control import rewards as rw
+from minerail.control.task import (
+    END_RUNNING,
+    END_TIME_LIMIT,
+    EP_LAST_GAP,
+    task_post,
+    task_pre,
+)
+from minerail.envs.features import N_FEATURES, features
+from minerail.envs.mine_loco import MineLocoEnv, check_mu0, episode_steps, resolve_config
+from minerail.errors import ConfigError
+from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, integrate_rows, lane_scratch
+
+INFO_MODES = ("lean", "full")
+_AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP,
+              "disabled": AutoresetMode.DISABLED}
+MAX_ENVS = 65536
+
+
+@nb.njit(cache=True)
+def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms, torques,
+               brakes, rows, n_rows, active, applied, v_record, ok, scratch, states, rewards,
+               ends, steps, max_steps, repeat, continuous, dest, flo, fhi, feats):
+    """Up to ``repeat`` control steps of the lanes ``rows[:n_rows]`` at their torques: the
+    single env's task step on each (:func:`task_pre`, the physics, :func:`task_post`), the
+    physics of all of them in one vectorised :func:`integrate_rows` call per control step. A
+    lane stops at its episode end or when ``steps`` reaches ``max_steps``. Fills ``applied``,
+    ``states``, ``ends``, ``steps``, the summed ``rewards`` (in step order, as
+    :class:`~minerail.agents.sb3.ActionRepeat` sums them) and, ``continuous``, the feature rows
+    ``feats`` of those lanes; ``active`` is scratch."""
+    ctrl_dt = dt * n_sub
+    for i in range(n_rows):
+        rewards[rows[i]] = 0.0
+        active[i] = rows[i]
+    n_act = n_rows
+    for _ in range(repeat):
+        if n_act == 0:
+            break
+        for i in range(n_act):
+            k = active[i]
+            applied[k] = task_pre(ep[k], kp, torques[k])
+            v_record[k] = locos[k, S_V]
+        integrate_rows(locos, p, adh, track, applied, brakes, active, n_act, n_sub, dt, ok,
+                       scratch)
+        m = 0
+        for i in range(n_act):
+            k = active[i]
+            s, r, e = task_post(locos[k, S_T], locos[k, S_X], locos[k, S_V], v_record[k], ok[k],
+                                ctrl_dt, applied[k], track, int(locos[k, S_SEC]), obs[k], ep[k],
+                                cls, rc, kp, modes, terms[k])
+            states[k] = s
+            rewards[k] += r
+            ends[k] = e
+            steps[k] += 1
+            if e == END_RUNNING and steps[k] < max_steps:
+                active[m] = k
+                m += 1
+        n_act = m
+    if continuous:
+        for i in range(n_rows):
+            k = rows[i]
+            f = features(locos[k, S_X], locos[k, S_V], track, obs[k], ep[k], dest, flo, fhi)
+            for j in range(f.shape[0]):
+                feats[k, j] = f[j]
+
+
+class MineLocoVectorEnv(VectorEnv):
+    """``num_envs`` CTY1.5/6 locomotives on the task of :class:`MineLocoEnv`, stepped together.
+
+    Arguments are those of :class:`MineLocoEnv` (``config``, ``mu0``, ``observation``,
+    ``action``, ``smoothing``, ``smoothing_threshold_nm``; the built-in physics only) plus
+    ``num_envs``, ``max_episode_steps`` (the truncation, in control steps; default the
+    config's run time), ``action_repeat`` (each action held for that many control steps, the
+    rewards summed, a lane stopping inside the repeat at its episode end: one decision per
+    ``action_repeat`` x 10 ms), ``scale_observation`` (the continuous observation mapped from
+    its bounds onto [-1, 1], as :class:`~minerail.agents.sb3.ScaledObservation` does),
+    ``autoreset_mode`` (``"next_step"``, ``"same_step"``, ``"disabled"`` or an
+    ``AutoresetMode``) and ``info`` (``"lean"`` or ``"full"``). Spaces are the single env's,
+    batched: ``MultiDiscrete`` for the grid actions and the paper's states, ``Box`` of shape
+    (N, ...) for the continuous ones."""
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, config: str | Path | Config | None = "paper",
+                 mu0: float | None = None, observation: str = "paper",
+                 action: str | int | float = "paper", smoothing: bool | None = None,
+                 smoothing_threshold_nm: float | None = None,
+                 max_episode_steps: int | None = None,
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+                 info: str = "lean", action_repeat: int = 1, scale_observation: bool = False,
+                 render_mode: str | None = None):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or not (
+                1 <= num_envs <= MAX_ENVS):
+            raise ConfigError(f"num_envs = {num_envs!r} must be an integer in [1, {MAX_ENVS}].")
+        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer) \
+                or not 1 <= action_repeat <= 10_000:
+            raise ConfigError(f"action_repeat = {action_repeat!r} must be an integer in "
+                              "[1, 10000].")
+        if not isinstance(scale_observation, bool | np.bool_):
+            raise ConfigError(f"scale_observation = {scale_observation!r} must be True or "
+                              "False.")
+        if info not in INFO_MODES:
+            raise ConfigError(f"info = {info!r} is not allowed; choose 'lean' or 'full'.")
+        if render_mode is not None:
+            raise ConfigError("render_mode: the vector env does not render; render a single "
+                              "MineLocoEnv (render_mode='rgb_array') instead.")
+        if isinstance(autoreset_mode, str):
+            if autoreset_mode.lower() not in _AUTORESET and autoreset_mode not in [
+                    m.value for m in AutoresetMode]:
+                raise ConfigError(f"autoreset_mode = {autoreset_mode!r} is not allowed; choose "
+                                  f"one of {', '.join(_AUTORESET)}.")
+            autoreset_mode = _AUTORESET.get(autoreset_mode.lower(), None) or AutoresetMode(
+                autoreset_mode)
+        elif not isinstance(autoreset_mode, AutoresetMode):
+            raise ConfigError(f"autoreset_mode = {autoreset_mode!r} is not allowed; choose "
+                              f"one of {', '.join(_AUTORESET)}.")
+        cfg = resolve_config(config)
+        if cfg.backend.kind != "builtin":
+            raise ConfigError(f"backend.kind = {cfg.backend.kind!r}: the vector env steps the "
+                              "built-in physics only; use gymnasium.vector.SyncVectorEnv over "
+                              "MineLocoEnv for an external backend.")
+        first = MineLocoEnv(config=cfg, mu0=mu0, observation=observation, action=action,
+                            smoothing=smoothing, smoothing_threshold_nm=smoothing_threshold_nm)
+        # the other lanes take the first lane's resolved config (already overridden)
+        self.envs = [first] + [MineLocoEnv(config=first.cfg, mu0=mu0, observation=observation,
+                                           action=action) for _ in range(int(num_envs) - 1)]
+        self.cfg = first.cfg
+        self.num_envs = int(num_envs)
+        if max_episode_steps is None:
+            max_episode_steps = episode_steps(self.cfg)
+        if isinstance(max_episode_steps, bool) or not isinstance(
+                max_episode_steps, int | np.integer) or max_episode_steps < 1:
+            raise ConfigError(f"max_episode_steps = {max_episode_steps!r} must be a positive "
+                              "integer.")
+        self.max_episode_steps = int(max_episode_steps)
+        self.autoreset_mode = autoreset_mode
+        self.metadata = {**self.metadata, "autoreset_mode": autoreset_mode}
+        self.info_mode = info
+        self.action_repeat = int(action_repeat)
+        self.single_action_space = first.action_space
+        self.single_observation_space = first.observation_space
+        self._scale = None
+        if scale_observation:
+            if not first._continuous_obs:
+                raise ConfigError("scale_observation = True needs observation='continuous'.")
+            box = first.observation_space
+            self._scale_lo = box.low.astype(np.float64)
+            span = box.high.astype(np.float64) - self._scale_lo
+            self._scale = np.where(span > 0.0, 2.0 / np.where(span > 0.0, span, 1.0), 0.0)
+            self.single_observation_space = spaces.Box(-1.0, 1.0, shape=box.shape,
+                                                       dtype=np.float32)
+        self.action_space = batch_space(first.action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self._continuous_obs = first._continuous_obs
+        self._discrete_action = first._discrete_action
+        self._tmin, self._tmax, self._tstep = first._tmin, first._tmax, first._tstep
+        self._n_actions = first._n_actions
+
+        sim0 = first.sim
+        lo = sim0.loco
+        n = self.num_envs
+        self._p, self._track, self._n_sub, self._dt = lo.p, lo.track_array, lo.n_sub, lo.dt
+        t = sim0.task
+        self._cls, self._rc, self._kp, self._modes = t.classifier, t.reward, t.task, t.modes
+        self._dest = float(sim0.destination_m)
+        if self._continuous_obs:
+            self._flo, self._fhi = first._flo, first._fhi
+        else:
+            self._flo = self._fhi = np.zeros(N_FEATURES, np.float32)
+        self.locos = np.zeros((n, lo.state.size))
+        self.adh = np.zeros((n, lo.adh.size))
+        self.obs = np.zeros((n, sim0.obs.size))
+        self.ep = np.zeros((n, sim0.ep.size))
+        self.terms = np.zeros((n, rw.N_TERMS))
+        self._torques = np.zeros(n)
+        self._brakes = np.zeros(n)
+        self._applied = np.zeros(n)
+        self._v_record = np.zeros(n)
+        self._ok = np.ones(n, np.bool_)
+        self._scratch = lane_scratch()
+        self._states = np.zeros(n, np.int64)
+        self._rewards = np.zeros(n)
+        self._ends = np.zeros(n, np.int64)
+        self._feats = np.zeros((n, N_FEATURES), np.float32)
+        self._steps = np.zeros(n, np.int64)
+        self._rows = np.zeros(n, np.int64)
+        self._active = np.zeros(n, np.int64)
+        self._done = np.zeros(n, np.bool_)  # next_step: the lane ended in the last step
+        self._started = False
+        self._mu0 = np.zeros(n)
+
+    # --- lanes ---------------------------------------------------------------------------------
+    def _reset_lane(self, k: int, seed: int | None, scenario, mu0) -> None:
+        env = self.envs[k]
+        if seed is not None:
+            env._np_random, env._np_random_seed = gym.utils.seeding.np_random(seed)
+        sim = env.sim
+        state = sim.reset(env.np_random, scenario, mu0)
+        self.locos[k] = sim.loco.state
+        self.adh[k] = sim.loco.adh
+        self.obs[k] = sim.obs
+        self.ep[k] = sim.ep
+        self.terms[k] = 0.0
+        self._states[k] = state
+        self._rewards[k] = 0.0
+        self._ends[k] = END_RUNNING
+        self._steps[k] = 0
+        self._done[k] = False
+        self._mu0[k] = sim.mu0
+        if self._continuous_obs:
+            self._feats[k] = features(self.locos[k, S_X], self.locos[k, S_V], self._track,
+                                      self.obs[k], self.ep[k], self._dest, self._flo, self._fhi)
+
+    def _observations(self) -> np.ndarray:
+        if not self._continuous_obs:
+            return self._states.copy()
+        if self._scale is None:
+            return self._feats.copy()
+        # the affine map of agents.sb3.ScaledObservation, elementwise: the same bits
+        out = (self._feats.astype(np.float64) - self._scale_lo) * self._scale - 1.0
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
+
+    def reset(self, *, seed: int | list[int | None] | None = None,
+              options: Mapping[str, Any] | None = None):
+        """Reset the lanes (all, or ``options["reset_mask"]``'s). ``seed``: an int seeds lane
+        ``i`` with ``seed + i``; a list gives one seed (or None) per lane. ``options`` may fix
+        ``scenario`` and ``mu0`` for the lanes reset, as in :meth:`MineLocoEnv.reset`."""
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        elif isinstance(seed, list | tuple) and len(seed) == n:
+            seeds = list(seed)
+        else:
+            raise ValueError(f"seed = {seed!r} must be None, an int or a list of {n} seeds.")
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        unknown = sorted(set(options) - {"scenario", "mu0"})
+        if unknown:
+            raise ConfigError(f"unknown reset option {unknown[0]!r}; allowed options are: "
+                              "scenario, mu0, reset_mask.")
+        scenario = options.get("scenario")
+        mu0 = options.get("mu0")
+        if mu0 is not None:
+            mu0 = check_mu0(mu0, "options['mu0']")
+        if mask is None:
+            lanes = range(n)
+        else:
+            m = np.asarray(mask)
+            if m.shape != (n,) or m.dtype != np.bool_:
+                raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},).")
+            if not self._started and not m.all():
+                raise ValueError("the first reset must reset every lane (no reset_mask).")
+            lanes = np.flatnonzero(m).tolist()
+        for k in lanes:
+            self._reset_lane(k, seeds[k], scenario, mu0)
+        self._started = True
+        info = self._info(np.zeros(n, np.int64))
+        return self._observations(), info
+
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("step() called before reset(); call reset() first.")
+        n = self.num_envs
+        torques = self._torques_of(actions)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            waiting = np.flatnonzero(self._done)
+            for k in waiting.tolist():
+                self._reset_lane(k, None, None, None)
+        else:
+            waiting = np.zeros(0, np.int64)
+            if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
+                k = int(np.flatnonzero(self._done)[0])
+                raise RuntimeError(f"lane {k}'s episode has ended; reset it with "
+                                   "reset(options={'reset_mask': mask}) before stepping.")
+        run = np.ones(n, np.bool_)
+        run[waiting] = False
+        rows = np.flatnonzero(run)
+        n_rows = rows.size
+        self._rows[:n_rows] = rows
+        self._torques[:] = torques
+        self._rewards[waiting] = 0.0
+        lanes_step(self.locos, self._p, self.adh, self._track, self._n_sub, self._dt, self.obs,
+                   self.ep, self._cls, self._rc, self._kp, self._modes, self.terms,
+                   self._torques, self._brakes, self._rows, n_rows, self._active,
+                   self._applied, self._v_record, self._ok, self._scratch, self._states,
+                   self._rewards, self._ends, self._steps, self.max_episode_steps,
+                   self.action_repeat, self._continuous_obs, self._dest, self._flo, self._fhi,
+                   self._feats)
+        terminated = np.zeros(n, np.bool_)
+        terminated[rows] = self._ends[rows] != END_RUNNING
+        truncated = np.zeros(n, np.bool_)
+        truncated[rows] = ~terminated[rows] & (self._steps[rows] >= self.max_episode_steps)
+        ended = terminated | truncated
+        codes = np.where(truncated, END_TIME_LIMIT, self._ends)
+        codes[waiting] = END_RUNNING
+        rewards = self._rewards.copy()
+        info = self._info(codes)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
+            final = self._observations()
+            info["final_obs"] = np.where(ended[:, None], final, 0) if self._continuous_obs \
+                else np.where(ended, final, 0)
+            info["_final_obs"] = ended
+            for k in np.flatnonzero(ended).tolist():
+                self._reset_lane(k, None, None, None)
+        else:
+            self._done[:] = ended
+        return self._observations(), rewards, terminated, truncated, info
+
+    def _torques_of(self, actions) -> np.ndarray:
+        n = self.num_envs
+        if self._discrete_action:
+            a = np.asarray(actions)
+            if a.shape != (n,) or a.dtype.kind not in "iu":
+                raise ValueError(f"actions must be an integer array of shape ({n},) in "
+                                 f"{self.action_space}; got {type(actions).__name__} "
+                                 f"{getattr(a, 'shape', '')} {a.dtype}.")
+            if a.min() < 0 or a.max() >= self._n_actions:
+                raise ValueError(f"actions must lie in [0, {self._n_actions - 1}] "
+                                 f"(torque {self._tmin:g} + i * {self._tstep:g} Nm).")
+            return self._tmin + a.astype(np.float64) * self._tstep
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be a float array of shape ({n}, 1) in "
+                             f"{self.action_space}.") from None
+        if a.shape == (n,):
+            a = a[:, None]
+        if a.shape != (n, 1):
+            raise ValueError(f"actions must be a float array of shape ({n}, 1) in "
+                             f"{self.action_space}; got shape {a.shape}.")
+        u = a[:, 0]
+        if not np.all((u >= -1.0 - 1e-6) & (u <= 1.0 + 1e-6)):  # also rejects nan
+            raise ValueError(f"actions must lie in [-1, 1] (mapped onto [{self._tmin:g}, "
+                             f"{self._tmax:g}] Nm).")
+        u = np.clip(u, -1.0, 1.0)
+        return self._tmin + 0.5 * (u + 1.0) * (self._tmax - self._tmin)
+
+    def _info(self, codes: np.ndarray) -> dict[str, Any]:
+        info: dict[str, Any] = {"end_reason": codes.astype(np.int64)}
+        if self.info_mode == "full":
+            info.update({
+                "terms": self.terms.copy(),
+                "state": self._states.copy(),
+                "time_s": self.locos[:, S_T].copy(),
+                "position_m": self.locos[:, S_X].copy(),
+                "speed_mps": self.locos[:, S_V].copy(),
+                "torque_nm": self._applied.copy(),
+                "gap_m": self.ep[:, EP_LAST_GAP].copy(),
+                "mu0": self._mu0.copy(),
+            })
+        return info
+
+    @property
+    def term_names(self) -> tuple[str, ...]:
+        return rw.TERM_NAMES
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for env in self.envs:
+            env.close()
+
