@@ -178,3 +178,42 @@ def test_sb3_adapter_trains_and_reports_terminal_observations():
     assert seen == 4
     model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, seed=0, device="cpu")
     model.learn(256)
+
+
+@pytest.mark.parametrize("mode", ["paper", "continuous"])
+def test_shielded_lanes_equal_the_shield_wrapper(mode):
+    from minerail.control.shield import wrap_env
+
+    steps, n = 500, 3
+    acts = _actions(mode, steps, seed=4)[:, :n]
+    if mode == "paper":
+        acts = np.full_like(acts, 600)  # full throttle: the shield must intervene
+    else:
+        acts = np.ones_like(acts)
+    venv = MineLocoVectorEnv(n, "mixed", observation=mode, action=mode, shield=True,
+                             max_episode_steps=LIMIT, info="full")
+    o, _ = venv.reset(seed=30)
+    rows = [(o, np.zeros(n))]
+    braked = False
+    for a in acts:
+        o, r, te, tr, info = venv.step(a)
+        braked |= bool((info["brake_nm"] > 0).any())
+        rows.append((o, r))
+    interventions = sum(venv.shield_summary(k)["shield_interventions"] for k in range(n))
+    assert interventions > 0
+    for k in range(n):
+        env = wrap_env(gym.wrappers.TimeLimit(MineLocoEnv("mixed", observation=mode,
+                                                          action=mode), LIMIT))
+        ob, _ = env.reset(seed=30 + k)
+        assert np.array_equal(np.asarray(ob), rows[0][0][k])
+        done = False
+        for t in range(steps):
+            if done:
+                ob, _ = env.reset()
+                r, done = 0.0, False
+            else:
+                a = acts[t, k]
+                ob, r, te, tr, _ = env.step(int(a) if mode == "paper" else a)
+                done = te or tr
+            assert np.array_equal(np.asarray(ob), rows[t + 1][0][k]), (k, t)
+            assert r == rows[t + 1][1][k], (k, t)

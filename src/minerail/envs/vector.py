@@ -28,6 +28,7 @@ array. ``info="full"`` adds per lane the reward terms (``terms``: an array (N, t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -41,10 +42,20 @@ from gymnasium.vector.utils import batch_space
 
 from minerail.config import Config
 from minerail.control import rewards as rw
+from minerail.control.shield import (
+    N_COUNTERS,
+    ShieldParams,
+    counters_dict,
+    reset_counters,
+    shield_arrays,
+    shielded_command,
+)
 from minerail.control.task import (
     END_RUNNING,
     END_TIME_LIMIT,
     EP_LAST_GAP,
+    K_SMOOTH_ON,
+    K_SMOOTH_THR,
     task_post,
     task_pre,
 )
@@ -59,17 +70,39 @@ _AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.S
 MAX_ENVS = 65536
 
 
+@nb.njit(cache=True, inline="always")
+def _on_action_space(torque, discrete, grid_min, grid_step, grid_max):
+    """The torque the env applies for the action the shield wrapper would send for
+    ``torque``: the grid torque below it, or the continuous action just below it (float32)."""
+    if discrete:
+        n = int(round((grid_max - grid_min) / grid_step)) + 1
+        i = min(max(int(math.floor((torque - grid_min) / grid_step + 1e-9)), 0), n - 1)
+        return grid_min + i * grid_step
+    span = grid_max - grid_min
+    u = np.float64(np.float32(min(max(2.0 * (torque - 1e-3 - grid_min) / span - 1.0, -1.0),
+                                  1.0)))
+    u = min(max(u, -1.0), 1.0)
+    return grid_min + 0.5 * (u + 1.0) * span
+
+
 @nb.njit(cache=True)
 def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms, torques,
                brakes, rows, n_rows, active, applied, v_record, ok, scratch, states, rewards,
-               ends, steps, max_steps, repeat, continuous, dest, flo, fhi, feats):
+               ends, steps, max_steps, repeat, continuous, dest, flo, fhi, feats, shield_on, sa,
+               counters, discrete, grid_min, grid_step, grid_max):
     """Up to ``repeat`` control steps of the lanes ``rows[:n_rows]`` at their torques: the
     single env's task step on each (:func:`task_pre`, the physics, :func:`task_post`), the
     physics of all of them in one vectorised :func:`integrate_rows` call per control step. A
     lane stops at its episode end or when ``steps`` reaches ``max_steps``. Fills ``applied``,
     ``states``, ``ends``, ``steps``, the summed ``rewards`` (in step order, as
     :class:`~minerail.agents.sb3.ActionRepeat` sums them) and, ``continuous``, the feature rows
-    ``feats`` of those lanes; ``active`` is scratch."""
+    ``feats`` of those lanes; ``active`` is scratch.
+
+    ``shield_on``: each control step's torque first goes through the lane's shield
+    (:func:`~minerail.control.shield.shielded_command` with the lane's row of ``sa`` and
+    ``counters``), and a changed torque is put back on the action space as
+    :class:`~minerail.control.shield.ShieldWrapper` does (rounded down on a grid; a hair below,
+    through float32, on the continuous action), with the hydraulic brake it asks for."""
     ctrl_dt = dt * n_sub
     for i in range(n_rows):
         rewards[rows[i]] = 0.0
@@ -80,7 +113,13 @@ def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, ter
             break
         for i in range(n_act):
             k = active[i]
-            applied[k] = task_pre(ep[k], kp, torques[k])
+            tq = torques[k]
+            if shield_on:
+                tq, brakes[k], flag = shielded_command(locos[k], obs[k], track, p, adh[k], sa[k],
+                                                       counters[k], tq, 0.0)
+                if flag != 0:
+                    tq = _on_action_space(tq, discrete, grid_min, grid_step, grid_max)
+            applied[k] = task_pre(ep[k], kp, tq)
             v_record[k] = locos[k, S_V]
         integrate_rows(locos, p, adh, track, applied, brakes, active, n_act, n_sub, dt, ok,
                        scratch)
@@ -116,6 +155,10 @@ class MineLocoVectorEnv(VectorEnv):
     rewards summed, a lane stopping inside the repeat at its episode end: one decision per
     ``action_repeat`` x 10 ms), ``scale_observation`` (the continuous observation mapped from
     its bounds onto [-1, 1], as :class:`~minerail.agents.sb3.ScaledObservation` does),
+    ``shield`` (True, or :class:`~minerail.control.shield.ShieldParams` or a dict of them: every
+    control step filtered by the safety shield, as
+    :class:`~minerail.control.shield.ShieldWrapper` inside the action repeat does; the agent
+    is credited with the action applied),
     ``autoreset_mode`` (``"next_step"``, ``"same_step"``, ``"disabled"`` or an
     ``AutoresetMode``) and ``info`` (``"lean"`` or ``"full"``). Spaces are the single env's,
     batched: ``MultiDiscrete`` for the grid actions and the paper's states, ``Box`` of shape
@@ -130,6 +173,7 @@ class MineLocoVectorEnv(VectorEnv):
                  max_episode_steps: int | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  info: str = "lean", action_repeat: int = 1, scale_observation: bool = False,
+                 shield: bool | Mapping[str, Any] | ShieldParams = False,
                  render_mode: str | None = None):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or not (
                 1 <= num_envs <= MAX_ENVS):
@@ -230,6 +274,24 @@ class MineLocoVectorEnv(VectorEnv):
         self._done = np.zeros(n, np.bool_)  # next_step: the lane ended in the last step
         self._started = False
         self._mu0 = np.zeros(n)
+        self.shield_on = shield is not False and shield is not None
+        if isinstance(shield, bool | np.bool_) or shield is None:
+            self.shield_params = ShieldParams()
+        elif isinstance(shield, ShieldParams):
+            self.shield_params = shield
+        elif isinstance(shield, Mapping):
+            from minerail.records import build
+
+            self.shield_params = build(ShieldParams, dict(shield), "shield")
+        else:
+            raise ConfigError(f"shield = {shield!r} must be True, False, a ShieldParams or a "
+                              "dict of its fields.")
+        on = self._kp[K_SMOOTH_ON] > 0.0  # the task's threshold (snapped to the grid)
+        self._shield_thr = float(self._kp[K_SMOOTH_THR]) if on else None
+        self._sa_by_mu: dict[float, np.ndarray] = {}
+        self._sa = np.zeros((n, self._shield_arrays(float(sim0.mu0)).size if self.shield_on
+                             else 1))
+        self._counters = np.zeros((n, N_COUNTERS))
 
     # --- lanes ---------------------------------------------------------------------------------
     def _reset_lane(self, k: int, seed: int | None, scenario, mu0) -> None:
@@ -249,9 +311,28 @@ class MineLocoVectorEnv(VectorEnv):
         self._steps[k] = 0
         self._done[k] = False
         self._mu0[k] = sim.mu0
+        if self.shield_on:
+            self._sa[k] = self._shield_arrays(float(sim.mu0))
+            reset_counters(self._counters[k])
         if self._continuous_obs:
             self._feats[k] = features(self.locos[k, S_X], self.locos[k, S_V], self._track,
                                       self.obs[k], self.ep[k], self._dest, self._flo, self._fhi)
+
+    def _shield_arrays(self, mu0: float) -> np.ndarray:
+        """The shield's packed parameters at friction ``mu0`` (built once per friction)."""
+        sa = self._sa_by_mu.get(mu0)
+        if sa is None:
+            sa = shield_arrays(self.cfg, mu0, self.shield_params,
+                               smoothing_threshold_nm=self._shield_thr)
+            if len(self._sa_by_mu) < 4096:
+                self._sa_by_mu[mu0] = sa
+        return sa
+
+    def shield_summary(self, lane: int) -> dict[str, Any]:
+        """The shield's counters of lane ``lane``'s current (or just ended) episode."""
+        if not self.shield_on:
+            raise ConfigError("shield_summary: this vector env runs without the shield.")
+        return counters_dict(self._counters[lane])
 
     def _observations(self) -> np.ndarray:
         if not self._continuous_obs:
@@ -329,7 +410,8 @@ class MineLocoVectorEnv(VectorEnv):
                    self._applied, self._v_record, self._ok, self._scratch, self._states,
                    self._rewards, self._ends, self._steps, self.max_episode_steps,
                    self.action_repeat, self._continuous_obs, self._dest, self._flo, self._fhi,
-                   self._feats)
+                   self._feats, self.shield_on, self._sa, self._counters, self._discrete_action,
+                   self._tmin, self._tstep, self._tmax)
         terminated = np.zeros(n, np.bool_)
         terminated[rows] = self._ends[rows] != END_RUNNING
         truncated = np.zeros(n, np.bool_)
@@ -391,6 +473,7 @@ class MineLocoVectorEnv(VectorEnv):
                 "torque_nm": self._applied.copy(),
                 "gap_m": self.ep[:, EP_LAST_GAP].copy(),
                 "mu0": self._mu0.copy(),
+                "brake_nm": self._brakes.copy(),
             })
         return info
 
