@@ -96,7 +96,8 @@ def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, ter
     lane stops at its episode end or when ``steps`` reaches ``max_steps``. Fills ``applied``,
     ``states``, ``ends``, ``steps``, the summed ``rewards`` (in step order, as
     :class:`~minerail.agents.sb3.ActionRepeat` sums them) and, ``continuous``, the feature rows
-    ``feats`` of those lanes; ``active`` is scratch.
+    ``feats`` of those lanes; ``active`` is scratch. Returns the number of control steps taken
+    (summed over the lanes).
 
     ``shield_on``: each control step's torque first goes through the lane's shield
     (:func:`~minerail.control.shield.shielded_command` with the lane's row of ``sa`` and
@@ -108,9 +109,11 @@ def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, ter
         rewards[rows[i]] = 0.0
         active[i] = rows[i]
     n_act = n_rows
+    taken = 0
     for _ in range(repeat):
         if n_act == 0:
             break
+        taken += n_act
         for i in range(n_act):
             k = active[i]
             tq = torques[k]
@@ -143,6 +146,7 @@ def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, ter
             f = features(locos[k, S_X], locos[k, S_V], track, obs[k], ep[k], dest, flo, fhi)
             for j in range(f.shape[0]):
                 feats[k, j] = f[j]
+    return taken
 
 
 class MineLocoVectorEnv(VectorEnv):
@@ -274,6 +278,7 @@ class MineLocoVectorEnv(VectorEnv):
         self._done = np.zeros(n, np.bool_)  # next_step: the lane ended in the last step
         self._started = False
         self._mu0 = np.zeros(n)
+        self.env_steps = 0  # control steps taken by all lanes since construction
         self.shield_on = shield is not False and shield is not None
         if isinstance(shield, bool | np.bool_) or shield is None:
             self.shield_params = ShieldParams()
@@ -328,6 +333,22 @@ class MineLocoVectorEnv(VectorEnv):
                 self._sa_by_mu[mu0] = sa
         return sa
 
+    def lane_sim(self, lane: int):
+        """Lane ``lane``'s :class:`~minerail.control.sim.TaskSim` holding the lane's current
+        state (copied from the batched arrays), e.g. for
+        :func:`minerail.analysis.metrics.episode_metrics` right after the lane's episode ended
+        (before the next step resets it)."""
+        sim = self.envs[lane].sim
+        sim.loco.state[:] = self.locos[lane]
+        sim.loco.adh[:] = self.adh[lane]
+        sim.obs[:] = self.obs[lane]
+        sim.ep[:] = self.ep[lane]
+        sim.terms[:] = self.terms[lane]
+        sim.mu0 = float(self._mu0[lane])
+        s = sim.loco.state
+        sim.time_s, sim.position_m, sim.speed_mps = float(s[S_T]), float(s[S_X]), float(s[S_V])
+        return sim
+
     def shield_summary(self, lane: int) -> dict[str, Any]:
         """The shield's counters of lane ``lane``'s current (or just ended) episode."""
         if not self.shield_on:
@@ -346,8 +367,10 @@ class MineLocoVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list[int | None] | None = None,
               options: Mapping[str, Any] | None = None):
         """Reset the lanes (all, or ``options["reset_mask"]``'s). ``seed``: an int seeds lane
-        ``i`` with ``seed + i``; a list gives one seed (or None) per lane. ``options`` may fix
-        ``scenario`` and ``mu0`` for the lanes reset, as in :meth:`MineLocoEnv.reset`."""
+        ``i`` with ``seed + i``; a list gives one seed (or None) per lane; a lane without a seed
+        draws from its generator as it stands (``envs[i].np_random``, which a caller may set to
+        a generator of its own first). ``options`` may fix ``scenario`` and ``mu0`` for the
+        lanes reset, as in :meth:`MineLocoEnv.reset`."""
         n = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * n
@@ -404,14 +427,14 @@ class MineLocoVectorEnv(VectorEnv):
         self._rows[:n_rows] = rows
         self._torques[:] = torques
         self._rewards[waiting] = 0.0
-        lanes_step(self.locos, self._p, self.adh, self._track, self._n_sub, self._dt, self.obs,
-                   self.ep, self._cls, self._rc, self._kp, self._modes, self.terms,
-                   self._torques, self._brakes, self._rows, n_rows, self._active,
-                   self._applied, self._v_record, self._ok, self._scratch, self._states,
-                   self._rewards, self._ends, self._steps, self.max_episode_steps,
-                   self.action_repeat, self._continuous_obs, self._dest, self._flo, self._fhi,
-                   self._feats, self.shield_on, self._sa, self._counters, self._discrete_action,
-                   self._tmin, self._tstep, self._tmax)
+        self.env_steps += lanes_step(
+            self.locos, self._p, self.adh, self._track, self._n_sub, self._dt, self.obs,
+            self.ep, self._cls, self._rc, self._kp, self._modes, self.terms, self._torques,
+            self._brakes, self._rows, n_rows, self._active, self._applied, self._v_record,
+            self._ok, self._scratch, self._states, self._rewards, self._ends, self._steps,
+            self.max_episode_steps, self.action_repeat, self._continuous_obs, self._dest,
+            self._flo, self._fhi, self._feats, self.shield_on, self._sa, self._counters,
+            self._discrete_action, self._tmin, self._tstep, self._tmax)
         terminated = np.zeros(n, np.bool_)
         terminated[rows] = self._ends[rows] != END_RUNNING
         truncated = np.zeros(n, np.bool_)
