@@ -18,6 +18,7 @@ other controller's.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -31,7 +32,7 @@ from minerail.errors import ConfigError
 
 ALGOS = ("dqn", "ppo", "sac")
 DQN_GRID_NM = 10.0
-DEFAULT_TIMESTEPS = 100_000
+DEFAULT_TIMESTEPS = 1_000_000  # environment steps (10 ms control steps)
 DEFAULT_ACTION_REPEAT = 10
 EVAL_EPISODES = 5
 MODEL_FILE = "model.zip"
@@ -118,12 +119,60 @@ def hyperparameters(algo: str) -> dict[str, Any]:
             "batch_size": 256, "gamma": 0.99, "tau": 0.005}
 
 
+def default_envs(algo: str) -> int:
+    """Lanes of the vector env an algorithm trains on (on-policy PPO wants many)."""
+    return {"ppo": 16, "sac": 4, "dqn": 8}[algo]
+
+
+def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = None,
+                 action_repeat: int = DEFAULT_ACTION_REPEAT, shield: bool = False,
+                 max_episode_steps: int | None = None):
+    """The training env of ``algo``: ``n_envs`` lanes of the native vector env
+    (:class:`~minerail.envs.sb3_vec.MineLocoSB3VecEnv`, one process), with the same action
+    grid, action repeat and observation scaling as :func:`make_env`, behind the shield if
+    asked."""
+    from minerail.envs.sb3_vec import MineLocoSB3VecEnv
+
+    if algo not in ALGOS:
+        raise ConfigError(f"--algo {algo!r} is not allowed here; choose one of "
+                          f"{', '.join(ALGOS)}.")
+    n = default_envs(algo) if n_envs is None else n_envs
+    action = DQN_GRID_NM if algo == "dqn" else "continuous"
+    return MineLocoSB3VecEnv(n, cfg, observation="continuous", action=action, mu0=mu0,
+                             action_repeat=action_repeat, scale_observation=True,
+                             shield=shield, max_episode_steps=max_episode_steps)
+
+
+CURVE = "learning_curve.parquet"
+CURVE_PNG = "learning_curve.png"
+CURVE_SCENARIOS = 10
+
+
+def _curve_point(model, cfg, manifest, rngs, env_steps: int, wall_s: float) -> dict[str, Any]:
+    """Greedy outcomes of ``model`` on the fixed curve scenarios (one per generator)."""
+    rows = [r for r, _ in evaluate_model(model, manifest, cfg, rngs)]
+    arrived = [r for r in rows if r["destination_reached"]]
+    return {"env_steps": int(env_steps), "wall_s": float(wall_s),
+            "arrival_rate": len(arrived) / len(rows),
+            "collision_rate": sum(r["collisions"] > 0 for r in rows) / len(rows),
+            "mean_return": float(np.mean([r["return"] for r in rows])),
+            "mean_trip_time_s": (float(np.mean([r["trip_time_s"] for r in arrived]))
+                                 if arrived else math.nan),
+            "episodes": len(rows)}
+
+
 def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
               timesteps: int | None = None, quiet: bool = False,
               action_repeat: int = DEFAULT_ACTION_REPEAT,
-              eval_episodes: int = EVAL_EPISODES) -> dict[str, Any]:
-    """Train ``algo`` on ``cfg``'s task; write ``model.zip``, ``metrics.parquet`` (greedy
-    evaluation on new scenarios) and ``manifest.json`` into ``out_dir``."""
+              eval_episodes: int = EVAL_EPISODES, shield: bool = False,
+              n_envs: int | None = None, curve_points: int = 10,
+              curve_scenarios: int = CURVE_SCENARIOS) -> dict[str, Any]:
+    """Train ``algo`` on ``cfg``'s task for ``timesteps`` environment steps (10 ms control
+    steps, summed over the lanes; each decision of the agent is ``action_repeat`` of them) on
+    the native vector env, behind the shield if ``shield``; write ``model.zip``,
+    ``learning_curve.parquet`` and ``.png`` (greedy outcomes on ``curve_scenarios`` fixed
+    scenarios at ``curve_points`` points of the training), ``metrics.parquet`` (greedy
+    evaluation on ``eval_episodes`` new scenarios) and ``manifest.json`` into ``out_dir``."""
     import torch
 
     from minerail.analysis.metrics import summarize
@@ -133,39 +182,66 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
     steps = DEFAULT_TIMESTEPS if timesteps is None else int(timesteps)
     if steps < 1:
         raise ConfigError(f"--timesteps = {steps} must be at least 1.")
+    if curve_points < 0 or curve_scenarios < 1:
+        raise ConfigError("curve_points must be >= 0 and curve_scenarios >= 1.")
     out = Path(out_dir)
     if (out / MANIFEST).exists():
         raise ConfigError(f"--out {str(out)!r} already holds a run; choose another --out.")
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # one core per run: runs are parallel, not threads
-    env = make_env(cfg, algo, action_repeat=action_repeat)
-    env.reset(seed=int(seed))
-    env.action_space.seed(int(seed))
+    venv = make_vec_env(cfg, algo, n_envs, action_repeat=action_repeat, shield=shield)
+    venv.seed(int(seed))
+    venv.action_space.seed(int(seed))
     hyper = hyperparameters(algo)
-    model = cls("MlpPolicy", env, seed=int(seed), device="cpu", verbose=0, **hyper)
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=steps, progress_bar=False)
-    train_s = time.perf_counter() - t0
-    model.save(out / MODEL_FILE)
+    model = cls("MlpPolicy", venv, seed=int(seed), device="cpu", verbose=0, **hyper)
     manifest = {
-        "kind": "minerail-sb3", "complete": True, "algo": algo, "seed": int(seed),
-        "timesteps": steps, "action_repeat": int(action_repeat),
+        "kind": "minerail-sb3", "complete": False, "algo": algo, "seed": int(seed),
+        "timesteps": steps, "timesteps_unit": "environment steps (10 ms control steps)",
+        "action_repeat": int(action_repeat), "n_envs": venv.num_envs, "shield": bool(shield),
         "action": "grid" if algo == "dqn" else "continuous",
         "dqn_grid_nm": DQN_GRID_NM if algo == "dqn" else None,
         "observation": "continuous, scaled to [-1, 1] from the feature bounds",
         "hyperparameters": hyper, "config": cfg.to_dict(), "config_hash": cfg.hash(),
-        "files": {"model": MODEL_FILE, "metrics": METRICS},
-        "timings": {"train_s": train_s}, "created_unix": time.time(),
-        **environment_record(),
+        "files": {"model": MODEL_FILE, "metrics": METRICS, "learning_curve": CURVE},
+        "created_unix": time.time(), **environment_record(),
     }
-    write_json(out / MANIFEST, manifest)  # evaluation below loads the run through it
-    rng = np.random.default_rng(int(seed) + 10**6)  # scenarios not seen in training
-    rngs = [np.random.default_rng(rng.integers(2**63)) for _ in range(eval_episodes)]
-    results = evaluate_batch(out, cfg, rngs)
+    curve_rng = np.random.default_rng(int(seed) + 2 * 10**6)
+    curve_seeds = [int(curve_rng.integers(2**63)) for _ in range(curve_scenarios)]
+    curve: list[dict[str, Any]] = []
+    every = steps / curve_points if curve_points else math.inf
+    t0 = time.perf_counter()
+
+    def point() -> None:
+        rngs = [np.random.default_rng(s) for s in curve_seeds]
+        curve.append(_curve_point(model, cfg, manifest, rngs, venv.venv.env_steps,
+                                  time.perf_counter() - t0))
+        if not quiet:
+            c = curve[-1]
+            print(f"{algo}: {c['env_steps']:,} env steps, {c['wall_s']:.0f} s: greedy arrival "
+                  f"{c['arrival_rate']:.0%}, collisions {c['collision_rate']:.0%}, return "
+                  f"{c['mean_return']:.1f}", file=sys.stderr)
+
+    callback = _budget_callback(venv.venv, steps, every, point)
+    model.learn(total_timesteps=steps, progress_bar=False, callback=callback)
+    if curve_points and (not curve or curve[-1]["env_steps"] != venv.venv.env_steps):
+        point()
+    train_s = time.perf_counter() - t0
+    model.save(out / MODEL_FILE)
     import pandas as pd
 
     from minerail.analysis.metrics import CODES
 
+    write_parquet(out / CURVE, pd.DataFrame(curve))
+    if curve:
+        curve_figure(pd.DataFrame(curve), out / CURVE_PNG, f"{algo.upper()} seed {seed}"
+                     + (" (shield)" if shield else ""))
+    manifest["complete"] = True
+    manifest["env_steps"] = int(venv.venv.env_steps)
+    manifest["timings"] = {"train_s": train_s}
+    write_json(out / MANIFEST, manifest)  # evaluation below loads the run through it
+    rng = np.random.default_rng(int(seed) + 10**6)  # scenarios not seen in training
+    rngs = [np.random.default_rng(rng.integers(2**63)) for _ in range(eval_episodes)]
+    results = evaluate_batch(out, cfg, rngs, shield=shield)
     frame = pd.DataFrame([r for r, _ in results])
     for name, labels in CODES.items():
         frame[name] = [labels[i] for i in frame[name]]
@@ -174,16 +250,58 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
     manifest["summary"] = summary
     manifest["timings"]["wall_s"] = time.perf_counter() - t0
     write_json(out / MANIFEST, manifest)
+    venv.close()
     if not quiet:
-        print(f"{algo}: {steps} timesteps in {train_s:.0f} s; greedy evaluation on "
-              f"{eval_episodes} new scenarios: destination reached "
+        print(f"{algo}: {venv.venv.env_steps:,} environment steps in {train_s:.0f} s; greedy "
+              f"evaluation on {eval_episodes} new scenarios: destination reached "
               f"{frame['destination_reached'].mean():.0%}, collisions "
               f"{int(frame['collisions'].sum())}", file=sys.stderr)
     return {"out_dir": str(out), "schedule": algo, "seed": int(seed),
             "episodes": eval_episodes, "path": "sb3", "summary": summary,
             "timings": manifest["timings"],
             "files": {"model": str(out / MODEL_FILE), "metrics": str(out / METRICS),
-                      "manifest": str(out / MANIFEST)}}
+                      "learning_curve": str(out / CURVE), "manifest": str(out / MANIFEST)}}
+
+
+def _budget_callback(venv, budget: int, every: float, point):
+    """An SB3 callback that stops training once the vector env has taken ``budget`` control
+    steps and calls ``point()`` each time another ``every`` of them have passed."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Budget(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.next_point = every
+
+        def _on_step(self) -> bool:
+            if venv.env_steps >= self.next_point and venv.env_steps < budget:
+                point()
+                while self.next_point <= venv.env_steps:
+                    self.next_point += every
+            return venv.env_steps < budget
+
+    return Budget()
+
+
+def curve_figure(frame, path: str | Path, title: str) -> None:
+    """Greedy arrival and collision rates and the mean return against environment steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
+    x = frame["env_steps"] / 1e6
+    a1.plot(x, 100 * frame["arrival_rate"], "o-", label="arrival")
+    a1.plot(x, 100 * frame["collision_rate"], "s-", label="collision")
+    a1.set(xlabel="environment steps (millions)", ylabel="% of greedy episodes", ylim=(-3, 103),
+           title=title)
+    a1.legend(loc="center right")
+    a2.plot(x, frame["mean_return"], "o-", color="C2")
+    a2.set(xlabel="environment steps (millions)", ylabel="mean return (greedy)",
+           title=f"{int(frame['episodes'].iloc[0])} fixed scenarios")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def load_agent(run_dir: str | Path):
@@ -203,61 +321,54 @@ def load_agent(run_dir: str | Path):
 
 
 def evaluate_batch(run_dir: str | Path, cfg, rngs: Sequence[np.random.Generator],
-                   scenario: str | None = None, mu0: float | None = None
-                   ) -> list[tuple[dict[str, Any], None]]:
+                   scenario: str | None = None, mu0: float | None = None,
+                   shield: bool = False) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
     """Greedy episodes of a saved agent, one per generator in ``rngs`` (each draws its
-    scenario), stepped in lockstep so that one network call serves all of them. Returns
-    (metrics row, None) per episode (no shield)."""
+    scenario), behind the shield if ``shield``. Returns (metrics row, shield summary or None)
+    per episode."""
+    model, manifest = load_agent(run_dir)
+    return evaluate_model(model, manifest, cfg, rngs, scenario, mu0, shield)
+
+
+def evaluate_model(model, manifest: dict[str, Any], cfg, rngs: Sequence[np.random.Generator],
+                   scenario: str | None = None, mu0: float | None = None,
+                   shield: bool = False) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
+    """Greedy episodes of ``model`` (trained as ``manifest`` says), one per generator, all
+    stepped together as lanes of the native vector env so that one network call per decision
+    serves every scenario; each lane's metrics are taken the step its episode ends."""
     import torch
 
     from minerail.analysis.metrics import episode_metrics
     from minerail.control.rewards import N_TERMS
-    from minerail.control.task import END_LABELS, END_TIME_LIMIT
-    from minerail.envs.mine_loco import MineLocoEnv, episode_steps
+    from minerail.envs.mine_loco import episode_steps
+    from minerail.envs.vector import MineLocoVectorEnv
 
     torch.set_num_threads(1)
-    model, manifest = load_agent(run_dir)
+    n = len(rngs)
+    if n == 0:
+        return []
     algo = manifest["algo"]
-    repeat = int(manifest["action_repeat"])
     action = DQN_GRID_NM if algo == "dqn" else "continuous"
-    envs = [MineLocoEnv(cfg, observation="continuous", action=action) for _ in rngs]
-    scalers = [ScaledObservation(e) for e in envs]
-    options = {k: v for k, v in (("scenario", scenario), ("mu0", mu0)) if v is not None}
-    obs = []
-    for env, sc, rng in zip(envs, scalers, rngs, strict=True):
+    venv = MineLocoVectorEnv(n, cfg, observation="continuous", action=action,
+                             action_repeat=int(manifest["action_repeat"]),
+                             scale_observation=True, shield=shield,
+                             max_episode_steps=episode_steps(cfg))
+    for env, rng in zip(venv.envs, rngs, strict=True):
         env.np_random = rng
-        o, _ = env.reset(options=options or None)
-        obs.append(sc.observation(o))
-    n = len(envs)
-    limit = episode_steps(envs[0].cfg) if n else 0
-    steps = np.zeros(n, dtype=np.int64)
-    ends = np.full(n, -1, dtype=np.int64)
-    active = list(range(n))
-    while active:
-        batch = np.stack([obs[i] for i in active])
-        actions, _ = model.predict(batch, deterministic=True)
-        still = []
-        for j, i in enumerate(active):
-            a = actions[j]
-            a = int(a) if algo == "dqn" else np.asarray(a, dtype=np.float32).reshape(1)
-            end = None
-            for _ in range(repeat):
-                o, _, terminated, _, info = envs[i].step(a)
-                steps[i] += 1
-                if terminated:
-                    end = END_LABELS.index(info["end_reason"])
-                    break
-                if steps[i] >= limit:
-                    end = END_TIME_LIMIT
-                    break
-            obs[i] = scalers[i].observation(o)
-            if end is None:
-                still.append(i)
-            else:
-                ends[i] = end
-        active = still
-    rows = []
+    options = {k: v for k, v in (("scenario", scenario), ("mu0", mu0)) if v is not None}
+    obs, _ = venv.reset(options=options or None)
+    rows: list[tuple[dict[str, Any], dict[str, Any] | None] | None] = [None] * n
     zeros = np.zeros(N_TERMS)
-    for i, env in enumerate(envs):
-        rows.append((episode_metrics(env.sim, i + 1, 0.0, int(ends[i]), False, zeros), None))
-    return rows
+    while any(r is None for r in rows):
+        actions, _ = model.predict(obs, deterministic=True)
+        a = (np.asarray(actions).reshape(n).astype(np.int64) if algo == "dqn"
+             else np.asarray(actions, dtype=np.float64).reshape(n, 1))
+        obs, _, terminated, truncated, info = venv.step(a)
+        for k in np.flatnonzero(terminated | truncated).tolist():
+            if rows[k] is None:
+                summary = venv.shield_summary(k) if shield else None
+                rows[k] = (episode_metrics(venv.lane_sim(k), k + 1, 0.0,
+                                           int(info["end_reason"][k]), False, zeros, summary),
+                           summary)
+    venv.close()
+    return rows  # type: ignore[return-value]

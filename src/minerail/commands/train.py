@@ -29,7 +29,8 @@ def register(sub) -> None:
     p.add_argument("--algo", choices=("qlearning", "dqn", "ppo", "sac"), default="qlearning",
                    help="qlearning (the paper's) or a Stable-Baselines3 agent (extra 'deep')")
     p.add_argument("--timesteps", type=int, default=None,
-                   help="deep RL only: environment steps to train")
+                   help="deep RL only: environment steps (10 ms control steps, summed over "
+                        "the vector env's lanes) to train (default 1000000)")
     p.add_argument("--shield", action="store_true",
                    help="train behind the safety shield (minerail.control.shield)")
     p.add_argument("--path", choices=("auto", "fused", "gym"), default=None,

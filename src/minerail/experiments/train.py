@@ -212,7 +212,7 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
     t = cfg.training
     out = Path(out_dir)
     if algo != "qlearning":
-        return _train_deep(cfg, algo, t.seed, out, timesteps, quiet)
+        return _train_deep(cfg, algo, t.seed, out, timesteps, quiet, shield)
     run_path = choose_path(cfg, path, shield)
     manifest = _check_out_dir(out, resume)
     ident = {"kind": runio.RUN_KIND, "schedule": t.schedule, "seed": t.seed,
@@ -570,13 +570,13 @@ def _result(manifest: dict[str, Any], out: Path) -> dict[str, Any]:
 
 
 def _train_deep(cfg, algo: str, seed: int, out: Path, timesteps: int | None,
-                quiet: bool) -> dict[str, Any]:
+                quiet: bool, shield: bool = False) -> dict[str, Any]:
     try:
         sb3 = importlib.import_module("minerail.agents.sb3")
     except ModuleNotFoundError as exc:
         raise ConfigError(f"--algo {algo} needs minerail.agents.sb3 and the 'deep' extra "
                           f"(pip install 'minerail[deep]'); missing: {exc.name}.") from None
-    return sb3.train_sb3(cfg, algo, seed, out, timesteps, quiet)
+    return sb3.train_sb3(cfg, algo, seed, out, timesteps, quiet, shield=shield)
 
 
 # --- evaluation of a saved Q-table ---------------------------------------------------------
