@@ -1,5 +1,6 @@
 """The reproduce pipeline on a small run: records, report rebuilt from records, resume, Ray."""
 
+import itertools
 import json
 import os
 import signal
@@ -13,7 +14,6 @@ import pytest
 
 from minerail.analysis import figures as figs
 from minerail.analysis.report import build_report, paper_windows
-from minerail.analysis.stats import compare
 from minerail.cli import main
 from minerail.config import load_config
 from minerail.errors import ConfigError
@@ -59,8 +59,17 @@ def test_summary_numbers_recompute_from_records(small_run):
     a = means[means["schedule"] == "ieg"]["return"].to_numpy()
     b = means[means["schedule"] == "linear"]["return"].to_numpy()
     rel = (a.mean() - b.mean()) / abs(b.mean())
-    assert summary["reward_ieg_vs_linear"]["relative_difference"] == pytest.approx(rel)
-    assert compare("x", a, b).p_value == pytest.approx(summary["reward_ieg_vs_linear"]["p_value"])
+    c = summary["reward_ieg_vs_linear"]
+    assert c["relative_difference"] == pytest.approx(rel)
+    # paired by seed: the exact sign-flip test over the 2**3 sign patterns, by hand
+    d = means[means["schedule"] == "ieg"].sort_values("seed")["return"].to_numpy() - \
+        means[means["schedule"] == "linear"].sort_values("seed")["return"].to_numpy()
+    flips = [abs(np.mean(np.array(s) * d)) >= abs(d.mean()) - 1e-9
+             for s in itertools.product([-1, 1], repeat=len(d))]
+    assert c["p_value"] == pytest.approx(np.mean(flips))
+    assert c["n_pairs"] == 3 and c["min_p_value"] == pytest.approx(0.25)
+    assert c["decision"] == "too few pairs" and c["verdict"].startswith("undecided")
+    assert summary["windows"] == "scaled" and "scaled" in c["verdict"]
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["reward_ieg_vs_linear"]["relative_difference"] == pytest.approx(rel)
 

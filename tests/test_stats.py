@@ -36,3 +36,85 @@ def test_compare_is_deterministic_and_handles_too_few():
     assert compare("x", a, b) == compare("x", a, b)
     few = compare("x", np.array([1.0]), np.array([2.0]))
     assert few.as_dict()["p_value"] is None
+
+
+# --- paired statistics ----------------------------------------------------------------------
+import itertools  # noqa: E402
+import math  # noqa: E402
+
+from minerail.analysis.stats import (  # noqa: E402
+    bootstrap_mean_band,
+    compare_paired,
+    decide,
+    min_sign_flip_p,
+    seeds_needed,
+    sign_flip_p_value,
+)
+
+
+def test_sign_flip_exact_by_hand():
+    d = np.array([1.0, 2.0, 3.0, -0.5])
+    obs = abs(d.mean())
+    hits = sum(abs(np.mean(np.array(s) * d)) >= obs - 1e-12
+               for s in itertools.product([-1, 1], repeat=4))
+    assert sign_flip_p_value(d, np.random.default_rng(0)) == pytest.approx(hits / 16)
+
+
+def test_smallest_p_and_seeds_needed():
+    assert min_sign_flip_p(4) == pytest.approx(0.125)
+    assert min_sign_flip_p(5) == pytest.approx(0.0625)
+    assert min_sign_flip_p(6) == pytest.approx(1 / 32)
+    assert seeds_needed() == 6
+    # all four differences of one sign: the test cannot go below its smallest p
+    assert sign_flip_p_value(np.array([1.0, 2.0, 3.0, 4.0]), np.random.default_rng(0)) == \
+        pytest.approx(0.125)
+
+
+def test_paired_beats_unpaired_on_shared_scenarios():
+    rng = np.random.default_rng(3)
+    scenario = rng.normal(0.0, 10.0, 10)  # what a seed's scenarios do to both schedules
+    a = 100 + scenario + 1.0 + rng.normal(0, 0.2, 10)
+    b = 100 + scenario + rng.normal(0, 0.2, 10)
+    seeds = np.arange(10)
+    paired = compare_paired("x", seeds, a, seeds, b)
+    assert paired.decision == "higher" and paired.p_value < 0.01 and paired.ci_low > 0
+    assert not compare("x", a, b).significant  # the unpaired test drowns in scenario noise
+
+
+def test_paired_matches_seeds_and_drops_missing():
+    c = compare_paired("x", [3, 1, 2, 0], [4.0, 2.0, 3.0, 1.0], [0, 1, 2, 9],
+                       [1.0, 1.0, math.nan, 0.0])
+    assert c.seeds == (0, 1) and c.n_pairs == 2
+    assert c.mean_difference == pytest.approx(((1 - 1) + (2 - 1)) / 2)
+    assert c.decision == "too few pairs"  # 2 pairs cannot reach p < 0.05
+
+
+def test_decision_never_contradicts_interval_or_p():
+    assert decide(0.03, 0.01, 0.2, 0.002) == "higher"
+    assert decide(0.03, -0.3, -0.01, 0.002) == "lower"
+    assert decide(0.06, -0.45, -0.015, 0.002) == "inconclusive"  # CI excludes 0, p does not
+    assert decide(0.04, -0.1, 0.2, 0.002) == "inconclusive"
+    assert decide(0.4, -0.1, 0.2, 0.002) == "no difference"
+    assert decide(0.125, 0.1, 0.2, 0.125) == "too few pairs"
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        n = int(rng.integers(2, 12))
+        a, b = rng.normal(1, 1, n), rng.normal(1.3, 1, n)
+        c = compare_paired("x", range(n), a, range(n), b)
+        if c.decision in ("higher", "lower"):
+            assert c.p_value < 0.05 and (c.ci_low > 0 or c.ci_high < 0)
+        if c.decision == "no difference":
+            assert c.p_value >= 0.05 and c.ci_low <= 0 <= c.ci_high
+
+
+def test_bootstrap_band_stays_inside_the_data():
+    rng = np.random.default_rng(0)
+    values = rng.normal(0, 1, (50, 6)) ** 3  # heavy tails: a t band would leave the range
+    values[3, 2] = np.nan
+    mean, lo, hi = bootstrap_mean_band(values, axis=1)
+    assert np.all(lo >= np.nanmin(values, axis=1) - 1e-12)
+    assert np.all(hi <= np.nanmax(values, axis=1) + 1e-12)
+    assert np.all(lo <= mean) and np.all(mean <= hi)
+    assert np.array_equal(bootstrap_mean_band(values, axis=1)[1], lo)  # seeded
+    one = bootstrap_mean_band(np.array([[1.0, np.nan]]), axis=1)
+    assert math.isnan(one[1][0])
