@@ -39,6 +39,24 @@ class _TraceView:
         self.obs[O_POS] = self.position_m + gap if math.isfinite(gap) else math.nan
 
 
+def end_text(end) -> str:
+    """How an episode ended, as the animation labels it: the end's name from
+    :data:`minerail.control.task.END_LABELS` (a code or a name recorded in the metrics), so
+    that every end the task defines is shown without a change here."""
+    from minerail.control.task import END_LABELS
+
+    if isinstance(end, int | np.integer):
+        if not 0 <= int(end) < len(END_LABELS):
+            raise ConfigError(f"end code {int(end)} is not one of the task's ends "
+                              f"0..{len(END_LABELS) - 1}.")
+        end = END_LABELS[int(end)]
+    name = str(end)
+    if name not in END_LABELS:
+        raise ConfigError(f"end {name!r} is not one of the task's ends: "
+                          f"{', '.join(END_LABELS)}.")
+    return name.replace("_", " ")
+
+
 def _load(run: Path):
     from minerail.config import from_mapping
 
@@ -83,13 +101,15 @@ def animate_episode(run: Path, episode: int, schedule: str | None, seed: int | N
         have = sorted(int(e) for e in traces["episode"].unique())
         raise ConfigError(f"--episode {episode} was not traced for schedule {schedule}, seed "
                           f"{seed}; traced episodes are: {have}.")
-    kind = "none"
-    if metrics is not None and "scenario_kind" in metrics:
+    kind, end_label = "none", "end of trace (no metrics record)"
+    if metrics is not None:
         m = metrics[metrics["episode"] == episode]
         if "schedule" in m:
             m = m[(m["schedule"] == schedule) & (m["seed"] == seed)]
-        if len(m):
+        if len(m) and "scenario_kind" in m:
             kind = str(m["scenario_kind"].iloc[0])
+        if len(m) and "end_reason" in m:
+            end_label = end_text(m["end_reason"].iloc[0])
     view = _TraceView(cfg, kind)
     renderer = Renderer(cfg)
     dt = float(np.median(np.diff(sel["time_s"].to_numpy()))) if len(sel) > 1 else 0.01
@@ -101,7 +121,7 @@ def animate_episode(run: Path, episode: int, schedule: str | None, seed: int | N
         if i % stride and i != len(rows) - 1:
             continue
         view.update(row)
-        end = "running" if i < len(rows) - 1 else "end of trace"
+        end = "running" if i < len(rows) - 1 else end_label
         frames.append(Image.fromarray(renderer.frame(view, history, STATE_NAMES[int(row.state)],
                                                      end, float(row.torque_nm))))
     out = out or Path(run) / f"episode-{episode}-{schedule}-seed{seed}.gif"

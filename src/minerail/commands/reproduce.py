@@ -31,6 +31,11 @@ def register(sub) -> None:
                    help="runs stepped together in one worker, their physics vectorised "
                         "(default 0: the runs split evenly over the local workers, one run "
                         "per task on Ray; 1: one run at a time); results do not depend on it")
+    p.add_argument("--greedy-every", type=int, default=50,
+                   help="evaluate each run's table greedily every K episodes and after the "
+                        "last, on fixed seeded scenarios (default: 50; 0: off)")
+    p.add_argument("--greedy-scenarios", type=int, default=10,
+                   help="scenarios per obstacle family of each greedy evaluation (default: 10)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     add_quiet(p)
     p.set_defaults(func=run)
@@ -46,7 +51,9 @@ def run(args) -> int:
                             episodes=args.episodes,
                             schedules=tuple(s.strip() for s in args.schedules.split(",") if s),
                             backend=args.backend, address=args.address, workers=args.workers,
-                            lanes=args.lanes, resume=args.resume, quiet=args.quiet)
+                            lanes=args.lanes, resume=args.resume, quiet=args.quiet,
+                            greedy_every=args.greedy_every,
+                            greedy_scenarios=args.greedy_scenarios)
     summary = reproduce(cfg, opts, Path(args.out))
     if not args.quiet:
         print(f"\nrun folder: {args.out}  (report.html, summary.md, figures/)")
@@ -54,4 +61,14 @@ def run(args) -> int:
             c = summary.get(key)
             if c:
                 print(f"{c['metric']}: {c['verdict']}")
+        g = summary.get("greedy")
+        if g:
+            rates = "; ".join(f"{k} arrival {_pct(v.get('arrival'))}, collision "
+                              f"{_pct(v.get('collision'))}" for k, v in g["schedules"].items())
+            print(f"greedy after episode {g['episode']} ({g['scenarios']} fixed scenarios per "
+                  f"seed): {rates}")
     return 0
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None else f"{100 * x:.0f} %"

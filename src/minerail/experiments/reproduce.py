@@ -51,6 +51,8 @@ class ReproduceOptions:
     lanes: int = 0  # runs stepped together per job; 0: the pending runs split over the workers
     resume: bool = False
     quiet: bool = False
+    greedy_every: int = 50  # greedy evaluation of the tables every K episodes (0: none)
+    greedy_scenarios: int = 10  # fixed seeded scenarios per family of each evaluation
 
     def validate(self) -> None:
         if self.seeds < 2:
@@ -70,6 +72,11 @@ class ReproduceOptions:
             if s not in KINDS:
                 raise ConfigError(f"--schedules: {s!r} is not a schedule; choose from "
                                   f"{', '.join(KINDS)}.")
+        if self.greedy_every < 0:
+            raise ConfigError(f"--greedy-every = {self.greedy_every} must be >= 0 (0: no "
+                              "greedy evaluation).")
+        if self.greedy_scenarios < 1:
+            raise ConfigError(f"--greedy-scenarios = {self.greedy_scenarios} must be >= 1.")
         if self.backend not in ("local", "ray"):
             raise ConfigError(f"--backend = {self.backend!r}; choose local or ray.")
 
@@ -79,7 +86,7 @@ def run_name(schedule: str, seed: int) -> str:
 
 
 def train_job(config_raw: dict, schedule: str, episodes: int, seed: int, out_dir: str,
-              progress=None) -> dict[str, Any]:
+              progress=None, greedy: dict[str, Any] | None = None) -> dict[str, Any]:
     """One (schedule, seed) training run; importable top-level so workers can run it."""
     from minerail.config import from_mapping
     from minerail.experiments.train import train_run
@@ -88,7 +95,7 @@ def train_job(config_raw: dict, schedule: str, episodes: int, seed: int, out_dir
     out = Path(out_dir)
     started = time.perf_counter()
     train_run(cfg, schedule=schedule, episodes=episodes, seed=seed, out_dir=out, resume=True,
-              quiet=True, progress=progress)
+              quiet=True, progress=progress, greedy=greedy)
     record = {"schedule": schedule, "seed": seed, "episodes": episodes,
               "wall_s": time.perf_counter() - started}
     atomic_write_json(out / DONE_MARK, record)
@@ -96,7 +103,7 @@ def train_job(config_raw: dict, schedule: str, episodes: int, seed: int, out_dir
 
 
 def group_job(config_raw: dict, runs: list[dict[str, Any]], episodes: int,
-              progress=None) -> dict[str, Any]:
+              progress=None, greedy: dict[str, Any] | None = None) -> dict[str, Any]:
     """Several (schedule, seed) runs stepped together (:func:`train_group`), each marked done
     as it finishes; importable top-level so workers can run it."""
     from minerail.config import from_mapping
@@ -113,11 +120,11 @@ def group_job(config_raw: dict, runs: list[dict[str, Any]], episodes: int,
         records[run_name(res["schedule"], res["seed"])] = record
 
     train_group(cfg, [(r["schedule"], r["seed"], r["out_dir"]) for r in runs], episodes,
-                resume=True, quiet=True, progress=progress, on_run_done=mark)
+                resume=True, quiet=True, progress=progress, on_run_done=mark, greedy=greedy)
     return {"runs": records}
 
 
-def warm_up(cfg, schedule: str, jobs: list[Job]) -> None:
+def warm_up(cfg, schedule: str, jobs: list[Job], greedy: bool = False) -> None:
     """Compile the kernels ``jobs`` will run (the single-run fused trainer for a
     :func:`train_job`, the lanes kernel for a :func:`group_job`) once in this process before
     the workers start: forked workers inherit the compiled code and Ray workers load it from
@@ -133,16 +140,21 @@ def warm_up(cfg, schedule: str, jobs: list[Job]) -> None:
         if any(job.func is train_job for job in jobs):
             train_run(short, schedule=schedule, episodes=1, seed=0, out_dir=Path(tmp) / "run",
                       quiet=True)
+    if greedy and jobs:
+        from minerail.experiments.greedy import warm_up as greedy_warm_up
+
+        greedy_warm_up(cfg.raw, cfg.mdp.action_grid().shape[0])
 
 
 def training_jobs(pending: list[tuple[str, int, Path]], config_raw: dict, episodes: int,
                   lanes: int, workers: int, backend: str, name: Callable[[str, int], str],
-                  prefix: str = "") -> list[Job]:
+                  prefix: str = "", greedy: dict[str, Any] | None = None) -> list[Job]:
     """The jobs that train ``pending`` runs [(schedule, seed, run dir)] of one config: groups of
     ``lanes`` runs stepped together (0: the runs split as evenly as possible over ``workers``
     jobs; on Ray, whose cluster size is not known here, one run per task), round robin so
     that a group mixes schedules. A group of one run is a :func:`train_job` named
-    ``name(schedule, seed)``, a larger one a :func:`group_job` named ``prefix + "group<g>"``."""
+    ``name(schedule, seed)``, a larger one a :func:`group_job` named ``prefix + "group<g>"``;
+    ``greedy`` (a GreedySpec dict) adds the greedy evaluation to every run."""
     if not pending:
         return []
     if lanes == 0 and backend == "ray":
@@ -156,12 +168,12 @@ def training_jobs(pending: list[tuple[str, int, Path]], config_raw: dict, episod
             sc, sd, d = group[0]
             jobs.append(Job(name(sc, sd), train_job,
                             {"config_raw": config_raw, "schedule": sc, "episodes": episodes,
-                             "seed": sd, "out_dir": str(d)}, units=episodes))
+                             "seed": sd, "out_dir": str(d), "greedy": greedy}, units=episodes))
         else:
             jobs.append(Job(f"{prefix}group{g}", group_job,
                             {"config_raw": config_raw, "episodes": episodes,
                              "runs": [{"schedule": sc, "seed": sd, "out_dir": str(d)}
-                                      for sc, sd, d in group]},
+                                      for sc, sd, d in group], "greedy": greedy},
                             units=len(group) * episodes))
     return jobs
 
@@ -180,6 +192,10 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
         if old.get("config_hash") != cfg.hash() or old.get("episodes") != opts.episodes:
             raise ConfigError(f"--resume: the run in {str(out)!r} used another config or "
                               "episode count; resume it with the same --config/--set/--episodes.")
+    spec = greedy_spec_of(cfg, opts)
+    if manifest_path.exists() and json.loads(manifest_path.read_text()).get("greedy") != spec:
+        raise ConfigError(f"--resume: the run in {str(out)!r} used another greedy evaluation; "
+                          "resume it with the same --greedy-every/--greedy-scenarios.")
     out.mkdir(parents=True, exist_ok=True)
     manifest: dict[str, Any] = {
         "command": command_line(),
@@ -192,6 +208,7 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
         "episodes": opts.episodes,
         "backend": opts.backend,
         "lanes": opts.lanes,
+        "greedy": spec,
         "versions": package_versions(),
         "git_commit": git_commit(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -209,10 +226,11 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
                 continue
             pending.append((schedule, seed, run_dir))
     jobs = training_jobs(pending, cfg.raw, opts.episodes, opts.lanes,
-                         opts.workers or default_workers(), opts.backend, run_name)
+                         opts.workers or default_workers(), opts.backend, run_name,
+                         greedy=spec)
     lanes = any(job.func is group_job for job in jobs)
     t0 = time.perf_counter()
-    warm_up(cfg, opts.schedules[0], jobs)
+    warm_up(cfg, opts.schedules[0], jobs, greedy=spec is not None)
     bar = None
     if not opts.quiet and jobs:
         from tqdm import tqdm
@@ -237,6 +255,7 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     train_wall = time.perf_counter() - t0
 
     atomic_write_parquet(out / "metrics.parquet", gather(out, opts.schedules, seeds))
+    gather_greedy(out, opts.schedules, seeds)
     from minerail.analysis.report import build_report
 
     manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
@@ -247,6 +266,32 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     manifest["timings"]["total_wall_s"] = time.perf_counter() - t0
     atomic_write_json(manifest_path, manifest)
     return summary
+
+
+def greedy_spec_of(cfg, opts: ReproduceOptions) -> dict[str, Any] | None:
+    """The run's greedy evaluation as plain data (None: off, or an external simulator, which
+    the compiled greedy loop cannot step)."""
+    from minerail.experiments.greedy import greedy_spec
+
+    if cfg.backend.kind != "builtin":
+        return None
+    spec = greedy_spec(cfg, opts.greedy_every, opts.greedy_scenarios)
+    return None if spec is None else spec.as_dict()
+
+
+def gather_greedy(out: Path, schedules, seeds) -> None:
+    """The runs' greedy evaluations into ``greedy.parquet`` (none: no file)."""
+    from minerail.analysis.report import GREEDY_FILE
+    from minerail.experiments import greedy
+
+    frames = []
+    for schedule in schedules:
+        for seed in seeds:
+            g = greedy.load_run(out / "runs" / run_name(schedule, seed))
+            if g is not None:
+                frames.append(_tagged(g, schedule, seed))
+    if frames:
+        atomic_write_parquet(out / GREEDY_FILE, pd.concat(frames, ignore_index=True))
 
 
 def gather(out: Path, schedules, seeds) -> pd.DataFrame:

@@ -197,14 +197,17 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
               seed: int | None = 0, out_dir: str | Path = "runs/train", resume: bool = False,
               quiet: bool = False, *, path: str | None = None, algo: str = "qlearning",
               shield: bool = False, timesteps: int | None = None,
-              progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+              progress: Callable[[int], None] | None = None,
+              greedy: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train one run and write its folder; return a JSON-able record of it.
 
     ``cfg`` is a Config, a preset name, a TOML path or a raw mapping; ``schedule``,
     ``episodes`` and ``seed`` override ``[training]`` (None keeps the config's). With
     ``resume`` the run continues from its last checkpoint (or returns at once if finished)
     and ends with the same files, byte for byte, as an uninterrupted run. ``progress(n)`` is
-    called with the number of episodes finished since its last call.
+    called with the number of episodes finished since its last call. ``greedy`` (a
+    :class:`~minerail.experiments.greedy.GreedySpec` as a dict) evaluates the table greedily
+    every K episodes into the run folder's ``greedy/``.
     """
     if algo not in ALGOS:
         raise ConfigError(f"--algo {algo!r} is not allowed; choose one of {', '.join(ALGOS)}.")
@@ -228,7 +231,8 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
     wall0 = time.perf_counter()
     trainer = make_trainer(cfg, run_path, shield)
     try:
-        return _train_loop(cfg, trainer, out, ident, resume, quiet, progress, wall0, shield)
+        return _train_loop(cfg, trainer, out, ident, resume, quiet, progress, wall0, shield,
+                           greedy)
     finally:
         trainer.close()
 
@@ -236,8 +240,8 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
 def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
                 episodes: int | None = 500, resume: bool = False, quiet: bool = False, *,
                 lanes: int | None = None, progress: Callable[[int], None] | None = None,
-                on_run_done: Callable[[dict[str, Any]], None] | None = None
-                ) -> list[dict[str, Any]]:
+                on_run_done: Callable[[dict[str, Any]], None] | None = None,
+                greedy: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """Train several Q-learning runs of one config, ``runs`` = [(schedule, seed, out_dir)],
     stepped together on a :class:`~minerail.experiments.fused.LaneTrainer` (one lane per run,
     at most ``lanes`` at a time; None: all). Every run ends with the same files, byte for
@@ -267,7 +271,8 @@ def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
 
     if choose_path(base, None, False) != "fused":
         for i, (run_cfg, out) in enumerate(specs):
-            done(i, train_run(run_cfg, None, None, None, out, resume, quiet, progress=progress))
+            done(i, train_run(run_cfg, None, None, None, out, resume, quiet, progress=progress,
+                              greedy=greedy))
         return [results[i] for i in range(len(specs))]
     pending = []
     for i, (run_cfg, out) in enumerate(specs):
@@ -288,11 +293,11 @@ def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
             pending.append((i, run_cfg, out, ident))
     width = len(pending) if lanes is None else min(lanes, len(pending))
     for g0 in range(0, len(pending), max(width, 1)):
-        _train_lanes(pending[g0:g0 + width], base, quiet, resume, progress, done)
+        _train_lanes(pending[g0:g0 + width], base, quiet, resume, progress, done, greedy)
     return [results[i] for i in range(len(specs))]
 
 
-def _train_lanes(group, base, quiet: bool, resume: bool, progress, done) -> None:
+def _train_lanes(group, base, quiet: bool, resume: bool, progress, done, greedy=None) -> None:
     from minerail.experiments.fused import LaneTrainer
 
     wall0 = time.perf_counter()
@@ -306,7 +311,7 @@ def _train_lanes(group, base, quiet: bool, resume: bool, progress, done) -> None
                             f"{len(group)} runs in lanes")
         runs = []
         for lane, (_i, run_cfg, out, ident) in enumerate(group):
-            run = _Run(run_cfg, lt.n_actions, out, ident, resume, progress)
+            run = _Run(run_cfg, lt.n_actions, out, ident, resume, progress, greedy)
             lt.adopt(lane, run.agent)
             runs.append(run)
             if bar is not None:
@@ -387,7 +392,10 @@ class _Run:
     it continues from the folder's last checkpoint."""
 
     def __init__(self, cfg, n_actions: int, out: Path, ident: dict[str, Any], resume: bool,
-                 progress):
+                 progress, greedy: dict[str, Any] | None = None):
+        from minerail.experiments.greedy import GreedySpec
+
+        self.greedy = GreedySpec.from_dict(greedy) if greedy else None
         t = cfg.training
         self.cfg, self.out, self.ident, self.progress = cfg, out, ident, progress
         self.n_ep = t.episodes
@@ -429,6 +437,11 @@ class _Run:
         row = episode_metrics(sim, episode, self.eps, end, failed, term_sums, shield_summary)
         self.store.append(row)
         out, t = self.out, self.cfg.training
+        if self.greedy is not None and self.greedy.due(episode, self.n_ep):
+            from minerail.experiments import greedy
+
+            greedy.save(out, greedy.evaluate(self.cfg.raw, self.agent.q.copy(), self.greedy,
+                                             episode))
         if rows is not None:
             ck.save_trace_part(out, episode, {"rows": rows, "mu0": np.array([sim.mu0])})
         if episode == self.n_ep or (t.checkpoint_every and episode % t.checkpoint_every == 0):
@@ -439,9 +452,10 @@ class _Run:
 
 
 def _train_loop(cfg, trainer, out: Path, ident: dict[str, Any], resume: bool, quiet: bool,
-                progress, wall0: float, shield: bool) -> dict[str, Any]:
+                progress, wall0: float, shield: bool,
+                greedy: dict[str, Any] | None = None) -> dict[str, Any]:
     t = cfg.training
-    run = _Run(cfg, trainer.n_actions, out, ident, resume, progress)
+    run = _Run(cfg, trainer.n_actions, out, ident, resume, progress, greedy)
     c0 = time.perf_counter()
     _warm_up(trainer)
     compile_s = time.perf_counter() - c0
