@@ -28,14 +28,17 @@ def test_export_writes_episode_and_trace_sheets(run_dir, tmp_path, capsys):
     assert main(["export", str(run_dir), "--xlsx", str(xlsx)]) == 0
     sheets = pd.read_excel(xlsx, sheet_name=None)
     assert len(sheets["episodes"]) == 2 * 2 * 8
-    assert any(name.startswith("ieg-s0-e") for name in sheets)
+    assert len(sheets["traces"]) == len(pd.read_parquet(run_dir / "traces.parquet"))
+    assert "rows in sheet traces" in capsys.readouterr().out
     assert main(["export", str(run_dir), "--xlsx", str(tmp_path / "x.csv")]) == 2
 
 
 def test_compare_a_run_with_itself_shows_no_difference(run_dir, capsys):
     assert main(["compare", str(run_dir), str(run_dir), "--json"]) == 0
-    rows = json.loads(capsys.readouterr().out)
+    out = json.loads(capsys.readouterr().out)
+    rows = out["rows"]
     assert rows and all(r["relative_difference"] in (0.0, None) for r in rows)
+    assert out["notes"] == [] and all(r["decision"] == "too few pairs" for r in rows)
 
 
 def test_animate_writes_a_gif_of_a_traced_episode(run_dir, tmp_path, capsys):

@@ -118,3 +118,8 @@ def test_bootstrap_band_stays_inside_the_data():
     assert np.array_equal(bootstrap_mean_band(values, axis=1)[1], lo)  # seeded
     one = bootstrap_mean_band(np.array([[1.0, np.nan]]), axis=1)
     assert math.isnan(one[1][0])
+
+
+def test_bootstrap_band_of_no_seeds_is_nan():
+    mean, lo, hi = bootstrap_mean_band(np.zeros((0, 1)), axis=0)
+    assert mean.shape == (1,) and math.isnan(mean[0]) and math.isnan(lo[0])

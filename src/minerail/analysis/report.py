@@ -57,8 +57,8 @@ def verdict(comp: dict[str, Any], paper_gain: float, what: str, scaled: bool = F
                       comp.get("p_value"))
     n, min_p, decision = comp.get("n_pairs", 0), comp.get("min_p_value"), comp.get("decision")
     paper = f"{paper_gain:+.1%}"
-    where = (" on windows scaled to this run's length, not the paper's episodes (not a test of "
-             "the paper's claim)" if scaled else "")
+    where = ("; the windows are scaled to this run's length, not the paper's episodes, so "
+             "this is not a test of the paper's claim" if scaled else "")
     if decision == "too few pairs" or rel is None or lo is None or hi is None or p is None:
         from minerail.analysis.stats import seeds_needed
 
@@ -357,8 +357,8 @@ def settings_rows(cfg, manifest: dict, summary: dict) -> list[tuple[str, str]]:
     return [
         ("config (preset or file)", f"{cfg.name} (hash {cfg.hash()})"),
         ("alpha, gamma", f"{t.alpha:g}, {t.gamma:g}"),
-        ("epsilon (Table 5), schedules", f"{t.eps_initial:g} to {t.eps_final:g}; "
-                                         f"{', '.join(summary['schedules'])}"),
+        ("epsilon (Table 5: exploitation probability), schedules",
+         f"{t.eps_initial:g} to {t.eps_final:g}; {', '.join(summary['schedules'])}"),
         ("route", f"{cfg.track.name}: {secs}"),
         ("mu0", f"{cfg.adhesion.mu0:g}"),
         ("obstacle family", f"{cfg.scenario.kind}"),
@@ -390,8 +390,8 @@ def caveats(summary: dict, cfg) -> list[str]:
                    "claims is given from them.")
     out.append("The paper's reward and safety numbers are on-policy: every episode of the "
                "window still explores (its epsilon from the schedule), so they mix the "
-               "schedules' exploration into the comparison; the greedy evaluation (below, when "
-               "run) measures the learned tables without it.")
+               "schedules' exploration into the comparison. The greedy evaluation (when run) "
+               "measures the learned tables without it.")
     sp, m = cfg.scenario, cfg.mdp
     if sp.kind in ("sudden", "mixed") and sp.appear_ahead_m <= m.s_safe_m:
         out.append(f"The sudden obstacle appears {sp.appear_ahead_m:g} m ahead, within s_safe "

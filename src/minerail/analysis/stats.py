@@ -85,8 +85,11 @@ def bootstrap_relative_ci(a: np.ndarray, b: np.ndarray, rng: np.random.Generator
     b = np.asarray(b, float)
     ia = rng.integers(0, a.size, size=(n_boot, a.size))
     ib = rng.integers(0, b.size, size=(n_boot, b.size))
-    ma = a[ia].mean(axis=1)
-    mb = b[ib].mean(axis=1)
+    return _relative_interval(a[ia].mean(axis=1), b[ib].mean(axis=1), level)
+
+
+def _relative_interval(ma: np.ndarray, mb: np.ndarray, level: float) -> tuple[float, float]:
+    """Percentile interval of the resampled relative differences (ma - mb) / |mb|."""
     with np.errstate(invalid="ignore", divide="ignore"):
         rel = (ma - mb) / np.abs(mb)
     rel = rel[np.isfinite(rel)]
@@ -157,11 +160,11 @@ def bootstrap_mean_band(values: np.ndarray, axis: int = 0, n_boot: int = 1000,
     mean of resampled values cannot leave the data's range, so neither can the band."""
     values = np.moveaxis(np.asarray(values, dtype=float), axis, -1)
     shape = values.shape[:-1]
-    flat = values.reshape(-1, values.shape[-1])
+    flat = values.reshape(int(np.prod(shape)), values.shape[-1])
     n_seeds = flat.shape[1]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
-        mean = np.nanmean(flat, axis=1) if flat.size else np.zeros(flat.shape[0])
+        mean = np.nanmean(flat, axis=1) if flat.size else np.full(flat.shape[0], np.nan)
         if n_seeds < 2:
             nan = np.full(flat.shape[0], np.nan)
             return mean.reshape(shape), nan.reshape(shape), nan.reshape(shape)
@@ -227,15 +230,7 @@ def paired_bootstrap_relative_ci(a: np.ndarray, b: np.ndarray, rng: np.random.Ge
     a = np.asarray(a, float)
     b = np.asarray(b, float)
     idx = rng.integers(0, a.size, size=(n_boot, a.size))
-    ma = a[idx].mean(axis=1)
-    mb = b[idx].mean(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rel = (ma - mb) / np.abs(mb)
-    rel = rel[np.isfinite(rel)]
-    if rel.size == 0:
-        return math.nan, math.nan
-    lo, hi = np.quantile(rel, [(1 - level) / 2, 1 - (1 - level) / 2])
-    return float(lo), float(hi)
+    return _relative_interval(a[idx].mean(axis=1), b[idx].mean(axis=1), level)
 
 
 @dataclass(frozen=True)

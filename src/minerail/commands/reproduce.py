@@ -31,9 +31,9 @@ def register(sub) -> None:
                    help="runs stepped together in one worker, their physics vectorised "
                         "(default 0: the runs split evenly over the local workers, one run "
                         "per task on Ray; 1: one run at a time); results do not depend on it")
-    p.add_argument("--greedy-every", type=int, default=50,
+    p.add_argument("--greedy-every", type=int, default=100,
                    help="evaluate each run's table greedily every K episodes and after the "
-                        "last, on fixed seeded scenarios (default: 50; 0: off)")
+                        "last, on fixed seeded scenarios (default: 100; 0: off)")
     p.add_argument("--greedy-scenarios", type=int, default=10,
                    help="scenarios per obstacle family of each greedy evaluation (default: 10)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")

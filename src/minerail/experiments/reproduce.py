@@ -51,7 +51,7 @@ class ReproduceOptions:
     lanes: int = 0  # runs stepped together per job; 0: the pending runs split over the workers
     resume: bool = False
     quiet: bool = False
-    greedy_every: int = 50  # greedy evaluation of the tables every K episodes (0: none)
+    greedy_every: int = 100  # greedy evaluation of the tables every K episodes (0: none)
     greedy_scenarios: int = 10  # fixed seeded scenarios per family of each evaluation
 
     def validate(self) -> None:
