@@ -332,6 +332,11 @@ def greedy_figure(curves: pd.DataFrame):
             ax.plot(table.index, mean, color=color, marker="o", ms=3, lw=1.1,
                     label=f"{figs.LABELS.get(sched, sched)} ({table.shape[1]} seeds)")
             ax.fill_between(table.index, lo, hi, color=color, alpha=0.2, lw=0)
+        vals = curves[col].to_numpy(float)
+        vals = vals[np.isfinite(vals)]
+        if col == "return" and vals.size and np.ptp(vals) > 20 * max(1.0, np.median(np.abs(vals))):
+            ax.set_yscale("symlog", linthresh=max(1.0, float(np.median(np.abs(vals)))))
+            label += " (symlog)"  # one run's outliers would flatten the others
         ax.set_ylabel(label, fontsize=9)
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
