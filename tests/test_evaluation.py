@@ -207,3 +207,15 @@ def test_sensitivity_small(run, tmp_path, capsys):
     assert main(["report", str(out)]) == 0
     assert "<td>action_step</td>" in (out / "report.html").read_text()
     assert main([*argv[:-2], "--windows", "9-3", "--out", str(tmp_path / "bad")]) == 2
+
+
+def test_sensitivity_inside_a_matching_run_uses_it_as_the_base(run):
+    out, _ = run
+    from minerail.experiments.sensitivity import _same_run
+
+    cfg = load_config("paper", SMALL)
+    assert _same_run(out, cfg, ReproduceOptions(seeds=3, episodes=10))
+    assert not _same_run(out, cfg, ReproduceOptions(seeds=2, episodes=10))
+    assert not _same_run(out, cfg, ReproduceOptions(seeds=3, episodes=12))
+    assert not _same_run(out, load_config("paper", [*SMALL, "adhesion.mu0=0.3"]),
+                         ReproduceOptions(seeds=3, episodes=10))

@@ -17,7 +17,8 @@ paired by seed (:func:`minerail.analysis.stats.compare_paired`) on the reward ov
 window (and the safety index). Outputs in ``OUT``: ``sensitivity.json``, ``sensitivity.csv``,
 ``sensitivity.md`` and ``sensitivity.png`` (a forest plot: one row per level, the relative
 difference and its paired 95 % interval). Written into a reproduce run folder as
-``RUN/sensitivity``, ``minerail report RUN`` shows it.
+``RUN/sensitivity``, the run is the base level when it matches (config, seeds, episodes), and
+``minerail report RUN`` shows the study.
 """
 
 from __future__ import annotations
@@ -170,7 +171,9 @@ def run_sensitivity(opts: SensitivityOptions, out: Path) -> dict[str, Any]:
         if not opts.quiet:
             print(f"sensitivity: {lv.factor} = {lv.label} ({ro.seeds} seeds x {ro.episodes} "
                   "episodes, linear and IEG)", flush=True)
-        if not _finished(d, ro.seeds):  # a level already run is reused (same config checked)
+        if lv.factor == "base" and _same_run(out.parent, cfg, ro):
+            d = out.parent  # written into a reproduce run of the base: its runs are the base
+        elif not _finished(d, ro.seeds):  # a level already run is reused (same config checked)
             reproduce(cfg, ro, d)
         runs[(lv.factor, lv.label)] = d
     rows = [evaluate_level(lv, runs[(lv.factor, lv.label)] if lv.trains else
@@ -182,6 +185,17 @@ def run_sensitivity(opts: SensitivityOptions, out: Path) -> dict[str, Any]:
               "wall_s": time.perf_counter() - started}
     write_outputs(result, out)
     return result
+
+
+def _same_run(d: Path, cfg, ro) -> bool:
+    """Is ``d`` a finished reproduce run of ``cfg`` with these seeds and episodes?"""
+    m = d / "manifest.json"
+    if not (m.exists() and (d / "metrics.parquet").exists()):
+        return False
+    man = json.loads(m.read_text())
+    return (man.get("config_hash") == cfg.hash() and man.get("episodes") == ro.episodes
+            and man.get("seeds") == list(range(ro.seeds))
+            and set(man.get("schedules", ())) >= {"ieg", "linear"})
 
 
 def _finished(d: Path, seeds: int) -> bool:
