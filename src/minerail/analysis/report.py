@@ -491,7 +491,8 @@ def _markdown(summary: dict, figures: dict[str, Path], run_dir: Path, manifest: 
 
         lines += [markdown_table(sens), ""]
         if (run_dir / "sensitivity" / "sensitivity.png").exists():
-            figures = {**figures, "sensitivity": run_dir / "sensitivity" / "sensitivity.png"}
+            lines += ["![sensitivity](sensitivity/sensitivity.png)", "",
+                      f"*{_caption('sensitivity')}*", ""]
     lines += ["", "## Caveats", ""]
     lines += [f"- {c}" for c in caveats(summary, cfg)]
     lines += ["", "## Figures", ""]
