@@ -71,12 +71,17 @@ class Comparison:
     ci_method: str = "percentile bootstrap over seeds, 95 %"
 
     def as_dict(self) -> dict:
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in asdict(self).items()}
+        return _finite_dict(self)
 
     @property
     def significant(self) -> bool:
         return math.isfinite(self.p_value) and self.p_value < 0.05
+
+
+def _finite_dict(record) -> dict:
+    """A dataclass as a JSON-able dict, non-finite floats as None."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in asdict(record).items()}
 
 
 def bootstrap_relative_ci(a: np.ndarray, b: np.ndarray, rng: np.random.Generator,
@@ -255,8 +260,7 @@ class PairedComparison:
     ci_method: str = "paired percentile bootstrap over seeds, 95 %"
 
     def as_dict(self) -> dict:
-        out = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-               for k, v in asdict(self).items()}
+        out = _finite_dict(self)
         out["seeds"] = list(self.seeds)
         return out
 
