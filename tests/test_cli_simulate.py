@@ -35,8 +35,9 @@ def test_json_summary_has_the_required_keys(capsys):
 
 def test_braking_run_stops_where_v2_over_2a_says(capsys):
     v = VehicleParams()
-    s = _json(capsys, "--track", "straight", "--initial-speed", "2.5", "--torque", "-150",
-              "--duration", "5", "--set", "vehicle.davis_b_spm=0")
+    # the closed form of a constant braking torque: the ideal torque source (paper-ideal)
+    s = _json(capsys, "--config", "paper-ideal", "--track", "straight", "--initial-speed", "2.5",
+              "--torque", "-150", "--duration", "5", "--set", "vehicle.davis_b_spm=0")
     m_eff = v.mass_kg + 2 * v.wheelset_inertia_kgm2 / v.wheel_radius_m**2
     a = (2 * 150 / v.wheel_radius_m + v.mass_kg * GRAVITY_MPS2 * v.davis_a) / m_eff
     assert s["stop_position_m"] == pytest.approx(2.5**2 / (2 * a), rel=1e-3)
@@ -45,8 +46,8 @@ def test_braking_run_stops_where_v2_over_2a_says(capsys):
 
 
 def test_speed_hold_cuts_at_the_limit_and_at_standstill(capsys):
-    s = _json(capsys, "--track", "straight", "--torque", "200", "--duration", "20",
-              "--speed-hold")
+    s = _json(capsys, "--config", "paper-ideal", "--track", "straight", "--torque", "200",
+              "--duration", "20", "--speed-hold")
     assert s["max_speed_mps"] == pytest.approx(2.83, abs=0.02)
     assert s["limit_time_s"] == pytest.approx(2.32, abs=0.02)
     s = _json(capsys, "--track", "straight", "--torque", "-150", "--initial-speed", "2.83",
@@ -181,3 +182,27 @@ def test_bad_input_through_the_installed_entry_point_has_no_traceback(tmp_path):
         "minerail: error: --duration = -5 is out of range; allowed (0, 86400]."]
     assert "Traceback" not in res.stderr and res.stdout == ""
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_issue_12_open_loop_targets(capsys):
+    # the realistic vehicle (default): the commands of issue 12's targets
+    s = _json(capsys, "--torque", "388", "--mu0", "0.2", "--duration", "20")
+    assert s["max_speed_mps"] <= 2.9 and s["max_wheel_speed_mps"] < 3.1
+    assert s["wheel_overspeed_s"] < 1.5
+    s = _json(capsys, "--torque", "-388", "--duration", "20", "--initial-speed", "2.83")
+    assert s["stop_time_s"] is not None and s["min_speed_mps"] >= -0.05
+    assert abs(s["energy_balance_residual_j"]) < 1e-6
+    s = _json(capsys, "--config", "paper-ideal", "--torque", "-388", "--duration", "20",
+              "--initial-speed", "2.83")
+    assert s["reversed"] is True and s["min_speed_mps"] < -1.0
+    s = _json(capsys, "--torque", "-300", "--duration", "10", "--initial-speed", "2.83")
+    assert 1.9 <= s["stop_position_m"] <= 2.8
+    s = _json(capsys, "--torque", "300", "--duration", "5")
+    assert 1.5 <= s["limit_time_s"] <= 2.2
+
+
+def test_reverser_drives_backwards_at_the_shunting_speed(capsys):
+    s = _json(capsys, "--reverser", "reverse", "--torque", "-300", "--duration", "15",
+              "--initial-position", "100")
+    assert -1.01 <= s["min_speed_mps"] < -0.9 and s["max_speed_mps"] <= 0.0
+    assert main(["simulate", "--reverser", "reverse", "--initial-speed", "1", "--json"]) == 2

@@ -251,10 +251,11 @@ def test_end_destination_over_the_whole_route():
 
 
 def test_end_rollback():
-    env = MineLocoEnv(config="clear")
+    # the ideal reversible torque source (paper-ideal): -300 Nm from rest drives backwards
+    env = MineLocoEnv(config=menvs.mine_loco.load_config("clear", ["vehicle.model='ideal'"]))
     env.reset(seed=0)
     for _ in range(1000):
-        obs, r, term, trunc, info = env.step(0)  # -300 Nm from rest drives backwards
+        obs, r, term, trunc, info = env.step(0)
         if term:
             break
     assert info["end_reason"] == "rollback" and info["position_m"] < -0.05

@@ -20,8 +20,9 @@ from minerail.physics.params import GRAVITY_MPS2
 
 def _flat(length_m, limit_mps, grade_permille=0.0, tmin=-300.0, tmax=300.0, mu0=1.0,
           vehicle=None, adhesion=None):
-    """A one-section track without running resistance, so the bounds are constant."""
-    veh = {"davis_a": 0.0, "davis_b_spm": 0.0, "curve_a_npkn_m": 0.0}
+    """A one-section track without running resistance, so the bounds are constant (the ideal
+    torque source: no traction envelope)."""
+    veh = {"davis_a": 0.0, "davis_b_spm": 0.0, "curve_a_npkn_m": 0.0, "model": "ideal"}
     veh.update(vehicle or {})
     adh = {"mu0": mu0}
     adh.update(adhesion or {})

@@ -4,6 +4,10 @@ Below adhesion both wheelsets roll (up to a creep of a few per mille), so the bo
 mass M + 2 J / r^2 under the tractive force 2 T / r and the Davis resistance
 W (a + b |v| + c v^2); on a grade of angle theta the weight adds W sin(theta) and stiction holds
 the vehicle while W sin(theta) <= W a (the static resistance).
+
+The closed forms are those of the ideal torque source (``vehicle.model = "ideal"``, preset
+paper-ideal): the command is the torque. The envelope of the realistic vehicle is tested in
+``test_physics_envelope.py``.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ W = VEH.mass_kg * GRAVITY_MPS2
 
 
 def _loco(mu0=0.4, track=None, **vehicle):
+    vehicle.setdefault("model", "ideal")
     veh = dataclasses.replace(VEH, **vehicle)
     return Locomotive(vehicle=veh, track=track or CFG.track, mu0=mu0), veh
 
@@ -146,7 +151,7 @@ def test_hydraulic_brake_stops_but_never_reverses(grade):
 
 
 def test_a_negative_motor_torque_held_after_the_stop_drives_backwards():
-    # SPEC 3.4: the motor torque is reversible, the hydraulic brake is not
+    # the ideal torque source is reversible (paper-ideal), the hydraulic brake is not
     loco, _ = _loco(0.4)
     loco.reset(0.0, 1.0)
     states, s = loco.run(np.full(500, -100.0))

@@ -3,6 +3,7 @@ NaN detection, and the batched kernel giving the single-vehicle numbers."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -24,8 +25,12 @@ HILLY = Track(sections=(Section(length_m=30.0, grade_permille=15.0),
                         Section(length_m=100.0, grade_permille=40.0)), name="hilly")
 
 
-def _loco(mu0=0.4, track=None, dt_physics=0.001):
-    return Locomotive(vehicle=VEH, track=track or CFG.track, mu0=mu0,
+IDEAL = dataclasses.replace(VEH, model="ideal")
+MODELS = {"realistic": VEH, "ideal": IDEAL}
+
+
+def _loco(mu0=0.4, track=None, dt_physics=0.001, model="realistic"):
+    return Locomotive(vehicle=MODELS[model], track=track or CFG.track, mu0=mu0,
                       integrator=IntegratorParams(dt_physics_s=dt_physics, dt_control_s=0.01))
 
 
@@ -52,9 +57,10 @@ SCENARIOS = [  # torque schedule, brake, mu0, v0
 ]
 
 
+@pytest.mark.parametrize("model", ["realistic", "ideal"])
 @pytest.mark.parametrize("name,schedule,brake,mu0,v0", SCENARIOS, ids=[s[0] for s in SCENARIOS])
-def test_energy_balance_closes(name, schedule, brake, mu0, v0):
-    loco = _loco(mu0, HILLY)
+def test_energy_balance_closes(name, schedule, brake, mu0, v0, model):
+    loco = _loco(mu0, HILLY, model=model)
     loco.reset(0.0, v0)
     states, s = loco.run(schedule(3000), brake)
     residual, scale = _energy_residual(states, v0)
@@ -68,11 +74,12 @@ def test_energy_balance_closes(name, schedule, brake, mu0, v0):
 @pytest.mark.parametrize("name,schedule,brake,mu0,v0", SCENARIOS + [
     ("lubricated rail spin", lambda n: np.full(n, 150.0), 0.0, 0.05, 0.0),
 ], ids=[s[0] for s in SCENARIOS] + ["lubricated rail spin"])
+@pytest.mark.parametrize("model", ["realistic", "ideal"])
 def test_halving_the_physics_step_changes_a_10_s_trajectory_by_under_0_1_percent(
-        name, schedule, brake, mu0, v0):
+        name, schedule, brake, mu0, v0, model):
     ends = []
     for dt in (0.001, 0.0005):
-        loco = _loco(mu0, CFG.track, dt)
+        loco = _loco(mu0, CFG.track, dt, model)
         loco.reset(0.0, v0)
         states, _ = loco.run(schedule(1000), brake)
         ends.append(states[:, dyn.S_X])
@@ -85,9 +92,10 @@ def test_halving_the_physics_step_changes_a_10_s_trajectory_by_under_0_1_percent
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(torques=st.lists(st.floats(-450.0, 450.0), min_size=1, max_size=6),
        mu0=st.floats(0.05, 0.6), v0=st.floats(-5.0, 5.0), brake=st.floats(0.0, 600.0),
-       braking=st.booleans(), start=st.floats(0.0, 190.0))
-def test_fuzzed_commands_never_produce_nan(torques, mu0, v0, brake, braking, start):
-    loco = _loco(mu0, HILLY)
+       braking=st.booleans(), start=st.floats(0.0, 190.0),
+       model=st.sampled_from(["realistic", "ideal"]))
+def test_fuzzed_commands_never_produce_nan(torques, mu0, v0, brake, braking, start, model):
+    loco = _loco(mu0, HILLY, model=model)
     loco.reset(start, v0)
     n = 40  # 0.4 s per command: stops, reversals and spin onsets happen within
     schedule = np.repeat(np.asarray(torques), n)
@@ -100,7 +108,7 @@ def test_fuzzed_commands_never_produce_nan(torques, mu0, v0, brake, braking, sta
 
 @pytest.mark.parametrize("mu0", [0.05, 0.6])
 def test_standstill_and_reversal_stay_finite(mu0):
-    loco = _loco(mu0)
+    loco = _loco(mu0, model="ideal")  # the realistic vehicle cannot reverse on its own
     loco.reset(0.0, 0.0)
     cmds = np.concatenate([np.zeros(100), np.full(100, 450.0), np.full(200, -450.0),
                            np.zeros(300), np.full(100, 30.0), np.zeros(100)])
@@ -123,8 +131,9 @@ def test_nan_is_detected_not_hidden():
                            loco.n_sub, loco.dt)
 
 
-def test_a_torque_beyond_the_motor_is_clipped():
-    a, b = _loco(), _loco()
+@pytest.mark.parametrize("model", ["realistic", "ideal"])
+def test_a_torque_beyond_the_motor_is_clipped(model):
+    a, b = _loco(model=model), _loco(model=model)
     a.reset(0.0, 1.0)
     b.reset(0.0, 1.0)
     sa = a.step(10 * VEH.motor_torque_max_nm)
@@ -139,11 +148,12 @@ def test_time_advances_by_whole_control_steps():
     assert states[-1, dyn.S_T] == pytest.approx(60.0, abs=1e-9)
 
 
-def test_batched_kernel_gives_the_single_vehicle_numbers_byte_for_byte():
+@pytest.mark.parametrize("model", ["realistic", "ideal"])
+def test_batched_kernel_gives_the_single_vehicle_numbers_byte_for_byte(model):
     rng = np.random.default_rng(7)
     n = 150
     track = HILLY.to_array()
-    p = VEH.to_array()
+    p = MODELS[model].to_array()
     states = np.zeros((n, dyn.N_STATE))
     adh = np.zeros((n, 5))
     for j in range(n):
@@ -165,11 +175,12 @@ def test_batched_kernel_gives_the_single_vehicle_numbers_byte_for_byte():
     assert single[:, dyn.S_E_BRAKE].max() > 0.0  # and the hydraulic brake
 
 
-def test_batched_rows_step_only_the_given_rows_exactly():
+@pytest.mark.parametrize("model", ["realistic", "ideal"])
+def test_batched_rows_step_only_the_given_rows_exactly(model):
     rng = np.random.default_rng(3)
     n = 70  # more than one block of lanes
     track = HILLY.to_array()
-    p = VEH.to_array()
+    p = MODELS[model].to_array()
     states = np.zeros((n, dyn.N_STATE))
     adh = np.zeros((n, 5))
     for j in range(n):

@@ -31,7 +31,8 @@ def test_all_forty_runs_are_there_and_finite(study):
 def test_study_numbers_follow_the_physics(study):
     table, _, _ = study
     row = ts._get(table, "straight", 0.4, 100.0)
-    # below adhesion: v_max / a with a from the closed form (linear resistance in v)
+    # below adhesion: v_max / a with a from the closed form (linear resistance in v); the
+    # speed cut-off's taper (the last 0.02 m/s below 10.2 km/h) adds a millisecond
     assert row.time_to_max_s == pytest.approx(4.91, abs=0.02)
     assert not row.spin
     # a larger driving torque reaches the limit sooner, a larger braking torque stops sooner

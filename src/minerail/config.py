@@ -19,7 +19,12 @@ from pathlib import Path
 from typing import Any
 
 from minerail.errors import ConfigError
-from minerail.physics.params import AdhesionParams, IntegratorParams, VehicleParams
+from minerail.physics.params import (
+    AdhesionParams,
+    ConsistParams,
+    IntegratorParams,
+    VehicleParams,
+)
 from minerail.physics.track import Track
 from minerail.records import build
 
@@ -27,6 +32,7 @@ SECTION_TYPES: dict[str, type] = {
     "vehicle": VehicleParams,
     "adhesion": AdhesionParams,
     "integrator": IntegratorParams,
+    "consist": ConsistParams,
 }
 
 

@@ -28,8 +28,9 @@ def register(sub) -> None:
     add_config_options(p)
     src = p.add_mutually_exclusive_group()
     src.add_argument("--torque", type=float, default=None, metavar="NM",
-                     help="constant motor torque per axle, N m (default 0; negative brakes "
-                     "electrically and can drive backwards)")
+                     help="constant motor torque command per axle, N m (default 0); against "
+                     "the reverser's direction it brakes electrically (realistic vehicle: "
+                     "fading to 0 at standstill; vehicle.model = ideal: a reversible drive)")
     src.add_argument("--torque-csv", default=None, metavar="FILE",
                      help="torque against time: a CSV with header columns time (s) and torque "
                      "(N m per axle), optionally brake (N m); times non-decreasing, a repeated "
@@ -49,6 +50,10 @@ def register(sub) -> None:
                    help="simulated time, s (default 60)")
     p.add_argument("--initial-speed", type=float, default=0.0, metavar="MPS",
                    help="initial speed, m/s, wheels rolling without slip (default 0)")
+    p.add_argument("--reverser", choices=("forward", "reverse"), default=None,
+                   help="initial reverser position (default: along --initial-speed, forward "
+                   "at rest); in reverse a negative torque drives backwards, up to "
+                   "vehicle.reverse_speed_mps")
     p.add_argument("--initial-position", type=float, default=0.0, metavar="M",
                    help="initial position along the track, m (default 0)")
     p.add_argument("--dt-physics", type=float, default=None, metavar="S",
@@ -236,9 +241,17 @@ def _prepare(args: argparse.Namespace) -> dict:
             need = math.ceil(n_steps / MAX_TRACE_ROWS)
             raise ConfigError(f"the trace would have {rows} rows (more than {MAX_TRACE_ROWS}); "
                               f"use --every {need} or more, or a shorter --duration.")
+    reverser = getattr(args, "reverser", None)
+    if reverser == "reverse" and v0 > 0.0:
+        raise ConfigError(f"--reverser reverse with --initial-speed {v0:g} > 0: the reverser "
+                          "points along the motion; start at rest or moving backwards.")
+    if reverser == "forward" and v0 < 0.0:
+        raise ConfigError(f"--reverser forward with --initial-speed {v0:g} < 0: the reverser "
+                          "points along the motion; start at rest or moving forwards.")
+    rev = None if reverser is None else (1 if reverser == "forward" else -1)
     return dict(cfg=cfg, track=track, integrator=integrator, mu0=float(mu0), duration=duration,
                 v0=v0, x0=x0, torque=torque, brake=brake, source=source, out=out, plot=plot,
-                every=every, n_steps=n_steps)
+                every=every, n_steps=n_steps, reverser=rev)
 
 
 def simulate(job: dict):
@@ -248,8 +261,9 @@ def simulate(job: dict):
 
     cfg = job["cfg"]
     loco = Locomotive(vehicle=cfg.vehicle, track=job["track"], mu0=job["mu0"],
-                      integrator=job["integrator"], adhesion=cfg.adhesion)
-    loco.reset(job["x0"], job["v0"])
+                      integrator=job["integrator"], adhesion=cfg.adhesion,
+                      consist=getattr(cfg, "consist", None))
+    loco.reset(job["x0"], job["v0"], reverser=job.get("reverser"))
     states, summ = loco.run(job["torque"], job["brake"], speed_hold=job["speed_hold"],
                             every=job["every"])
     final = states[-1]
@@ -258,6 +272,9 @@ def simulate(job: dict):
 
     def opt(x: float):
         return None if math.isnan(x) else float(x)
+
+    kinetic, residual = energy_balance(states[0], final, loco.mass_kg,
+                                       cfg.vehicle.wheelset_inertia_kgm2)
 
     summary = {
         "final_time_s": float(final[dyn.S_T]),
@@ -275,12 +292,16 @@ def simulate(job: dict):
         "spin_time_s": float(final[dyn.S_SPIN_TIME]),
         "slide_time_s": float(final[dyn.S_SLIDE_TIME]),
         "peak_abs_creep": summ["peak_abs_creep"],
+        "max_wheel_speed_mps": summ["max_wheel_speed_mps"],
+        "wheel_overspeed_s": summ["wheel_overspeed_s"],
         "traction_energy_j": float(final[dyn.S_E_TRAC]),
         "regen_energy_j": float(final[dyn.S_E_REGEN]),
         "creep_loss_j": float(final[dyn.S_E_CREEP]),
         "resistance_loss_j": float(final[dyn.S_E_RES]),
         "brake_loss_j": float(final[dyn.S_E_BRAKE]),
         "potential_energy_j": float(final[dyn.S_E_POT]),
+        "kinetic_energy_j": kinetic,
+        "energy_balance_residual_j": residual,
         "steps": int(summ["steps"]),
         "ok": bool(summ["ok"]),
         "mu0": job["mu0"],
@@ -293,6 +314,21 @@ def simulate(job: dict):
         "dt_control_s": job["integrator"].dt_control_s,
     }
     return frame, summary
+
+
+def energy_balance(first, last, mass_kg: float, inertia_kgm2: float) -> tuple[float, float]:
+    """(kinetic + rotational energy gained, energy drawn - regenerated - everything it went
+    into) between two states: the residual of the balance, ~0 when it closes."""
+    from minerail.physics import dynamics as dyn
+
+    ke = (0.5 * mass_kg * (last[dyn.S_V] ** 2 - first[dyn.S_V] ** 2)
+          + 0.5 * inertia_kgm2 * (last[dyn.S_W1] ** 2 + last[dyn.S_W2] ** 2
+                                  - first[dyn.S_W1] ** 2 - first[dyn.S_W2] ** 2))
+    work = (last[dyn.S_E_TRAC] - first[dyn.S_E_TRAC]) - (last[dyn.S_E_REGEN]
+                                                         - first[dyn.S_E_REGEN])
+    into = ke + sum(last[i] - first[i] for i in (dyn.S_E_POT, dyn.S_E_CREEP, dyn.S_E_RES,
+                                                 dyn.S_E_BRAKE))
+    return float(ke), float(work - into)
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -13,7 +13,9 @@ code.
   to each lower limit ahead, to a stop at the destination, and to a stop s_safe behind the
   obstacle ahead. Adhesion-aware torque bounds (a share of the Polach peak at mu0: traction
   control) keep it from spinning or sliding the wheels; it holds with the hydraulic brake at
-  standstill.
+  standstill. Its commands respect the traction envelope (:mod:`minerail.physics.envelope`),
+  and where the electric brake fades near standstill the hydraulic brake tops it up (blended
+  braking) to the braking force asked for.
 - :class:`CarFollowingController`: a constant-time-gap (CTG) car follower for obstacles and
   leading vehicles: the acceleration command is the least of the speed tracker's, the spacing
   law k_g (gap - s0 - h v) + k_r (v_lead - v), and a safe-speed law (the speed from which it
@@ -42,7 +44,8 @@ from minerail.control.min_time import (
 )
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import axle_loads, section_index, track_forces
-from minerail.physics.params import P_CONTACT, P_MASS, P_RADIUS, P_VEPS
+from minerail.physics.envelope import electric_brake_limit, traction_limit
+from minerail.physics.params import P_CONTACT, P_DAVIS_A, P_G, P_MASS, P_RADIUS, P_VEPS
 from minerail.physics.track import T_LIMIT, T_START
 
 
@@ -145,8 +148,24 @@ def _feedforward(p, track, x, v, accel):
 
 
 @nb.njit(cache=True, inline="always")
-def _bounds(cp):
-    return max(cp[CP_TMIN], -cp[CP_T_BRAKE]), min(cp[CP_TMAX], cp[CP_T_DRIVE])
+def _bounds(cp, p, v):
+    """(braking, traction) torque bounds per axle at speed ``v``: the action range, the
+    adhesion-aware bounds and the motor's traction envelope."""
+    hi = min(cp[CP_TMAX], cp[CP_T_DRIVE], traction_limit(p, v / p[P_RADIUS], v, 1.0))
+    return max(cp[CP_TMIN], -cp[CP_T_BRAKE]), hi
+
+
+@nb.njit(cache=True, inline="always")
+def _blend(cp, p, v, u):
+    """(motor torque, hydraulic brake) for a torque request ``u`` already within the bounds:
+    a braking request the electric brake cannot give (it fades near standstill) is topped up
+    by the hydraulic brake, if the controller may use it."""
+    e_lim = electric_brake_limit(p, v / p[P_RADIUS], cp[CP_DT])
+    if u >= -e_lim:
+        return u, 0.0
+    if cp[CP_HOLD_BRAKE] <= 0.0:
+        return -e_lim, 0.0
+    return -e_lim, min(-e_lim - u, cp[CP_HOLD_BRAKE])
 
 
 @nb.njit(cache=True)
@@ -172,14 +191,14 @@ def _pi(cp, cs, track, p, x, v, gap):
         cs[CS_INT] = 0.0
         return 0.0, cp[CP_HOLD_BRAKE]
     e = v_ref - v
-    lo, hi = _bounds(cp)
+    lo, hi = _bounds(cp, p, v)
     u = _feedforward(p, track, x, v, a_ref) + cp[CP_KP] * e + cp[CP_KI] * cs[CS_INT]
     # conditional integration (anti-windup): only near the target (the feedforward carries the
     # transients) and not while saturated and pushing further
     if abs(e) < INTEGRATION_ZONE_MPS and ((lo < u < hi) or (u >= hi and e < 0.0)
                                           or (u <= lo and e > 0.0)):
         cs[CS_INT] += e * cp[CP_DT]
-    return min(max(u, lo), hi), 0.0
+    return _blend(cp, p, v, min(max(u, lo), hi))
 
 
 @nb.njit(cache=True)
@@ -209,8 +228,8 @@ def _follow(cp, cs, track, p, x, v, gap):
     cs[CS_PREV_V] = v
     if a_cmd <= 0.0 and abs(v) <= cp[CP_STOP_SPEED]:
         return 0.0, cp[CP_HOLD_BRAKE]
-    lo, hi = _bounds(cp)
-    return min(max(_feedforward(p, track, x, v, a_cmd), lo), hi), 0.0
+    lo, hi = _bounds(cp, p, v)
+    return _blend(cp, p, v, min(max(_feedforward(p, track, x, v, a_cmd), lo), hi))
 
 
 @nb.njit(cache=True)
@@ -229,9 +248,9 @@ def _profile_track(cp, cs, sched, track, p, x, v):
     v_p = math.sqrt(max(u2, 0.0))
     ff = np.interp(x, sched[:, 0], sched[:, 2])
     e = max(v_p - cp[CP_BAND], 0.0) - v
-    lo, hi = _bounds(cp)
+    lo, hi = _bounds(cp, p, v)
     u = cp[CP_FF_SHARE] * ff + cp[CP_KP] * e
-    return min(max(u, lo), hi), 0.0
+    return _blend(cp, p, v, min(max(u, lo), hi))
 
 
 @nb.njit(cache=True)
@@ -294,7 +313,7 @@ class CompiledPolicy:
         self.approach = approach_m
         self.obstacle_margin = obstacle_margin_m
         self.hold_brake = hold_brake
-        self.p = cfg.vehicle.to_array()
+        self.p = cfg.vehicle.to_array(getattr(cfg, "consist", None))
         self.track = cfg.track.to_array()
         self.cs = np.zeros(N_CS)
         self.sched = np.zeros((1, 3))
@@ -312,7 +331,7 @@ class CompiledPolicy:
         self.mu0 = float(mu0)
         adh = cfg.adhesion.to_array(self.mu0)
         r = v.wheel_radius_m
-        m_eff = v.effective_mass_kg
+        m_eff = effective_mass(p)  # the train's
         a_drive = 2.0 * m.torque_max_nm / r / m_eff
         a_brake = 2.0 * -m.torque_min_nm / r / m_eff
         vmax = max(s.speed_limit_mps for s in cfg.track.sections)
@@ -321,7 +340,7 @@ class CompiledPolicy:
                                             min(a_drive, 0.95 * self.mu0 * 9.80665),
                                             min(a_brake, 0.95 * self.mu0 * 9.80665))
         t_brake_eff = min(t_brake, -m.torque_min_nm)
-        decel = (2.0 * t_brake_eff / r + v.mass_kg * 9.80665 * v.davis_a) / m_eff
+        decel = (2.0 * t_brake_eff / r + p[P_MASS] * p[P_G] * p[P_DAVIS_A]) / m_eff
         cp = self.cp
         cp[:] = 0.0
         cp[CP_KIND] = self.kind

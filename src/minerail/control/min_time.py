@@ -13,13 +13,19 @@ The bounds come from the same force laws as the physics core (:func:`track_force
 - torque-limited:   M_eff a = 2 T / r - R(v, x) - G(x),    M_eff = M + 2 J / r^2;
 - adhesion-limited: M a = 2 F_peak(v, Q_light) - R(v, x) - G(x),
 
+with M the train's mass (locomotive and cars) and the normal loads the locomotive's own. The
+torque is bounded by the action range and by the traction envelope of the realistic vehicle
+(:func:`minerail.physics.envelope.traction_limit`: min(T_max, P / omega) and the speed cut-off;
+its electric brake :func:`~minerail.physics.envelope.electric_brake_limit` fades at standstill),
+
 where F_peak is the peak of Polach's creep force over the slip velocity at the body speed v,
 at the load of the lighter axle after the quasi-static load transfer M a h / wheelbase (both
 axles receive the same torque, so the lighter axle bounds both), found by a bracketing search on
 the creep curve of the physics core. T is bounded by the action range ``[mdp] torque_min_nm,
 torque_max_nm``; optionally the hydraulic brake adds up to ``hydraulic_brake_max_nm`` per axle
-of braking torque. The profile ignores the torque-rate (smoothing) limit and the creep
-transients, so T_min is a lower bound on every controller's trip time.
+of braking torque. The profile ignores the torque-rate (smoothing) limit, the hydraulic brake's
+build-up time and the creep transients, so T_min is a lower bound on every controller's trip
+time.
 """
 
 from __future__ import annotations
@@ -33,8 +39,10 @@ import numpy as np
 from minerail.errors import ConfigError
 from minerail.physics.adhesion import creep_force
 from minerail.physics.dynamics import axle_loads, section_index, track_forces
+from minerail.physics.envelope import electric_brake_limit, traction_limit
 from minerail.physics.params import (
     P_CONTACT,
+    P_FADE,
     P_INERTIA,
     P_MASS,
     P_RADIUS,
@@ -45,6 +53,8 @@ from minerail.physics.track import T_END, T_LIMIT, T_START
 _GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 _W_MIN = 1e-6  # smallest slip velocity searched, m/s
 _W_MAX = 10.0  # largest traction slip velocity searched, m/s
+_END_NODES = 64  # geometric grid nodes in the last grid interval before the destination
+_FINE_STEPS = 32  # integration steps per grid interval at low speed (the electric brake's fade)
 
 
 # --- the peak of the creep curve ---------------------------------------------------------------
@@ -138,10 +148,12 @@ def effective_mass(p):
 
 @nb.njit(cache=True)
 def max_acceleration(p, adh, track, sec, v, torque_max_nm):
-    """Largest body acceleration (m/s^2, may be negative) at speed ``v`` on section ``sec``."""
+    """Largest body acceleration (m/s^2, may be negative) at speed ``v`` on section ``sec``,
+    with at most ``torque_max_nm`` per axle and within the traction envelope."""
     q_total, grade, _, res = track_forces(p, track, sec, v)
     m_eff = effective_mass(p)
-    a_torque = (2.0 * torque_max_nm / p[P_RADIUS] - res - grade) / m_eff
+    tq = min(torque_max_nm, traction_limit(p, v / p[P_RADIUS], v, 1.0))
+    a_torque = (2.0 * tq / p[P_RADIUS] - res - grade) / m_eff
     # the adhesion bound depends on itself through the load transfer: solve
     # a = (F(a) - res - grade) / M by the secant method (F falls slowly with a)
     a0 = a_torque
@@ -158,11 +170,14 @@ def max_acceleration(p, adh, track, sec, v, torque_max_nm):
 
 
 @nb.njit(cache=True)
-def max_deceleration(p, adh, track, sec, v, brake_torque_nm):
+def max_deceleration(p, adh, track, sec, v, electric_nm, hydraulic_nm, dt_control_s):
     """Largest body deceleration (m/s^2, positive slows down) at speed ``v`` on section ``sec``
-    with ``brake_torque_nm`` of braking torque per axle (motor plus hydraulic)."""
+    with up to ``electric_nm`` of electric braking per axle (within the envelope, which fades
+    at standstill) plus ``hydraulic_nm`` of hydraulic brake per axle."""
     q_total, grade, _, res = track_forces(p, track, sec, v)
     m_eff = effective_mass(p)
+    brake_torque_nm = min(electric_nm, electric_brake_limit(p, v / p[P_RADIUS], dt_control_s))
+    brake_torque_nm += hydraulic_nm
     d_torque = (2.0 * brake_torque_nm / p[P_RADIUS] + res + grade) / m_eff
     # below the creep floor speed v_eps the model's braking creep force fades linearly with v
     # (a creep-model artefact that would make the last millimetre take forever): count the
@@ -198,7 +213,8 @@ def _node_limits(track, xs):
 
 
 @nb.njit(cache=True)
-def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, brake_torque_nm):
+def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, electric_nm, hydraulic_nm,
+                     dt_control_s):
     """Squared speeds of the minimum-time profile on grid ``xs`` and a feasibility code
     (0 feasible, 1 cannot move on / stalls, 2 cannot stop: braking is too weak)."""
     n = xs.shape[0]
@@ -208,14 +224,19 @@ def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, brake_tor
     fwd = np.empty(n)
     fwd[0] = min(v_start * v_start, ulim[0])
     code = 0
+    slow = (2.0 * p[P_FADE]) ** 2  # below this squared speed the envelope bends: finer steps
     for i in range(n - 1):
         dx = xs[i + 1] - xs[i]
         sec = section_index(track, 0.5 * (xs[i] + xs[i + 1]), 0)
         u = fwd[i]
-        k1 = 2.0 * max_acceleration(p, adh, track, sec, math.sqrt(u), torque_max_nm)
-        up = max(u + dx * k1, 0.0)
-        k2 = 2.0 * max_acceleration(p, adh, track, sec, math.sqrt(up), torque_max_nm)
-        un = u + 0.5 * dx * (k1 + k2)
+        m = _FINE_STEPS if u < slow else 1
+        h = dx / m
+        un = u
+        for _ in range(m):
+            k1 = 2.0 * max_acceleration(p, adh, track, sec, math.sqrt(un), torque_max_nm)
+            up = max(un + h * k1, 0.0)
+            k2 = 2.0 * max_acceleration(p, adh, track, sec, math.sqrt(up), torque_max_nm)
+            un = max(un + 0.5 * h * (k1 + k2), 0.0) if m > 1 else un + 0.5 * h * (k1 + k2)
         if un <= 0.0:
             code = 1
             un = 0.0
@@ -226,10 +247,16 @@ def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, brake_tor
         dx = xs[i + 1] - xs[i]
         sec = section_index(track, 0.5 * (xs[i] + xs[i + 1]), 0)
         u = bwd[i + 1]
-        k1 = 2.0 * max_deceleration(p, adh, track, sec, math.sqrt(u), brake_torque_nm)
-        up = max(u + dx * k1, 0.0)
-        k2 = 2.0 * max_deceleration(p, adh, track, sec, math.sqrt(up), brake_torque_nm)
-        un = u + 0.5 * dx * (k1 + k2)
+        m = _FINE_STEPS if u < slow else 1
+        h = dx / m
+        un = u
+        for _ in range(m):
+            k1 = 2.0 * max_deceleration(p, adh, track, sec, math.sqrt(un), electric_nm,
+                                        hydraulic_nm, dt_control_s)
+            up = max(un + h * k1, 0.0)
+            k2 = 2.0 * max_deceleration(p, adh, track, sec, math.sqrt(up), electric_nm,
+                                        hydraulic_nm, dt_control_s)
+            un = un + 0.5 * h * (k1 + k2)
         if un <= 0.0 and i > 0:
             code = 2
             un = 0.0
@@ -321,13 +348,13 @@ def minimum_time_profile(cfg, mu0: float | None = None, use_brake: bool = False,
     v = cfg.vehicle
     mu0 = cfg.adhesion.mu0 if mu0 is None else float(mu0)
     adh = cfg.adhesion.to_array(mu0)
-    p = v.to_array()
+    p = v.to_array(getattr(cfg, "consist", None))
     track = cfg.track.to_array()
     tmax = m.torque_max_nm if torque_max_nm is None else float(torque_max_nm)
     tmin = m.torque_min_nm if torque_min_nm is None else float(torque_min_nm)
     if tmax <= 0.0 or tmin >= 0.0:
         raise ConfigError("the minimum-time profile needs torque_max_nm > 0 > torque_min_nm.")
-    brake_torque = -tmin + (v.hydraulic_brake_max_nm if use_brake else 0.0)
+    hydraulic = v.hydraulic_brake_max_nm if use_brake else 0.0
     x0 = m.initial_position_m
     dest = m.destination(cfg.track)
     if dest <= x0:
@@ -335,8 +362,14 @@ def minimum_time_profile(cfg, mu0: float | None = None, use_brake: bool = False,
                           f"= {x0:g} m.")
     n = max(2, int(math.ceil((dest - x0) / grid_m - 1e-9)) + 1)
     xs = np.linspace(x0, dest, n)
+    if not v.ideal:
+        # the electric brake fades at standstill: the last centimetres of the stop take a
+        # time that a uniform grid does not resolve; geometric nodes towards the destination
+        near = dest - np.geomspace(1e-7, min(grid_m, 0.5 * (dest - x0)), _END_NODES)
+        xs = np.unique(np.concatenate([xs, near[near > x0]]))
+        n = xs.shape[0]
     u, code = forward_backward(p, adh, track, xs, max(m.initial_speed_mps, 0.0), 0.0, tmax,
-                               brake_torque)
+                               -tmin, hydraulic, cfg.integrator.dt_control_s)
     speed = np.sqrt(np.maximum(u, 0.0))
     dx = np.diff(xs)
     vsum = speed[1:] + speed[:-1]
@@ -348,14 +381,17 @@ def minimum_time_profile(cfg, mu0: float | None = None, use_brake: bool = False,
     mids = 0.5 * (xs[1:] + xs[:-1])
     torque = np.empty(n - 1)
     brake = np.zeros(n - 1)
-    m_eff = v.effective_mass_kg
+    m_eff = effective_mass(p)
+    r = v.wheel_radius_m
+    dtc = cfg.integrator.dt_control_s
     for i in range(n - 1):
         sec = section_index(track, mids[i], 0)
         _, grade, _, res = track_forces(p, track, sec, vmid[i])
-        need = v.wheel_radius_m * (m_eff * accel[i] + res + grade) / 2.0
-        torque[i] = min(max(need, tmin), tmax)
-        if use_brake and need < tmin:
-            brake[i] = min(tmin - need, v.hydraulic_brake_max_nm)
+        need = r * (m_eff * accel[i] + res + grade) / 2.0
+        lo = max(tmin, -electric_brake_limit(p, vmid[i] / r, dtc))
+        torque[i] = min(max(need, lo), tmax)
+        if use_brake and need < lo:
+            brake[i] = min(lo - need, v.hydraulic_brake_max_nm)
     feasible = code == 0 and bool(np.isfinite(time[-1]))
     reason = ("" if feasible else
               "the vehicle cannot move on (stalls) at this friction and torque" if code == 1 else

@@ -36,13 +36,14 @@ import numba as nb
 import numpy as np
 
 from minerail.physics.adhesion import FASTMATH, JIT, polach
+from minerail.physics.envelope import at_standstill, hydraulic_brake, motor_torque
 from minerail.physics.params import (
     A_A,
     A_B,
     A_KA,
     A_KS,
     A_MU0,
-    P_BRAKE_MAX,
+    P_ADH_MASS,
     P_CONTACT,
     P_CURVE_A,
     P_CURVE_B,
@@ -56,7 +57,6 @@ from minerail.physics.params import (
     P_RADIUS,
     P_SPIN_CREEP,
     P_SPIN_VEL,
-    P_TORQUE_MAX,
     P_VEPS,
     P_WHEELBASE,
 )
@@ -90,6 +90,9 @@ STATE_FIELDS = (
     "section",  # index of the current track section
     "torque_nm",  # motor torque per axle applied in the last control step
     "brake_nm",  # hydraulic brake command per axle in the last control step
+    "reverser",  # +1 forward, -1 reverse (0 counts as forward); changes only at standstill
+    "motor_torque_nm",  # motor torque per axle the envelope let through in the last step
+    "brake_applied_nm",  # hydraulic brake torque per axle applied in the last step
 )
 (
     S_T,
@@ -118,6 +121,9 @@ STATE_FIELDS = (
     S_SEC,
     S_TORQUE,
     S_BRAKE,
+    S_REVERSER,
+    S_MOTOR_TORQUE,
+    S_BRAKE_APPLIED,
 ) = range(len(STATE_FIELDS))
 N_STATE = len(STATE_FIELDS)
 
@@ -154,24 +160,40 @@ def _flush(x):
     return 0.0 if abs(x) < TINY else x
 
 
-@nb.njit(inline="always", **CORE)
-def _commands(torque_nm, brake_nm, tmax, bmax):
-    """Motor torque clipped to +-tmax and brake command to [0, bmax]; a NaN command makes the
-    torque NaN (so the step fails visibly) instead of being clipped into a number."""
-    tq = torque_nm
-    if tq > tmax:
-        tq = tmax
-    elif tq < -tmax:
-        tq = -tmax
-    b = brake_nm
-    if b > bmax:
-        b = bmax
-    elif b < 0.0:
-        b = 0.0
+@nb.njit(**CORE)
+def form_commands(state, p, torque_nm, brake_nm, dt_control_s):
+    """The torques of one control step from the commands and the state at its start: the motor
+    torque through the traction envelope and the hydraulic brake through its build-up
+    (:mod:`minerail.physics.envelope`). Records commands and applied torques in the state and
+    returns (motor torque per axle, hydraulic brake per axle). The ideal vehicle: the commands
+    clipped to +-T_max and [0, B_max]; a NaN brake makes the torque NaN."""
+    state[S_TORQUE] = torque_nm
+    state[S_BRAKE] = brake_nm
+    tq = motor_torque(p, torque_nm, state[S_W1], state[S_W2], state[S_V], state[S_REVERSER],
+                      dt_control_s)
+    b = hydraulic_brake(p, brake_nm, state[S_BRAKE_APPLIED], dt_control_s)
     if b != b:
         tq = b
         b = 0.0
+    state[S_MOTOR_TORQUE] = tq
+    state[S_BRAKE_APPLIED] = b
     return tq, b
+
+
+@nb.njit(**JIT)
+def set_reverser(state, p, direction):
+    """Set the reverser to ``direction`` (+1 forward, -1 reverse). Accepted only at standstill
+    (vehicle and wheels within the stop speed) or if it is already set so; returns whether the
+    reverser now points that way."""
+    d = -1.0 if direction < 0.0 else 1.0
+    now = -1.0 if state[S_REVERSER] < 0.0 else 1.0
+    if d == now:
+        state[S_REVERSER] = d
+        return True
+    if at_standstill(p, state[S_V], state[S_W1], state[S_W2]):
+        state[S_REVERSER] = d
+        return True
+    return False
 
 
 @nb.njit(**JIT)
@@ -187,10 +209,12 @@ def section_index(track, x, hint):
 
 
 @nb.njit(inline="always", **CORE)
-def _track_consts(track, sec, weight, curve_a, curve_b, davis_a):
+def _track_consts(track, sec, weights, curve_a, curve_b, davis_a):
     """Normal load, grade force along +x and static (breakaway) resistance on section ``sec``:
-    basic resistance plus the curve resistance A/(R - B) N/kN."""
-    q_total = weight * track[sec, T_COS]
+    basic resistance plus the curve resistance A/(R - B) N/kN. ``weights`` = (weight of the
+    train, weight on the driven axles)."""
+    weight, adh_weight = weights
+    q_total = adh_weight * track[sec, T_COS]
     grade_force = weight * track[sec, T_SIN]
     radius = track[sec, T_RADIUS]
     res_curve = 0.0
@@ -219,7 +243,8 @@ def track_forces(p, track, sec, v):
     """Forces from the track on section ``sec`` at speed ``v``: (total normal load, grade force
     along +x, static resistance, running resistance), all in N and all >= 0 but the grade."""
     weight = p[P_MASS] * p[P_G]
-    q_total, grade_force, res_static = _track_consts(track, sec, weight, p[P_CURVE_A],
+    q_total, grade_force, res_static = _track_consts(track, sec, (weight, p[P_ADH_MASS] * p[P_G]),
+                                                     p[P_CURVE_A],
                                                      p[P_CURVE_B], p[P_DAVIS_A])
     res_run = _running_resistance(res_static, weight * p[P_DAVIS_B], weight * p[P_DAVIS_C], v)
     return q_total, grade_force, res_static, res_run
@@ -228,7 +253,7 @@ def track_forces(p, track, sec, v):
 @nb.njit(inline="always", **CORE)
 def axle_loads(p, q_total, accel_mps2):
     """Normal loads (leading axle 1, trailing axle 2) with quasi-static load transfer."""
-    return _axle_loads(q_total, p[P_MASS] * p[P_HCG] / p[P_WHEELBASE] * accel_mps2)
+    return _axle_loads(q_total, p[P_ADH_MASS] * p[P_HCG] / p[P_WHEELBASE] * accel_mps2)
 
 
 @nb.njit(inline="always", **CORE)
@@ -491,20 +516,24 @@ def _accumulate(h, dx, power, d_creep, d_brake, d_res, d_pot, spin, slide, x, e_
 @nb.njit(inline="always", **CORE)
 def _vehicle(p, dt):
     """The vehicle's constants of a substep ``dt`` (both integrators): mass, wheelset inertia,
-    wheel radius, weight, load-transfer factor M h / wheelbase, Davis b and c times the weight,
+    wheel radius, (weight, adhesive weight), load-transfer factor M_loco h / wheelbase, Davis b
+    and c times the weight,
     Davis a, curve-resistance A and B, v_eps, pi G a b c11 / 4, the spin thresholds, the
     acceleration filter's weight and 1 / dt."""
     mass = p[P_MASS]
     weight = mass * p[P_G]
-    return (mass, p[P_INERTIA], p[P_RADIUS], weight, mass * p[P_HCG] / p[P_WHEELBASE],
+    adh_mass = p[P_ADH_MASS]
+    return (mass, p[P_INERTIA], p[P_RADIUS], (weight, adh_mass * p[P_G]),
+            adh_mass * p[P_HCG] / p[P_WHEELBASE],
             weight * p[P_DAVIS_B], weight * p[P_DAVIS_C], p[P_DAVIS_A], p[P_CURVE_A],
             p[P_CURVE_B], p[P_VEPS], 0.25 * math.pi * p[P_CONTACT], p[P_SPIN_CREEP],
             p[P_SPIN_VEL], min(1.0, dt / ACCEL_FILTER_S), 1.0 / dt)
 
 
 @nb.njit(**CORE)
-def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
-    """``n_sub`` substeps of ``dt`` at constant commands, with the state held in locals.
+def _integrate(state, p, adh, track, tq, bcmd, n_sub, dt):
+    """``n_sub`` substeps of ``dt`` at the constant motor torque ``tq`` and hydraulic brake
+    ``bcmd`` per axle (as :func:`form_commands` formed them), with the state held in locals.
 
     A fast pass integrates all substeps with one linearly implicit step each and no calls (so
     the state stays in registers). A substep that moved a wheel's slip far along the creep
@@ -521,7 +550,6 @@ def _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
     sliding goes to the careful pass directly."""
     (mass, inertia, r, weight, mh, res_b, res_c, davis_a, curve_a, curve_b, veps, c_eps,
      spin_creep, spin_vel, alpha, inv_dt) = _vehicle(p, dt)
-    tq, bcmd = _commands(torque_nm, brake_nm, p[P_TORQUE_MAX], p[P_BRAKE_MAX])
     braking = bcmd > 0.0
     mu_inf = adh[A_MU0] * adh[A_A]
     mu_fall = adh[A_MU0] - mu_inf
@@ -681,16 +709,17 @@ def advance(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
     Returns False (and leaves the non-finite state for inspection) if the step failed."""
     state[S_SPIN] = 0.0
     state[S_SLIDE] = 0.0
-    state[S_TORQUE] = torque_nm
-    state[S_BRAKE] = brake_nm
-    _integrate(state, p, adh, track, torque_nm, brake_nm, n_sub, dt)
+    tq, b = form_commands(state, p, torque_nm, brake_nm, n_sub * dt)
+    _integrate(state, p, adh, track, tq, b, n_sub, dt)
     return is_finite_state(state)
 
 
 @nb.njit(**JIT)
-def substep(state, p, adh, track, torque_nm, brake_nm, dt):
-    """One physics step ``dt``; spin/slide flags accumulate (they are reset by :func:`advance`)."""
-    _integrate(state, p, adh, track, torque_nm, brake_nm, np.int64(1), dt)  # not Literal[1]
+def substep(state, p, adh, track, motor_torque_nm, brake_applied_nm, dt):
+    """One physics step ``dt`` at an already formed motor torque and hydraulic brake (the
+    ``S_MOTOR_TORQUE`` and ``S_BRAKE_APPLIED`` of the control step it replays); spin/slide
+    flags accumulate (they are reset by :func:`advance`)."""
+    _integrate(state, p, adh, track, motor_torque_nm, brake_applied_nm, np.int64(1), dt)
 # Lanes of the batched kernel: vehicles are stepped LANES at a time in a scratch block of
 # structure-of-arrays rows with compile-time offsets, so that the compiler can prove the rows
 # independent and vectorise the common case without run-time alias checks.
@@ -716,15 +745,13 @@ def _lane_section(lane, i, track, sec, weight, curve_a, curve_b, davis_a):
 
 @nb.njit(inline="always", **CORE)
 def _lane_load(lane, i, s, a, torque_nm, brake_nm, track, weight, curve_a, curve_b, davis_a,
-               tmax, bmax, r, veps, spin_creep, spin_vel):
+               p, dt_control, r, veps, spin_creep, spin_vel):
     """Lane ``i`` from state row ``s`` as :func:`advance` and :func:`_integrate` start; the lane
     is marked for the single-vehicle integrator if that would not take the free fast pass
     (a wheel spinning or sliding, or the hydraulic brake commanded)."""
     s[S_SPIN] = 0.0
     s[S_SLIDE] = 0.0
-    s[S_TORQUE] = torque_nm
-    s[S_BRAKE] = brake_nm
-    tq, bcmd = _commands(torque_nm, brake_nm, tmax, bmax)
+    tq, bcmd = form_commands(s, p, torque_nm, brake_nm, dt_control)
     mu_inf = a[A_MU0] * a[A_A]
     lane[_L_TQ + i] = tq
     lane[_L_TOL + i] = FORCE_TOL * a[A_MU0]
@@ -780,14 +807,13 @@ def integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, 
     ``lane`` of N_LANE_SCRATCH entries)."""
     (mass, inertia, r, weight, mh, res_b, res_c, davis_a, curve_a, curve_b, veps, c_eps,
      spin_creep, spin_vel, alpha, inv_dt) = _vehicle(p, dt)
-    tmax = p[P_TORQUE_MAX]
-    bmax = p[P_BRAKE_MAX]
+    dt_control = n_sub * dt
     for b0 in range(0, n_rows, LANES):
         m = min(LANES, n_rows - b0)
         for i in range(m):
             j = rows[b0 + i]
             _lane_load(lane, i, states[j], adh[j], torques[j], brakes[j], track, weight,
-                       curve_a, curve_b, davis_a, tmax, bmax, r, veps, spin_creep, spin_vel)
+                       curve_a, curve_b, davis_a, p, dt_control, r, veps, spin_creep, spin_vel)
         for _ in range(n_sub):
             for i in range(m):  # the section at the start of the substep, as in _integrate
                 x = lane[_L_X + i]
@@ -849,7 +875,9 @@ def integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, 
                 _lane_end_check(lane, i, track, weight, curve_a, curve_b, davis_a, res_b, res_c,
                                 mh, r, veps, c_eps)
             if lane[_L_REDO + i] != 0.0:
-                _integrate(states[j], p, adh[j], track, torques[j], brakes[j], n_sub, dt)
+                sj = states[j]
+                _integrate(sj, p, adh[j], track, sj[S_MOTOR_TORQUE], sj[S_BRAKE_APPLIED], n_sub,
+                           dt)
             else:
                 _store(states[j], lane[_L_X + i], lane[_L_V + i], lane[_L_W1 + i],
                        lane[_L_W2 + i], lane[_L_ACC + i], lane[_L_FE1 + i], lane[_L_FE2 + i],
@@ -941,6 +969,7 @@ def init_state(state, position_m, speed_mps, wheel_radius_m, track):
     state[S_W1] = speed_mps / wheel_radius_m
     state[S_W2] = speed_mps / wheel_radius_m
     state[S_SEC] = section_index(track, position_m, 0)
+    state[S_REVERSER] = 1.0 if speed_mps >= 0.0 else -1.0
 
 
 def new_state() -> np.ndarray:

@@ -38,8 +38,24 @@ GRAVITY_MPS2 = 9.80665
     P_CURVE_A,
     P_CURVE_B,
     P_STOP_SPEED,
-) = range(18)
-N_PARAMS = 18
+    P_ADH_MASS,
+    P_IDEAL,
+    P_POWER,
+    P_VMAX,
+    P_TAPER,
+    P_VREV,
+    P_FADE,
+    P_BRAKE_BUILD,
+) = range(26)
+N_PARAMS = 26
+# P_MASS is the mass the body equation accelerates (locomotive and cars), P_ADH_MASS the
+# locomotive's own (its weight is the normal load on the driven axles and the load transfer).
+
+VEHICLE_MODELS = ("realistic", "ideal")
+KMH = 1.0 / 3.6
+# paper Table 1: hourly tractive force 3.2 kN at the hourly speed 6.5 km/h, shared by two axles
+HOURLY_POWER_PER_AXLE_W = 0.5 * 3200.0 * 6.5 * KMH
+MAX_SPEED_MPS = 10.2 * KMH  # paper Table 1
 
 # Packed adhesion coefficients of Polach's model.
 A_MU0, A_A, A_B, A_KA, A_KS = range(5)
@@ -83,13 +99,52 @@ class VehicleParams:
     stop_speed_mps: float = param(
         1e-3, 0.0, 0.1, "speed below which the vehicle counts as standing still"
     )
+    model: str = param("realistic", doc="realistic: the traction envelope, fading electric "
+                       "brake, reverser and brake build-up; ideal: a reversible ideal torque "
+                       "source and an instantaneous brake (preset paper-ideal)",
+                       choices=VEHICLE_MODELS)
+    motor_power_w: float = param(
+        HOURLY_POWER_PER_AXLE_W, 1.0, 1.0e7,
+        "motor power per axle: hourly rating 3.2 kN x 6.5 km/h over two axles (paper Table 1)"
+    )
+    max_speed_mps: float = param(
+        MAX_SPEED_MPS, 0.1, 20.0, "speed cut-off forward: maximum speed 10.2 km/h (paper Table 1)"
+    )
+    speed_taper_mps: float = param(
+        0.02, 0.0, 5.0, "the torque tapers to 0 over this band below the cut-off (assumption)"
+    )
+    reverse_speed_mps: float = param(
+        1.0, 0.05, 20.0, "speed cut-off in reverse, a shunting speed (assumption)"
+    )
+    electric_brake_fade_mps: float = param(
+        0.2, 0.0, 5.0, "wheel speed below which the electric brake fades to 0 (assumption)"
+    )
+    brake_build_up_s: float = param(
+        0.5, 0.0, 10.0, "time for the hydraulic brake to build up from 0 to full (assumption)"
+    )
+
+    def check_against(self, cfg) -> None:
+        if self.speed_taper_mps >= self.max_speed_mps or (
+                self.speed_taper_mps >= self.reverse_speed_mps):
+            raise ConfigError(
+                f"vehicle.speed_taper_mps = {self.speed_taper_mps} must be smaller than "
+                "vehicle.max_speed_mps and vehicle.reverse_speed_mps."
+            )
+
+    @property
+    def ideal(self) -> bool:
+        return self.model == "ideal"
 
     @property
     def effective_mass_kg(self) -> float:
-        """Mass plus the rotating wheelsets' equivalent mass 2 J / r^2."""
+        """Mass plus the rotating wheelsets' equivalent mass 2 J / r^2 (the locomotive alone;
+        with cars add ``ConsistParams.total_mass_kg``)."""
         return self.mass_kg + 2.0 * self.wheelset_inertia_kgm2 / self.wheel_radius_m**2
 
-    def to_array(self) -> np.ndarray:
+    def to_array(self, consist: ConsistParams | None = None) -> np.ndarray:
+        """The packed parameters; with a ``consist`` the body mass and the running resistance
+        are the train's (mass-weighted resistance coefficients), the normal loads the
+        locomotive's."""
         p = np.zeros(N_PARAMS)
         p[P_MASS] = self.mass_kg
         p[P_INERTIA] = self.wheelset_inertia_kgm2
@@ -109,7 +164,58 @@ class VehicleParams:
         p[P_CURVE_A] = self.curve_a_npkn_m
         p[P_CURVE_B] = self.curve_b_m
         p[P_STOP_SPEED] = self.stop_speed_mps
+        p[P_ADH_MASS] = self.mass_kg
+        p[P_IDEAL] = 1.0 if self.ideal else 0.0
+        p[P_POWER] = self.motor_power_w
+        p[P_VMAX] = self.max_speed_mps
+        p[P_TAPER] = self.speed_taper_mps
+        p[P_VREV] = self.reverse_speed_mps
+        p[P_FADE] = self.electric_brake_fade_mps
+        p[P_BRAKE_BUILD] = self.brake_build_up_s
+        if consist is not None and consist.cars > 0:
+            cars = consist.total_mass_kg
+            m = self.mass_kg + cars
+            p[P_MASS] = m
+            # resistance per weight of the train: (W_loco a_loco + W_cars a_cars) / W_train
+            p[P_DAVIS_A] = (self.mass_kg * self.davis_a + cars * consist.davis_a) / m
+            p[P_DAVIS_B] = (self.mass_kg * self.davis_b_spm + cars * consist.davis_b_spm) / m
+            p[P_DAVIS_C] = self.mass_kg * self.davis_c_s2pm2 / m
         return p
+
+
+# MGC1.1-6, the common 1-tonne fixed-body mine car for 600 mm gauge (MT/T 154.2 series): tare
+# about 610 kg, rated load 1 t of coal (manufacturers' catalogues; see docs/model.md).
+MINE_CAR_TARE_KG = 610.0
+MINE_CAR_LOAD_KG = 1000.0
+CAR_LOADS = ("loaded", "empty")
+
+
+@dataclass(frozen=True)
+class ConsistParams:
+    """Mine cars behind the locomotive, rigidly coupled (no coupler slack or stiffness: the
+    train moves as one body), unbraked (mine cars have no brakes of their own)."""
+
+    cars: int = param(0, 0, 60, "number of mine cars behind the locomotive")
+    car_load: str = param("loaded", doc="loaded (tare + 1 t) or empty (tare) 1-t mine cars",
+                          choices=CAR_LOADS)
+    car_mass_kg: float = param(
+        math.nan, 50.0, 20000.0, "mass of one car (nan = from car_load: 1610 or 610 kg)"
+    )
+    davis_a: float = param(
+        0.007, 0.0, 0.1, "constant running resistance per weight of a car (7 N/kN, mine practice)"
+    )
+    davis_b_spm: float = param(0.0003, 0.0, 0.1, "speed-linear resistance per weight of a car")
+    coupling: str = param("rigid", doc="coupling model; rigid only", choices=("rigid",))
+
+    @property
+    def car_mass(self) -> float:
+        if not math.isnan(self.car_mass_kg):
+            return self.car_mass_kg
+        return MINE_CAR_TARE_KG + (MINE_CAR_LOAD_KG if self.car_load == "loaded" else 0.0)
+
+    @property
+    def total_mass_kg(self) -> float:
+        return self.cars * self.car_mass
 
 
 @dataclass(frozen=True)

@@ -21,10 +21,12 @@ from minerail.errors import ConfigError
 from minerail.physics import dynamics as dyn
 from minerail.physics.adhesion import JIT
 from minerail.physics.params import (
+    P_MASS,
     P_RADIUS,
     P_SPIN_VEL,
     P_STOP_SPEED,
     AdhesionParams,
+    ConsistParams,
     IntegratorParams,
     VehicleParams,
     polach_coefficients,
@@ -46,6 +48,8 @@ SUMMARY_FIELDS = (
     "steps",  # control steps completed
     "ok",  # 0 if the state became non-finite
     "min_speed_after_stop_mps",  # slowest (most negative) speed after the first stop, nan if none
+    "max_wheel_speed_mps",  # largest |omega r| of an axle at the samples
+    "wheel_overspeed_s",  # time (control steps) with a wheel above twice the rolling speed
 )
 (
     U_VMAX,
@@ -61,6 +65,8 @@ SUMMARY_FIELDS = (
     U_STEPS,
     U_OK,
     U_VMIN_AFTER_STOP,
+    U_MAX_WHEEL,
+    U_OVERSPEED,
 ) = range(len(SUMMARY_FIELDS))
 N_SUMMARY = len(SUMMARY_FIELDS)
 
@@ -79,12 +85,13 @@ def hold_torque(torque_nm, speed_mps, limit_mps):
 
 
 @nb.njit(**JIT)
-def _refine(prev, p, adh, track, torque_nm, brake_nm, n_sub, dt, what, level):
-    """Replay one control step substep by substep from ``prev`` and return (time, position)
-    of the first substep at which |v| <= level (``what`` = 0) or v >= level (``what`` = 1)."""
+def _refine(prev, p, adh, track, motor_nm, brake_nm, n_sub, dt, what, level):
+    """Replay one control step substep by substep from ``prev`` at the motor torque and brake
+    it applied and return (time, position) of the first substep at which |v| <= level
+    (``what`` = 0) or v >= level (``what`` = 1)."""
     tmp = prev.copy()
     for _ in range(n_sub):
-        dyn.substep(tmp, p, adh, track, torque_nm, brake_nm, dt)
+        dyn.substep(tmp, p, adh, track, motor_nm, brake_nm, dt)
         v = tmp[dyn.S_V]
         if (what == 0 and abs(v) <= level) or (what == 1 and v >= level):
             return tmp[dyn.S_T], tmp[dyn.S_X]
@@ -141,12 +148,19 @@ def open_loop(state, p, adh, track, torque, brake, n_sub, dt, hold, every, out, 
         for i, om in ((dyn.S_CREEP1, state[dyn.S_W1]), (dyn.S_CREEP2, state[dyn.S_W2])):
             if max(abs(v), abs(om * p[P_RADIUS])) > p[P_SPIN_VEL]:
                 summary[U_PEAK_CREEP] = max(summary[U_PEAK_CREEP], abs(state[i]))
+        # a wheel turning faster than twice its rolling speed (and by more than the spin
+        # threshold's slip velocity, which is what "faster" means at a standstill)
+        wheel = max(abs(state[dyn.S_W1]), abs(state[dyn.S_W2])) * p[P_RADIUS]
+        summary[U_MAX_WHEEL] = max(summary[U_MAX_WHEEL], wheel)
+        if wheel > 2.0 * abs(v) + p[P_SPIN_VEL]:
+            summary[U_OVERSPEED] += n_sub * dt
         # a stop: the speed falls to the stop speed, or passes through zero within the step
         # (the core stops the body at zero there, so the replay finds the standstill)
         passed = direction != 0.0 and v * direction < 0.0
         if moved and math.isnan(summary[U_STOP_T]) and (abs(v) <= eps or passed):
-            summary[U_STOP_T], summary[U_STOP_X] = _refine(prev, p, adh, track, tq, brake[k],
-                                                           n_sub, dt, 0, eps)
+            summary[U_STOP_T], summary[U_STOP_X] = _refine(
+                prev, p, adh, track, state[dyn.S_MOTOR_TORQUE], state[dyn.S_BRAKE_APPLIED],
+                n_sub, dt, 0, eps)
         if abs(v) > eps:
             d = math.copysign(1.0, v)
             if direction != 0.0 and d != direction:
@@ -157,13 +171,41 @@ def open_loop(state, p, adh, track, torque, brake, n_sub, dt, hold, every, out, 
             if math.isnan(summary[U_VMIN_AFTER_STOP]) or v < summary[U_VMIN_AFTER_STOP]:
                 summary[U_VMIN_AFTER_STOP] = v
         if math.isnan(summary[U_LIMIT_T]) and v >= limit:
-            summary[U_LIMIT_T], summary[U_LIMIT_X] = _refine(prev, p, adh, track, tq, brake[k],
-                                                             n_sub, dt, 1, limit)
+            summary[U_LIMIT_T], summary[U_LIMIT_X] = _refine(
+                prev, p, adh, track, state[dyn.S_MOTOR_TORQUE], state[dyn.S_BRAKE_APPLIED],
+                n_sub, dt, 1, limit)
         if (k + 1) % every == 0 or k == n - 1:
             out[rows] = state
             rows += 1
     summary[U_STEPS] = n
     return rows
+
+
+# Commands beyond this are not a torque any motor of this size could be asked for (1000 times
+# the CTY1.5/6's 450 N m): refused as input errors rather than clipped.
+ABSURD_COMMAND_NM = 1.0e6
+
+
+def check_command(name: str, value) -> float:
+    """``value`` as a float if it is a finite command within +-ABSURD_COMMAND_NM, else a
+    ValueError naming the argument."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r} must be a number") from None
+    if not math.isfinite(x) or abs(x) > ABSURD_COMMAND_NM:
+        raise ValueError(f"{name} = {value!r} must be a finite number within "
+                         f"+-{ABSURD_COMMAND_NM:g} N m")
+    return x
+
+
+def check_commands(name: str, values: np.ndarray) -> None:
+    """:func:`check_command` on every entry of an array (the first bad one is named)."""
+    bad = ~np.isfinite(values) | (np.abs(values) > ABSURD_COMMAND_NM)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValueError(f"{name}[{k}] = {values[k]!r} must be a finite number within "
+                         f"+-{ABSURD_COMMAND_NM:g} N m")
 
 
 def trace_rows(n_steps: int, every: int) -> int:
@@ -225,9 +267,10 @@ class Locomotive:
     mu0: float = 0.4
     integrator: IntegratorParams = IntegratorParams()
     adhesion: AdhesionParams | None = None
+    consist: ConsistParams | None = None
 
     def __post_init__(self) -> None:
-        self.p = self.vehicle.to_array()
+        self.p = self.vehicle.to_array(self.consist)
         self.track_array = self.track.to_array()
         self.n_sub = self.integrator.substeps
         self.dt = self.integrator.dt_physics_s
@@ -239,7 +282,8 @@ class Locomotive:
     def from_config(cls, cfg, mu0: float | None = None) -> Locomotive:
         return cls(vehicle=cfg.vehicle, track=cfg.track,
                    mu0=cfg.adhesion.mu0 if mu0 is None else mu0,
-                   integrator=cfg.integrator, adhesion=cfg.adhesion)
+                   integrator=cfg.integrator, adhesion=cfg.adhesion,
+                   consist=getattr(cfg, "consist", None))
 
     def set_mu0(self, mu0: float) -> None:
         self.mu0 = float(mu0)
@@ -248,17 +292,34 @@ class Locomotive:
         else:
             self.adh = polach_coefficients(self.mu0)
 
-    def reset(self, position_m: float = 0.0, speed_mps: float = 0.0) -> LocoState:
+    def reset(self, position_m: float = 0.0, speed_mps: float = 0.0,
+              reverser: int | None = None) -> LocoState:
+        """Place the vehicle rolling without slip; the reverser points along ``speed_mps``
+        unless given (+1 forward, -1 reverse)."""
         if not np.isfinite(position_m) or not np.isfinite(speed_mps):
             raise ConfigError("initial position and speed must be finite numbers.")
+        if reverser is not None and reverser not in (1, -1):
+            raise ConfigError(f"reverser = {reverser!r} is not allowed; choose 1 or -1.")
         dyn.init_state(self.state, float(position_m), float(speed_mps),
                        self.vehicle.wheel_radius_m, self.track_array)
+        if reverser is not None:
+            self.state[dyn.S_REVERSER] = float(reverser)
         return LocoState(self.state.copy())
 
+    def set_reverser(self, direction: int) -> bool:
+        """Request the reverser (+1 forward, -1 reverse); accepted only at standstill. Returns
+        whether it now points that way."""
+        if direction not in (1, -1):
+            raise ValueError(f"direction = {direction!r} must be 1 (forward) or -1 (reverse)")
+        return bool(dyn.set_reverser(self.state, self.p, float(direction)))
+
     def step(self, torque_nm: float, brake_nm: float = 0.0) -> LocoState:
-        """Apply ``torque_nm`` per axle (and a hydraulic brake command) for one control step."""
-        dyn.advance(self.state, self.p, self.adh, self.track_array, float(torque_nm),
-                    float(brake_nm), self.n_sub, self.dt)
+        """Apply ``torque_nm`` per axle (and a hydraulic brake command) for one control step.
+        The realistic vehicle passes them through its envelope (:mod:`minerail.physics.envelope`);
+        a non-finite or absurd command (beyond +-ABSURD_COMMAND_NM) is refused."""
+        dyn.advance(self.state, self.p, self.adh, self.track_array,
+                    check_command("torque_nm", torque_nm), check_command("brake_nm", brake_nm),
+                    self.n_sub, self.dt)
         return LocoState(self.state.copy())
 
     def run(self, torque_nm, brake_nm=0.0, speed_hold: bool = False, every: int = 1
@@ -272,6 +333,8 @@ class Locomotive:
         if torque.ndim != 1:
             raise ConfigError("torque_nm must be a 1-D sequence, one value per control step.")
         brake = np.broadcast_to(np.asarray(brake_nm, dtype=np.float64), torque.shape).copy()
+        check_commands("torque_nm", torque)
+        check_commands("brake_nm", brake)
         if every < 1:
             raise ConfigError(f"every = {every} must be >= 1.")
         out = np.empty((trace_rows(torque.shape[0], every), dyn.N_STATE))
@@ -280,6 +343,11 @@ class Locomotive:
                          self.n_sub, self.dt, bool(speed_hold), int(every), out, summary)
         result = {k: float(summary[i]) for i, k in enumerate(SUMMARY_FIELDS)}
         return out[:rows], result
+
+    @property
+    def mass_kg(self) -> float:
+        """The mass the body equation accelerates: the locomotive and its cars."""
+        return float(self.p[P_MASS])
 
     @property
     def ok(self) -> bool:

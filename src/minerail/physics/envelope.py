@@ -1,0 +1,183 @@
+"""The CTY1.5/6's traction envelope and brakes: how a torque and brake command become the
+torques the wheels receive, once per control step.
+
+Realistic vehicle (``vehicle.model = "realistic"``, every preset but ``paper-ideal``):
+
+* Motoring (a command in the reverser's direction): ``|T| <= min(T_max, P / |omega|)`` per axle,
+  ``T_max`` from the paper's maximum tractive force 4.65 kN and ``P`` from its hourly rating
+  3.2 kN x 6.5 km/h (Table 1); times a speed cut-off that tapers the torque linearly to zero
+  between ``max_speed_mps - speed_taper_mps`` and the maximum speed (10.2 km/h, Table 1) in the
+  forward direction, or the shunting speed ``reverse_speed_mps`` in reverse. ``omega`` is the
+  faster axle's: one motor drives both axles through gears and chains (paper section II).
+* Electric braking (a command against the reverser's direction): a torque opposing the wheels'
+  rotation, within the same envelope, fading linearly to zero below ``electric_brake_fade_mps``
+  wheel speed and never more than the torque that would stop the axles within the control
+  step, so that it can stop the vehicle but never drive it backwards.
+* The reverser (``S_REVERSER`` in the state, +1 forward, -1 reverse; 0 counts as forward)
+  changes only at standstill (:func:`set_reverser`).
+* The hydraulic brake's applied torque (``S_BRAKE_APPLIED``) ramps towards the command at
+  ``hydraulic_brake_max_nm / brake_build_up_s`` (both ways); 0 s is instantaneous.
+
+Ideal vehicle (``model = "ideal"``, preset ``paper-ideal``): the command clipped to
+``+-T_max`` (a reversible ideal torque source, as the paper's torque study applied it) and the
+brake to ``[0, B_max]``, instantaneously; exactly the numbers of the model before the envelope.
+
+All functions here are compiled; :func:`traction_limit` and :func:`electric_brake_limit` are
+the envelope's magnitudes for other compiled code (the shield, the minimum-time profile).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+
+from minerail.physics.adhesion import FASTMATH, JIT
+from minerail.physics.params import (
+    P_BRAKE_BUILD,
+    P_BRAKE_MAX,
+    P_FADE,
+    P_IDEAL,
+    P_INERTIA,
+    P_MASS,
+    P_POWER,
+    P_RADIUS,
+    P_STOP_SPEED,
+    P_TAPER,
+    P_TORQUE_MAX,
+    P_VMAX,
+    P_VREV,
+)
+
+CORE = dict(fastmath=FASTMATH, **JIT)
+
+
+@nb.njit(**CORE)
+def direction_of(reverser):
+    """+1 (forward) unless the reverser field says reverse (< 0)."""
+    return -1.0 if reverser < 0.0 else 1.0
+
+
+@nb.njit(**CORE)
+def speed_taper(p, speed_along_mps, direction):
+    """Factor in [0, 1] of the speed cut-off at ``speed_along_mps`` (the vehicle speed in the
+    driving direction): 1 below the limit minus the taper band, 0 at and above the limit."""
+    vlim = p[P_VMAX] if direction > 0.0 else p[P_VREV]
+    band = p[P_TAPER]
+    if band <= 0.0:
+        return 1.0 if speed_along_mps < vlim else 0.0
+    f = (vlim - speed_along_mps) / band
+    if f >= 1.0:
+        return 1.0
+    if f <= 0.0:
+        return 0.0
+    return f
+
+
+@nb.njit(**CORE)
+def traction_limit(p, omega_radps, speed_mps, direction):
+    """Largest motoring torque per axle (N m, >= 0) of the realistic vehicle with the wheels at
+    ``omega_radps`` (the faster axle), the vehicle at ``speed_mps`` and the reverser at
+    ``direction`` (+1 / -1): min(T_max, P / |omega|) times the speed cut-off. The ideal
+    vehicle: T_max."""
+    tmax = p[P_TORQUE_MAX]
+    if p[P_IDEAL] != 0.0:
+        return tmax
+    aw = abs(omega_radps)
+    t = tmax
+    if aw * tmax > p[P_POWER]:
+        t = p[P_POWER] / aw
+    return t * speed_taper(p, speed_mps * direction, direction)
+
+
+@nb.njit(**CORE)
+def electric_brake_limit(p, omega_radps, dt_control_s):
+    """Largest electric braking torque per axle (N m, >= 0) at wheel speed ``omega_radps``:
+    the motor's envelope min(T_max, P / |omega|), faded linearly to zero below the fade speed,
+    and at most the torque that stops the axle's share of the vehicle within ``dt_control_s``
+    (so it never reverses it). The ideal vehicle: T_max."""
+    tmax = p[P_TORQUE_MAX]
+    if p[P_IDEAL] != 0.0:
+        return tmax
+    aw = abs(omega_radps)
+    t = tmax
+    if aw * tmax > p[P_POWER]:
+        t = p[P_POWER] / aw
+    r = p[P_RADIUS]
+    wheel_speed = aw * r
+    fade = p[P_FADE]
+    if fade > 0.0 and wheel_speed < fade:
+        t = t * (wheel_speed / fade)
+    # half the vehicle's effective inertia at the axle: (M r^2 / 2 + J) |omega| / dt
+    stop = (0.5 * p[P_MASS] * r * r + p[P_INERTIA]) * aw / dt_control_s
+    return min(t, stop)
+
+
+@nb.njit(**CORE)
+def motor_torque(p, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control_s):
+    """The torque per axle the motor applies for a command ``torque_cmd`` (N m, signed along
+    +x) with the wheels at ``omega1``, ``omega2`` and the vehicle at ``speed_mps`` at the start
+    of the control step. A NaN command gives NaN (the step then fails visibly)."""
+    tmax = p[P_TORQUE_MAX]
+    if p[P_IDEAL] != 0.0 or torque_cmd != torque_cmd:
+        tq = torque_cmd
+        if tq > tmax:
+            tq = tmax
+        elif tq < -tmax:
+            tq = -tmax
+        return tq
+    om = omega1 if abs(omega1) >= abs(omega2) else omega2
+    d = direction_of(reverser)
+    if torque_cmd * d > 0.0:  # motoring in the reverser's direction
+        lim = traction_limit(p, om, speed_mps, d)
+        mag = min(abs(torque_cmd), lim)
+        return d * mag
+    if torque_cmd == 0.0 or om == 0.0:
+        return 0.0
+    lim = electric_brake_limit(p, om, dt_control_s)
+    mag = min(abs(torque_cmd), lim)
+    return -mag if om > 0.0 else mag
+
+
+@nb.njit(**CORE)
+def hydraulic_brake(p, brake_cmd, applied_before, dt_control_s):
+    """The hydraulic brake torque per axle applied during the control step: the command clipped
+    to [0, B_max], approached from the torque applied before at B_max / build-up time (at once
+    if the build-up time is 0 or the vehicle is ideal). NaN stays NaN."""
+    bmax = p[P_BRAKE_MAX]
+    b = brake_cmd
+    if b > bmax:
+        b = bmax
+    elif b < 0.0:
+        b = 0.0
+    build = p[P_BRAKE_BUILD]
+    if p[P_IDEAL] != 0.0 or build <= 0.0 or b != b:
+        return b
+    step = bmax * dt_control_s / build
+    prev = applied_before if applied_before == applied_before else 0.0
+    if b > prev + step:
+        return prev + step
+    if b < prev - step:
+        return prev - step
+    return b
+
+
+@nb.njit(**CORE)
+def at_standstill(p, speed_mps, omega1, omega2):
+    """True if the vehicle and both wheels stand (within the stop speed)."""
+    eps = p[P_STOP_SPEED]
+    r = p[P_RADIUS]
+    return abs(speed_mps) <= eps and abs(omega1 * r) <= eps and abs(omega2 * r) <= eps
+
+
+def envelope_curve(p, speeds_mps, direction: float = 1.0):
+    """(motoring torque limit, electric brake limit) per axle at each rolling speed, for plots
+    and tables (control step 0.01 s)."""
+    import numpy as np
+
+    r = p[P_RADIUS]
+    tr = np.array([traction_limit(p, v / r, v, direction) for v in speeds_mps])
+    br = np.array([electric_brake_limit(p, v / r, 0.01) for v in speeds_mps])
+    return tr, br
+
+
+__all__ = ["traction_limit", "electric_brake_limit", "motor_torque", "hydraulic_brake",
+           "speed_taper", "direction_of", "at_standstill", "envelope_curve"]

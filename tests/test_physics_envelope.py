@@ -1,0 +1,186 @@
+"""The realistic vehicle (default): the traction envelope of paper Table 1, an electric brake
+that stops but never reverses, the reverser, the hydraulic brake's build-up, the consist, and
+the physics API refusing absurd commands. The open-loop targets of issue 12 are checked here
+with the same runs ``minerail simulate`` makes."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from minerail.config import load_config
+from minerail.errors import ConfigError
+from minerail.physics import dynamics as dyn
+from minerail.physics import envelope as env
+from minerail.physics.params import GRAVITY_MPS2, ConsistParams
+from minerail.physics.stepper import Locomotive
+
+CFG = load_config("straight")
+VEH = CFG.vehicle
+R = VEH.wheel_radius_m
+P = VEH.to_array()
+
+
+def _loco(mu0=0.4, cfg=CFG, **vehicle):
+    veh = dataclasses.replace(cfg.vehicle, **vehicle)
+    return Locomotive(vehicle=veh, track=cfg.track, mu0=mu0, integrator=cfg.integrator,
+                      consist=cfg.consist)
+
+
+def _run(torque, seconds, v0=0.0, mu0=0.4, brake=0.0, **kw):
+    loco = _loco(mu0, **kw)
+    loco.reset(0.0, v0)
+    n = int(round(seconds / 0.01))
+    return loco.run(np.full(n, float(torque)), brake)
+
+
+def test_envelope_follows_table_1():
+    # maximum tractive force 4.65 kN over two axles at low speed
+    assert env.traction_limit(P, 0.5, 0.1, 1.0) == pytest.approx(4650.0 * R / 2, rel=3e-3)
+    # the hourly point: 3.2 kN at 6.5 km/h lies on the power hyperbola
+    v_h = 6.5 / 3.6
+    t_h = env.traction_limit(P, v_h / R, v_h, 1.0)
+    assert 2 * t_h / R == pytest.approx(3200.0, rel=1e-9)
+    # nothing at and beyond the maximum speed 10.2 km/h, full torque below the taper band
+    vmax = VEH.max_speed_mps
+    assert vmax == pytest.approx(10.2 / 3.6)
+    assert env.traction_limit(P, vmax / R, vmax, 1.0) == 0.0
+    assert env.traction_limit(P, 3.0 / R, 3.0, 1.0) == 0.0
+    below = vmax - VEH.speed_taper_mps - 1e-6
+    assert env.traction_limit(P, below / R, below, 1.0) == pytest.approx(
+        VEH.motor_power_w * R / below, rel=1e-6)
+
+
+def test_electric_brake_fades_to_zero_at_standstill():
+    assert env.electric_brake_limit(P, 0.0, 0.01) == 0.0
+    fade = VEH.electric_brake_fade_mps
+    full = env.electric_brake_limit(P, fade / R, 0.01)
+    half = env.electric_brake_limit(P, 0.5 * fade / R, 0.01)
+    assert half == pytest.approx(0.5 * full, rel=1e-9)
+    # it opposes the rotation, whichever way the wheel turns
+    assert env.motor_torque(P, -300.0, 5.0, 5.0, 1.0, 1.0, 0.01) < 0.0
+    assert env.motor_torque(P, -300.0, -5.0, -5.0, -1.0, 1.0, 0.01) > 0.0
+    assert env.motor_torque(P, -300.0, 0.0, 0.0, 0.0, 1.0, 0.01) == 0.0
+
+
+def test_wet_rail_388_nm_stays_below_the_maximum_speed():
+    # issue 12: held at +388 N m on wet rail the ideal source reached 7.6 m/s, 467 rad/s
+    states, s = _run(388.0, 20.0, mu0=0.2)
+    assert s["ok"] == 1.0
+    assert s["max_speed_mps"] <= 2.9
+    w = np.maximum(np.abs(states[:, dyn.S_W1]), np.abs(states[:, dyn.S_W2])) * R
+    assert w.max() < 3.1  # the wheels never run away
+    over = w > 2.0 * np.abs(states[:, dyn.S_V]) + VEH.spin_slip_mps
+    assert over[200:].sum() == 0  # overspeed only while starting (the first 2 s)
+    assert s["wheel_overspeed_s"] < 1.5
+
+
+def test_dry_minus_388_from_the_limit_stops_and_stays_stopped():
+    states, s = _run(-388.0, 20.0, v0=2.83)
+    assert math.isfinite(s["stop_time_s"])
+    assert s["min_speed_mps"] >= -0.05
+    assert s["reversed"] == 0.0
+    assert states[-1, dyn.S_V] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_dry_stop_and_start_at_300_nm_lie_in_the_target_ranges():
+    _, stop = _run(-300.0, 10.0, v0=2.83)
+    assert 1.9 <= stop["stop_position_m"] <= 2.8
+    _, start = _run(300.0, 5.0)
+    assert 1.5 <= start["limit_time_s"] <= 2.2
+
+
+@pytest.mark.parametrize("torque,mu0,v0", [(388.0, 0.2, 0.0), (300.0, 0.2, 0.0),
+                                           (-388.0, 0.4, 2.83), (-388.0, 0.2, 2.83)])
+def test_energy_drawn_never_exceeds_work_plus_losses(torque, mu0, v0):
+    states, _ = _run(torque, 20.0, v0=v0, mu0=mu0)
+    s = states[-1]
+    ke = 0.5 * VEH.mass_kg * (s[dyn.S_V] ** 2 - v0 ** 2) + 0.5 * VEH.wheelset_inertia_kgm2 * (
+        s[dyn.S_W1] ** 2 + s[dyn.S_W2] ** 2 - 2 * (v0 / R) ** 2)
+    drawn = s[dyn.S_E_TRAC] - s[dyn.S_E_REGEN]
+    into = ke + s[dyn.S_E_POT] + s[dyn.S_E_CREEP] + s[dyn.S_E_RES] + s[dyn.S_E_BRAKE]
+    assert abs(drawn - into) < 1e-9 * (abs(drawn) + abs(into) + 1.0)
+    # no more power than the motors have
+    assert np.all(np.abs(states[:, dyn.S_POWER]) <= 2 * VEH.motor_power_w * 1.0001)
+
+
+def test_reverser_changes_only_at_standstill_and_reverse_is_a_shunting_speed():
+    loco = _loco()
+    loco.reset(0.0, 1.0)
+    assert not loco.set_reverser(-1)  # moving: refused
+    assert loco.state[dyn.S_REVERSER] == 1.0
+    loco.reset(0.0, 0.0)
+    assert loco.set_reverser(-1)
+    states, s = loco.run(np.full(1500, -300.0))
+    assert s["min_speed_mps"] < -0.9
+    assert s["min_speed_mps"] >= -VEH.reverse_speed_mps - 0.01
+    # in reverse a positive command brakes electrically and stops without driving forwards
+    states, s = loco.run(np.full(1000, 300.0))
+    assert states[-1, dyn.S_V] == pytest.approx(0.0, abs=1e-6)
+    assert states[:, dyn.S_V].max() <= 1e-6
+    with pytest.raises(ValueError, match="direction"):
+        loco.set_reverser(0)
+
+
+def test_hydraulic_brake_builds_up_over_its_build_up_time():
+    loco = _loco()
+    loco.reset(0.0, 2.0)
+    applied = []
+    for _ in range(80):
+        applied.append(loco.step(0.0, 600.0).brake_applied_nm)
+    rate = VEH.hydraulic_brake_max_nm * 0.01 / VEH.brake_build_up_s
+    assert applied[0] == pytest.approx(rate)
+    assert applied[int(VEH.brake_build_up_s / 0.01) - 1] == pytest.approx(600.0)
+    assert np.all(np.diff(applied) >= 0.0)
+    ideal = _loco(model="ideal")
+    ideal.reset(0.0, 2.0)
+    assert ideal.step(0.0, 600.0).brake_applied_nm == 600.0
+
+
+def test_consist_adds_mass_but_not_adhesive_weight():
+    cfg = load_config("haulage")
+    assert cfg.consist.cars == 5 and cfg.consist.car_mass == 1610.0
+    loco = Locomotive.from_config(cfg)
+    assert loco.mass_kg == pytest.approx(1500.0 + 5 * 1610.0)
+    loco.reset(0.0, 1.0)
+    s = loco.step(0.0)
+    w_loco = 1500.0 * GRAVITY_MPS2
+    assert s.load1_n + s.load2_n == pytest.approx(w_loco, rel=1e-6)  # level section
+    empty = ConsistParams(cars=3, car_load="empty")
+    assert empty.total_mass_kg == 3 * 610.0
+    with pytest.raises(ConfigError, match="consist.car_load"):
+        load_config("paper", ["consist.car_load='full'"])
+
+
+def test_a_heavier_train_accelerates_more_slowly_under_the_same_torque():
+    base = load_config("straight")
+    heavy = load_config("straight", ["consist.cars=4"])
+    _, a = _run(150.0, 10.0, cfg=base)
+    _, b = _run(150.0, 10.0, cfg=heavy)
+    assert b["max_speed_mps"] < 0.5 * a["max_speed_mps"]
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e308, -1e308])
+def test_the_physics_api_refuses_non_finite_or_absurd_commands(bad):
+    loco = _loco()
+    loco.reset(0.0, 1.0)
+    before = loco.state.copy()
+    with pytest.raises(ValueError, match="torque_nm"):
+        loco.step(bad)
+    with pytest.raises(ValueError, match="brake_nm"):
+        loco.step(0.0, bad)
+    with pytest.raises(ValueError, match=r"torque_nm\[3\]"):
+        loco.run(np.array([0.0, 1.0, 2.0, bad]))
+    with pytest.raises(ValueError, match="brake_nm"):
+        loco.run(np.zeros(4), bad)
+    assert loco.state.tobytes() == before.tobytes()
+
+
+def test_paper_ideal_keeps_the_reversible_torque_source():
+    ideal = load_config("paper-ideal")
+    assert ideal.vehicle.model == "ideal"
+    _, s = _run(-388.0, 20.0, v0=2.83, cfg=load_config("straight", ["vehicle.model='ideal'"]))
+    assert s["reversed"] == 1.0 and s["min_speed_mps"] < -1.0
