@@ -37,7 +37,7 @@ import numba as nb
 import numpy as np
 
 from minerail.errors import ConfigError
-from minerail.physics.adhesion import creep_force
+from minerail.physics.adhesion import peak_creep, peak_creep_force  # noqa: F401 (re-exported)
 from minerail.physics.dynamics import axle_loads, section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
 from minerail.physics.params import (
@@ -50,86 +50,8 @@ from minerail.physics.params import (
 )
 from minerail.physics.track import T_END, T_LIMIT, T_START
 
-_GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
-_W_MIN = 1e-6  # smallest slip velocity searched, m/s
-_W_MAX = 10.0  # largest traction slip velocity searched, m/s
 _END_NODES = 64  # geometric grid nodes in the last grid interval before the destination
 _FINE_STEPS = 32  # integration steps per grid interval at low speed (the electric brake's fade)
-
-
-# --- the peak of the creep curve ---------------------------------------------------------------
-@nb.njit(cache=True, inline="always")
-def _creep_at(log_w, v, load, adh, contact, veps, braking):
-    """|creep force| at slip velocity exp(log_w): forward spin (traction) or slide (braking)."""
-    w = math.exp(log_w)
-    if braking:
-        f, _ = creep_force(-w, max(v, abs(v - w), veps), load, adh, contact)
-        return -f
-    f, _ = creep_force(w, max(v, v + w, veps), load, adh, contact)
-    return f
-
-
-@nb.njit(cache=True)
-def peak_creep(speed_mps, load_n, adh, contact_n, veps_mps, braking):
-    """(largest creep force in N >= 0, slip velocity magnitude in m/s where it occurs) of one
-    wheelset at body speed ``speed_mps`` under normal load ``load_n``: forward (traction) or
-    backward (``braking``), with the creep denominator max(|v|, |omega r|, v_eps) of the
-    physics core. A braked wheel can slide down to locking (slip velocity -v) but not
-    reverse. Slip velocities below the peak's are the stable side of the creep curve."""
-    v = abs(speed_mps)
-    if load_n <= 0.0:
-        return 0.0, 0.0
-    lo = math.log(_W_MIN)
-    hi = math.log(_W_MAX)
-    if braking:
-        if v <= _W_MIN:
-            return 0.0, 0.0
-        hi = math.log(v)
-    n = 48
-    best = -1.0
-    ibest = 0
-    step = (hi - lo) / (n - 1)
-    for i in range(n):
-        f = _creep_at(lo + i * step, v, load_n, adh, contact_n, veps_mps, braking)
-        if f > best:
-            best = f
-            ibest = i
-    a = lo + max(ibest - 1, 0) * step
-    b = lo + min(ibest + 1, n - 1) * step
-    # golden-section refinement of the bracket around the best sample (the curve is unimodal
-    # in log slip velocity: it rises through the adhesion area and falls as mu(w) decays)
-    c = b - _GOLDEN * (b - a)
-    d = a + _GOLDEN * (b - a)
-    fc = _creep_at(c, v, load_n, adh, contact_n, veps_mps, braking)
-    fd = _creep_at(d, v, load_n, adh, contact_n, veps_mps, braking)
-    for _ in range(40):
-        if fc > fd:
-            b = d
-            d = c
-            fd = fc
-            c = b - _GOLDEN * (b - a)
-            fc = _creep_at(c, v, load_n, adh, contact_n, veps_mps, braking)
-        else:
-            a = c
-            c = d
-            fc = fd
-            d = a + _GOLDEN * (b - a)
-            fd = _creep_at(d, v, load_n, adh, contact_n, veps_mps, braking)
-    w_best = lo + ibest * step
-    if fc > best:
-        best = fc
-        w_best = c
-    if fd > best:
-        best = fd
-        w_best = d
-    return best, math.exp(w_best)
-
-
-@nb.njit(cache=True)
-def peak_creep_force(speed_mps, load_n, adh, contact_n, veps_mps, braking):
-    """The largest creep force (N, >= 0) of one wheelset; see :func:`peak_creep`."""
-    f, _ = peak_creep(speed_mps, load_n, adh, contact_n, veps_mps, braking)
-    return f
 
 
 @nb.njit(cache=True)

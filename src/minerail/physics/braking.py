@@ -1,0 +1,190 @@
+"""The strongest permitted braking to a standstill, and the regulation's braking-distance check.
+
+Braking is simulated with the physics core (:func:`~minerail.physics.dynamics.advance`), not
+estimated: every control step the electric brake is commanded at full strength against the
+rotation (the envelope lets through what it can: min(T_max, P / omega), fading at standstill)
+and the hydraulic brake tops it up, both within the adhesion the wheels can transmit. That
+limit is wheel-slide protection (WSP): the braking torque per axle is held at ``share`` of the
+peak of Polach's creep curve at the lighter axle (after the load transfer at the current
+deceleration), ``share`` starting at ``WSP_SHARE``; a control step in which an axle slides
+lowers it by 10 % (the WSP releases), and it recovers by 2 % of the peak per step. The hydraulic
+brake builds up at its configured rate. Mine cars are unbraked (their mass and running
+resistance act through the rigid coupling).
+
+Coal Mine Safety Regulations (煤矿安全规程, State Administration of Coal Mine Safety, 2016
+edition; the article on locomotive haulage): the braking distance of a train shall not exceed
+40 m when it hauls material and 20 m when it carries persons (measured at least once a year).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from minerail.physics import dynamics as dyn
+from minerail.physics.adhesion import JIT, peak_creep_force
+from minerail.physics.envelope import electric_brake_limit
+from minerail.physics.params import (
+    P_BRAKE_MAX,
+    P_CONTACT,
+    P_RADIUS,
+    P_STOP_SPEED,
+    P_TORQUE_MAX,
+    P_VEPS,
+)
+
+LIMITS_M = {"material": 40.0, "people": 20.0}  # Coal Mine Safety Regulations (2016)
+WSP_SHARE = 0.95  # braking held at this share of the adhesion peak
+_WSP_RELEASE = 0.9
+_WSP_RECOVER = 0.02
+_WSP_FLOOR = 0.3
+
+
+@nb.njit(**JIT)
+def wsp_brake_commands(state, p, adh, track, share, dt_control_s):
+    """(motor torque command, hydraulic brake command) per axle of the strongest braking the
+    adhesion allows at ``share`` of its peak, for a vehicle moving in +x: the electric brake
+    first (what its envelope gives at the wheels' speed), the hydraulic brake for the rest."""
+    v = state[dyn.S_V]
+    sec = dyn.section_index(track, state[dyn.S_X], int(state[dyn.S_SEC]))
+    q_total, _grade, _rs, _res = dyn.track_forces(p, track, sec, v)
+    q1, q2 = dyn.axle_loads(p, q_total, state[dyn.S_ACC])
+    f_peak = peak_creep_force(max(abs(v), p[P_VEPS]), min(q1, q2), adh, p[P_CONTACT],
+                              p[P_VEPS], True)
+    t_adh = share * p[P_RADIUS] * f_peak
+    om = max(abs(state[dyn.S_W1]), abs(state[dyn.S_W2]))
+    elec = min(p[P_TORQUE_MAX], electric_brake_limit(p, om, dt_control_s), t_adh)
+    hyd = min(max(t_adh - elec, 0.0), p[P_BRAKE_MAX])
+    return -elec, hyd
+
+
+@nb.njit(**JIT)
+def brake_to_stop(state, p, adh, track, n_sub, dt, max_steps, share0):
+    """Brake from ``state`` (moving in +x) with :func:`wsp_brake_commands` under wheel-slide
+    protection until the vehicle stands, then hold it for one second with the hydraulic brake.
+    Returns (braking distance m, stop time s, ok, slid, largest backward speed after the stop):
+    the stop at the first substep at which |v| <= the stop speed (found by replaying the
+    control step); ``ok`` False if the state became non-finite or it did not stop within
+    ``max_steps`` control steps."""
+    x0 = state[dyn.S_X]
+    t0 = state[dyn.S_T]
+    dtc = n_sub * dt
+    eps = p[P_STOP_SPEED]
+    share = share0
+    slid = False
+    prev = state.copy()
+    for _ in range(max_steps):
+        prev[:] = state
+        tq, b = wsp_brake_commands(state, p, adh, track, share, dtc)
+        if not dyn.advance(state, p, adh, track, tq, b, n_sub, dt):
+            return math.nan, math.nan, False, slid, math.nan
+        if state[dyn.S_SLIDE] > 0.0:
+            slid = True
+            share = max(_WSP_FLOOR, share * _WSP_RELEASE)
+        else:
+            share = min(share0, share + _WSP_RECOVER)
+        if state[dyn.S_V] <= eps:
+            tmp = prev.copy()
+            for _ in range(n_sub):  # the substep of the stop, at the torques the step applied
+                dyn.substep(tmp, p, adh, track, state[dyn.S_MOTOR_TORQUE],
+                            state[dyn.S_BRAKE_APPLIED], dt)
+                if tmp[dyn.S_V] <= eps:
+                    break
+            x_stop = tmp[dyn.S_X] - x0
+            t_stop = tmp[dyn.S_T] - t0
+            back = 0.0
+            for _ in range(int(round(1.0 / dtc))):
+                dyn.advance(state, p, adh, track, 0.0, p[P_BRAKE_MAX], n_sub, dt)
+                back = max(back, -state[dyn.S_V])
+            return x_stop, t_stop, True, slid, back
+    return state[dyn.S_X] - x0, math.nan, False, slid, math.nan
+
+
+def braking_track(grade_permille: float, length_m: float = 1000.0):
+    """One straight section of constant grade (negative: down grade in the direction of
+    travel) without a speed limit that matters."""
+    from minerail.physics.track import Section, Track
+
+    return Track(sections=(Section(length_m=length_m, grade_permille=grade_permille,
+                                   speed_limit_mps=20.0),), name=f"grade {grade_permille:g}")
+
+
+def braking_distance(cfg, speed_mps: float, grade_permille: float, mu0: float | None = None,
+                     load: str = "material", share: float = WSP_SHARE,
+                     max_time_s: float = 300.0) -> dict:
+    """The braking distance of ``cfg``'s locomotive and consist from ``speed_mps`` on a grade,
+    with the strongest permitted braking, against the regulation's limit for ``load``."""
+    from minerail.physics.stepper import Locomotive
+
+    loco = Locomotive(vehicle=cfg.vehicle, track=braking_track(grade_permille),
+                      mu0=cfg.adhesion.mu0 if mu0 is None else mu0,
+                      integrator=cfg.integrator, adhesion=cfg.adhesion, consist=cfg.consist)
+    loco.reset(0.0, float(speed_mps), reverser=1)
+    steps = int(math.ceil(max_time_s / loco.control_dt_s))
+    dist, t_stop, ok, slid, back = brake_to_stop(loco.state, loco.p, loco.adh,
+                                                 loco.track_array, loco.n_sub, loco.dt, steps,
+                                                 float(share))
+    limit = LIMITS_M[load]
+    stopped = bool(ok and math.isfinite(t_stop))
+    return {"braking_distance_m": float(dist) if stopped else None,
+            "stop_time_s": float(t_stop) if stopped else None,
+            "limit_m": limit, "complies": bool(stopped and dist <= limit),
+            "stops": stopped, "speed_mps": float(speed_mps),
+            "grade_permille": float(grade_permille), "load": load, "mu0": loco.mu0,
+            "cars": int(cfg.consist.cars), "train_mass_kg": loco.mass_kg,
+            "adhesive_mass_kg": float(cfg.vehicle.mass_kg), "wheel_slide": bool(slid),
+            "rolls_back_mps": float(back) if stopped else None,
+            "vehicle_model": cfg.vehicle.model, "config": cfg.name}
+
+
+def braking_sweep(cfg, speeds=(1.0, 2.0, 2.83), grades=(0.0, -5.0, -10.0),
+                  cars=(0, 5, 10), mus=(0.2, 0.4)):
+    """:func:`braking_distance` over speeds, grades (per mille), car counts and mu0: a table."""
+    import dataclasses
+
+    import pandas as pd
+
+    rows = []
+    for n in cars:
+        c = dataclasses.replace(cfg, sections={**cfg.sections,
+                                               "consist": dataclasses.replace(cfg.consist,
+                                                                              cars=int(n))})
+        for mu in mus:
+            for g in grades:
+                for v in speeds:
+                    rows.append(braking_distance(c, v, g, mu))
+    return pd.DataFrame(rows)
+
+
+def sweep_figure(table):
+    """Braking distance against speed for each car count and mu0 (columns: grade), with the
+    regulation's limits."""
+    from minerail.analysis.traces import _plt
+
+    plt = _plt()
+    grades = sorted(table.grade_permille.unique(), reverse=True)
+    fig, axes = plt.subplots(1, len(grades), figsize=(4.2 * len(grades), 3.8), sharey=True)
+    axes = np.atleast_1d(axes)
+    colors = {0: "tab:blue", 5: "tab:orange", 10: "tab:red"}
+    for ax, g in zip(axes, grades, strict=True):
+        sel = table[table.grade_permille == g]
+        for (n, mu), grp in sel.groupby(["cars", "mu0"]):
+            grp = grp.sort_values("speed_mps")
+            ax.plot(grp.speed_mps, grp.braking_distance_m, marker="o", ms=3,
+                    color=colors.get(n, None), ls="-" if mu >= 0.3 else "--",
+                    label=f"{n} cars, mu0 {mu:g}")
+        for name, lim in LIMITS_M.items():
+            ax.axhline(lim, color="k", lw=0.8, ls=":")
+            ax.text(sel.speed_mps.min(), lim, f" {name} limit {lim:g} m", va="bottom",
+                    fontsize=7)
+        ax.set_title(f"grade {g:g} per mille (down < 0)", fontsize=9)
+        ax.set_xlabel("initial speed (m/s)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("braking distance (m)")
+    axes[-1].legend(fontsize=7, loc="center left")
+    fig.suptitle("Strongest permitted braking (electric + hydraulic, wheel-slide protection), "
+                 "loaded 1-t mine cars", fontsize=10)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,83 @@
+"""The braking-distance check: strongest permitted braking simulated with the physics core,
+against the Coal Mine Safety Regulations' 40 m (material) and 20 m (people)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from minerail.cli import main
+from minerail.config import load_config
+from minerail.physics.braking import LIMITS_M, braking_distance
+
+KEYS = ("braking_distance_m", "limit_m", "complies", "speed_mps", "grade_permille",
+        "stop_time_s")
+
+
+def _json(capsys, *argv) -> dict:
+    assert main(["braking-distance", *argv, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_json_has_the_issue_keys_and_the_regulation_limits(capsys):
+    s = _json(capsys, "--config", "haulage", "--speed", "2.83", "--grade", "-5", "--load",
+              "material")
+    for k in KEYS:
+        assert k in s, k
+    assert s["limit_m"] == 40.0 and s["speed_mps"] == 2.83 and s["grade_permille"] == -5.0
+    assert s["complies"] == (s["braking_distance_m"] <= 40.0)
+    p = _json(capsys, "--config", "haulage", "--speed", "2.83", "--grade", "-5", "--load",
+              "people")
+    assert p["limit_m"] == 20.0 and p["braking_distance_m"] == s["braking_distance_m"]
+    assert LIMITS_M == {"material": 40.0, "people": 20.0}
+
+
+def test_the_locomotive_alone_brakes_as_its_adhesion_and_brakes_allow():
+    cfg = load_config("paper")
+    r = braking_distance(cfg, 2.83, 0.0, 0.4)
+    # no better than the adhesion peak (F/Q < 0.4 on the locomotive's weight), no worse than
+    # the electric brake's envelope alone
+    m_eff = cfg.vehicle.effective_mass_kg
+    best = 2.83 ** 2 / (2 * 0.4 * 1500 * 9.80665 / m_eff)
+    assert best < r["braking_distance_m"] < 2.5
+    assert r["stops"] and r["rolls_back_mps"] < 1e-3
+
+
+def test_more_cars_a_down_grade_and_wet_rail_lengthen_the_distance():
+    base = load_config("haulage")
+    d = {}
+    for cars in (0, 5, 10):
+        cfg = load_config("haulage", [f"consist.cars={cars}"])
+        d[cars] = braking_distance(cfg, 2.83, -5.0, 0.4)["braking_distance_m"]
+    assert d[0] < d[5] < d[10]
+    flat = braking_distance(base, 2.83, 0.0, 0.4)["braking_distance_m"]
+    down = braking_distance(base, 2.83, -10.0, 0.4)["braking_distance_m"]
+    wet = braking_distance(base, 2.83, -10.0, 0.2)["braking_distance_m"]
+    assert flat < down < wet
+
+
+def test_a_long_train_on_a_steep_down_grade_fails_the_people_limit(capsys):
+    s = _json(capsys, "--config", "haulage", "--cars", "10", "--speed", "2.83", "--grade", "-5",
+              "--load", "people", "--mu0", "0.2")
+    assert s["braking_distance_m"] > 20.0 and s["complies"] is False
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--speed", "0"], "--speed"), (["--speed", "nan"], "--speed"),
+    (["--speed", "2", "--grade", "500"], "--grade"), (["--speed", "2", "--mu0", "3"], "--mu0"),
+    (["--speed", "2", "--cars", "-1"], "--cars"),
+    (["--speed", "2", "--set", "consist.cars=1000"], "consist.cars"),
+])
+def test_bad_input_is_one_clear_error(argv, fragment, capsys):
+    assert main(["braking-distance", *argv]) == 2
+    assert fragment in capsys.readouterr().err
+
+
+def test_sweep_writes_table_and_figure(tmp_path, capsys):
+    out = tmp_path / "brk"
+    s = _json(capsys, "--config", "haulage", "--speed", "2", "--sweep-out", str(out))
+    assert s["sweep_out"] == str(out)
+    assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
+    lines = (out / "table.csv").read_text().splitlines()
+    assert len(lines) == 1 + 3 * 3 * 3 * 2
