@@ -98,7 +98,13 @@ def test_cli_writes_table_claims_summary_and_figures(tmp_path, capsys):
     claims = json.loads((out / "claims.json").read_text())
     assert len(claims["claims"]) == 8
     assert "recommended_range_nm" in claims
+    assert len(claims["paper_ideal"]["claims"]) == 8
+    sens = pd.read_csv(out / "sensitivity.csv")
+    assert len(sens) == 2 * (1 + len(ts.OPTIONS)) and set(sens.vehicle) == {"default",
+                                                                            "paper-ideal"}
+    assert len(pd.read_csv(out / "table_paper_ideal.csv")) == 40
     summary = (out / "summary.md").read_text()
+    assert "Sensitivity" in summary and "paper-ideal" in summary
     assert "## Claims" in summary and "Recommended torque range" in summary
     for name in ("fig4_friction.png", "fig5_speed_time_mu0.4.png", "fig5_speed_time_mu0.2.png",
                  "adhesion.png"):
@@ -117,3 +123,20 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
                  "vehicle.mass_kg=1"]) == 2
     assert "vehicle.mass_kg" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_default_and_paper_ideal_vehicles_decide_the_reversal_claims_differently(study):
+    table, _, _ = study
+    ideal, _, _ = ts.run_study(ts.MODELS["paper-ideal"])
+    real = {c["id"]: c for c in ts.decide_claims(table)}
+    paper = {c["id"]: c for c in ts.decide_claims(ideal, ideal=True)}
+    # the realistic electric brake cannot reverse; the ideal source reverses at -388 N m
+    assert real[5]["verdict"] == "does not hold" and paper[5]["verdict"] == "holds"
+    # claim 4 is decided at both frictions: -300 N m on wet rail reverses the ideal source
+    assert {e["mu0"] for e in real[4]["evidence"]} == {0.2, 0.4}
+    assert real[4]["verdict"] == "holds" and paper[4]["verdict"] == "does not hold"
+    drive = table[table.kind == "drive"]
+    assert drive.accelerating_after_cut_s.notna().all()  # no NaN measure
+    # the envelope keeps wet-rail spin from overshooting the limit (ideal: 7.58 m/s)
+    assert ts._get(table, "straight", 0.2, 388.0).max_speed_mps < 2.9
+    assert ts._get(ideal, "straight", 0.2, 388.0).max_speed_mps > 7.0

@@ -9,8 +9,12 @@ Constant torques of +-18.5, 100, 200, 300 and 388 N m per axle, on the ``straigh
   stands, then cut (the speed hold's lower end), for ``BRAKE_DURATION_S``; the same run with
   the torque held throughout (SPEC 3.4's reading) is recorded as ``reverses_if_held``.
 
-Each of SPEC 3.5's eight claims is then decided by :func:`decide_claims` from the table's
-numbers, with the thresholds below; nothing in the model is tuned to make a claim hold.
+Each of the paper's eight claims (as docs/model.md lists them) is then decided by
+:func:`decide_claims` from the table's numbers, with the thresholds below; nothing in the model
+is tuned to make a claim hold. The study runs under the default (realistic) vehicle and under
+``paper-ideal`` (the ideal reversible torque source the paper's set-up applied), and
+:func:`sensitivity` re-decides the claims with each spin-critical model option changed
+(:data:`OPTIONS`).
 """
 
 from __future__ import annotations
@@ -39,6 +43,16 @@ SIGNIFICANT = 0.05  # claim 6: "significantly longer" read as more than 5 % long
 FLUCTUATES = 2.0  # claim 7: ripple on the curve more than twice the straight's
 LOW_SPEED = 0.5  # claim 5: "low speed" read as below half the limit
 TRACE_EVERY = 5  # saved traces: every 5th control step (0.05 s)
+MODELS = {"default": (), "paper-ideal": ("vehicle.model='ideal'",)}
+# spin-critical model options (docs/model.md section 8): name -> overrides of both presets
+OPTIONS = {
+    "contact stiffness x0.3 (3e5 N)": ("vehicle.contact_stiffness_n=3.0e5",),
+    "contact stiffness x3 (3e6 N)": ("vehicle.contact_stiffness_n=3.0e6",),
+    "CG height 0.3 m": ("vehicle.cg_height_m=0.3",),
+    "CG height 0.5 m": ("vehicle.cg_height_m=0.5",),
+    "creep fall-off B x0.5": ("adhesion.b_spm=@half",),
+    "creep fall-off B x2": ("adhesion.b_spm=@double",),
+}
 
 
 @dataclass(frozen=True)
@@ -63,6 +77,13 @@ def _configs(overrides: tuple[str, ...] = ()) -> dict:
     return {tr: load_config(tr, list(overrides)) for tr in TRACKS}
 
 
+def _b_fall(mu0: float) -> float:
+    """Polach's B of the fit in mu0 (physics.params.polach_coefficients)."""
+    from minerail.physics.params import A_B, polach_coefficients
+
+    return float(polach_coefficients(mu0)[A_B])
+
+
 def run_case(cfg, case: Case) -> tuple[dict, pd.DataFrame]:
     """One run: its row of the table and its trace (time, position, speed, applied torque)."""
     from minerail.physics import dynamics as dyn
@@ -85,12 +106,13 @@ def run_case(cfg, case: Case) -> tuple[dict, pd.DataFrame]:
         row["max_speed_mps"] = s["max_speed_mps"]
         row["overshoot_mps"] = s["max_speed_mps"] - limit
         cut = np.flatnonzero((applied == 0.0) & (np.arange(len(t)) > 0))
-        row["accelerating_after_cut_s"] = math.nan
+        row["accelerating_after_cut_s"] = 0.0  # never cut: it never accelerated after a cut
         if len(cut):
             i0 = cut[0] - 1  # the last sample before the first zero command: torque removed
             falling = np.flatnonzero(np.diff(v[i0:]) < -1e-9)
-            if len(falling):  # the first speed peak after the cut
-                row["accelerating_after_cut_s"] = float(t[i0 + falling[0]] - t[i0])
+            # the first speed peak after the cut; if the speed never falls, until the end
+            end = i0 + falling[0] if len(falling) else len(t) - 1
+            row["accelerating_after_cut_s"] = float(t[end] - t[i0])
         if math.isfinite(s["limit_time_s"]):
             lo, hi = s["limit_time_s"] + HOLD_WINDOW_S[0], s["limit_time_s"] + HOLD_WINDOW_S[1]
             w = (t >= lo) & (t <= hi)
@@ -151,16 +173,24 @@ TABLE_COLUMNS = [
 
 
 def run_study(overrides: tuple[str, ...] = ()) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
-    """All 40 runs. Returns (table, traces, info)."""
+    """All 40 runs. Returns (table, traces, info). An override ``adhesion.b_spm=@half`` (or
+    ``@double``) scales Polach's B of each run's mu0 fit."""
     t0 = time.perf_counter()
-    cfgs = _configs(overrides)
+    scale = {"@half": 0.5, "@double": 2.0}
+    fixed = tuple(o for o in overrides if o.split("=", 1)[-1] not in scale)
+    b_scale = [scale[o.split("=", 1)[1]] for o in overrides if o.split("=", 1)[-1] in scale]
+    cfgs = _configs(fixed)
     rows, traces = [], []
     for case in cases():
-        row, trace = run_case(cfgs[case.track], case)
+        cfg = cfgs[case.track]
+        if b_scale:
+            cfg = cfg.replace(**{"adhesion.b_spm": b_scale[0] * _b_fall(case.mu0)})
+        row, trace = run_case(cfg, case)
         rows.append(row)
         traces.append(trace)
     table = pd.DataFrame(rows).reindex(columns=TABLE_COLUMNS)
     info = {"runs": len(rows), "simulate_s": time.perf_counter() - t0,
+            "vehicle_model": cfgs["straight"].vehicle.model,
             "config_hash": {k: c.hash() for k, c in cfgs.items()},
             "dt_physics_s": cfgs["straight"].integrator.dt_physics_s,
             "dt_control_s": cfgs["straight"].integrator.dt_control_s}
@@ -213,11 +243,14 @@ def recommended_range(table: pd.DataFrame, mu0s=MU0S) -> dict:
     return {"drive_max_nm": widest(drive_ok), "brake_max_nm": widest(brake_ok)}
 
 
-def decide_claims(table: pd.DataFrame) -> list[dict]:
-    """Each claim of SPEC 3.5 decided from the table: verdict, evidence and, where it does not
-    hold (or holds only in part), why."""
+def decide_claims(table: pd.DataFrame, ideal: bool | None = None) -> list[dict]:
+    """Each of the eight claims decided from the table: verdict, evidence and, where it does not
+    hold (or holds only in part), why. ``ideal`` (the vehicle model the table was made with)
+    only changes the explanations; by default it is read from the table's reversals."""
     out = []
     ref = REFERENCE_MU0
+    if ideal is None:
+        ideal = bool(table[table.kind == "brake"].reverses_if_held.any())
 
     # 1 ------------------------------------------------------------------------------------
     ev, ok = [], True
@@ -288,8 +321,10 @@ def decide_claims(table: pd.DataFrame) -> list[dict]:
               if not ok and any(per.values()) else
               "Both torques spin a wheel at mu0 0.4." if ok else
               "Neither torque spins a wheel at mu0 0.4.")
-           + " The motor is an ideal torque source (no speed or power limit), as in the paper's "
-           "set-up, so a spinning wheel stores a lot of energy at mu0 0.2.")
+           + (" The motor is an ideal torque source (no speed or power limit), as in the paper's "
+              "set-up, so a spinning wheel stores a lot of energy at mu0 0.2." if ideal else
+              " The traction envelope (P / omega, cut-off at 10.2 km/h) bounds how fast a "
+              "spinning wheel can turn, so little rotation is stored."))
     out.append(_claim(3, ok, ev, why))
 
     # 4 ------------------------------------------------------------------------------------
@@ -298,19 +333,25 @@ def decide_claims(table: pd.DataFrame) -> list[dict]:
         for mu in (ref, 0.2):
             r = _get(table, "straight", mu, t)
             c = math.isfinite(r.braking_time_s) and not r.reverses
-            if mu == ref:
-                ok &= bool(c)
+            ok &= bool(c)  # decided at both frictions
             ev.append({"mu0": mu, "torque_nm": t, "braking_time_s": _r(r.braking_time_s),
                        "braking_distance_m": _r(r.braking_distance_m),
                        "min_speed_after_stop_mps": _r(r.min_speed_after_stop_mps, 4),
                        "slide": bool(r.slide), "stops_and_stays": bool(c),
                        "reverses_if_held": bool(r.reverses_if_held)})
-    why = (f"Decided at mu0 {ref}: the vehicle comes to a standstill and does not move back "
-           f"faster than {REVERSE_SPEED_MPS} m/s once the braking torque is cut at standstill "
-           "(\"near the end point\" cannot be placed: the runs start at the limit and stop "
-           "within a few metres, or 21 m at -18.5 N m). Were the torque held after the stop "
-           "(SPEC 3.4's reading), every one of them would drive the vehicle backwards, since "
-           "any torque above about 10 N m beats the static resistance of 7 N/kN.")
+    held = [e["torque_nm"] for e in ev if e["reverses_if_held"]]
+    why = ("Decided at mu0 0.4 and 0.2: the vehicle comes to a standstill and does not move "
+           f"back faster than {REVERSE_SPEED_MPS} m/s once the braking torque is cut at "
+           "standstill (\"near the end point\" cannot be placed: the runs start at the limit "
+           "and stop within a few metres, or 21 m at -18.5 N m). "
+           + ("Were the torque held after the stop, every one of them would drive the vehicle "
+              "backwards, since any torque above about 10 N m beats the static resistance of "
+              "7 N/kN: the paper's description fits only a torque cut at standstill."
+              if ideal else
+              "Held after the stop the torque does nothing: the electric brake fades to zero "
+              "at standstill and cannot drive backwards"
+              + (f" (yet {', '.join(f'{t:g}' for t in held)} N m moved back)." if held
+                 else ".")))
     out.append(_claim(4, ok, ev, why))
 
     # 5 ------------------------------------------------------------------------------------
@@ -325,12 +366,19 @@ def decide_claims(table: pd.DataFrame) -> list[dict]:
                    "reverse_speed_mps": _r(q.reverse_speed_mps, 4),
                    "reverse_distance_m": _r(q.reverse_distance_m),
                    "reversing_time_s": _r(q.reversing_time_s)})
-    why = ("The wheels slide at -388 N m and, driven by the reversible motor, turn backwards "
-           "while the vehicle is still moving forwards; when the torque is cut at standstill "
-           "their backward rotation pulls the vehicle back through the creep force. The "
-           "backward motion is slow but not at constant speed: the running resistance brings "
-           f"it to rest again after {_r(r.reversing_time_s)} s. At -300 N m (no slide at mu0 "
-           "0.4) the vehicle stays put.")
+    if ideal:
+        why = ("The wheels slide at -388 N m and, driven by the reversible motor, turn "
+               "backwards while the vehicle is still moving forwards; when the torque is cut at "
+               "standstill their backward rotation pulls the vehicle back through the creep "
+               "force. The backward motion is slow but not at constant speed: the running "
+               f"resistance brings it to rest again after {_r(r.reversing_time_s)} s. At -300 "
+               "N m (no slide at mu0 0.4) the vehicle stays put.")
+    else:
+        why = ("A real locomotive's electric brake opposes the wheels' rotation and fades to "
+               "zero at standstill; driving backwards takes the reverser, accepted only at "
+               "standstill. So the vehicle stops at -388 N m and stays: the paper's reversal "
+               "is a property of the ideal reversible torque source its set-up applied "
+               "(preset paper-ideal reproduces it).")
     out.append(_claim(5, ok, ev, why))
 
     # 6 ------------------------------------------------------------------------------------
@@ -389,7 +437,9 @@ def decide_claims(table: pd.DataFrame) -> list[dict]:
     ok = both["drive_max_nm"] == 300.0 and both["brake_max_nm"] == 300.0
     ev = [{"mu0": "0.2 and 0.4", **both}] + [{"mu0": k, **v} for k, v in per_mu.items()]
     why = ("Derived as the widest tested range with no spin, no overshoot above 2 %, no slide "
-           "and no reversal on both tracks. "
+           "and no reversal on both tracks"
+           + ("" if ideal else " (the envelope gives at most P / omega = 197 N m at 2.83 m/s, "
+              "so the larger commands differ from 200 N m only at low speed)") + ". "
            f"At mu0 0.4 it is -{per_mu['0.4']['brake_max_nm']:g} to "
            f"{per_mu['0.4']['drive_max_nm']:g} N m, at mu0 0.2 -{per_mu['0.2']['brake_max_nm']:g}"
            f" to {per_mu['0.2']['drive_max_nm']:g} N m: 300 N m per axle needs F/Q = "
@@ -404,6 +454,32 @@ def _curve_resistance_n() -> float:
 
     v = VehicleParams()
     return v.mass_kg * GRAVITY_MPS2 * 1e-3 * v.curve_a_npkn_m / (220.48 - v.curve_b_m)
+
+
+def run_models(overrides: tuple[str, ...] = ()) -> dict:
+    """The study under each vehicle of :data:`MODELS`: {name: (table, traces, info)}."""
+    return {name: run_study(tuple(extra) + tuple(overrides)) for name, extra in MODELS.items()}
+
+
+def sensitivity(base: dict[str, list[dict]] | None = None,
+                overrides: tuple[str, ...] = ()) -> pd.DataFrame:
+    """Each claim's verdict under the default and paper-ideal vehicles with every option of
+    :data:`OPTIONS` applied in turn: one row per (vehicle, option), a column per claim ("H" holds,
+    "-" does not)."""
+    rows = []
+    for model, extra in MODELS.items():
+        runs = [("as configured", ())] + list(OPTIONS.items())
+        for name, opt in runs:
+            if name == "as configured" and base is not None and model in base:
+                claims = base[model]
+            else:
+                table, _, _ = run_study(tuple(extra) + tuple(opt) + tuple(overrides))
+                claims = decide_claims(table, ideal=model == "paper-ideal")
+            row = {"vehicle": model, "option": name}
+            for c in claims:
+                row[f"claim {c['id']}"] = "H" if c["verdict"] == "holds" else "-"
+            rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def _claim(n: int, ok: bool, evidence: list, why: str) -> dict:
@@ -501,8 +577,11 @@ def adhesion_figure(speed_mps: float = 2.0):
 
 # --- writing -----------------------------------------------------------------------------
 def write_study(out_dir: Path, table: pd.DataFrame, traces: pd.DataFrame, claims: list[dict],
-                info: dict, figures: bool = True) -> dict:
-    """table.csv, traces.parquet, claims.json, summary.md and the figures, atomically each."""
+                info: dict, figures: bool = True, ideal: tuple | None = None,
+                sens: pd.DataFrame | None = None) -> dict:
+    """table.csv, traces.parquet, claims.json, summary.md and the figures, atomically each;
+    with ``ideal`` = (table, claims) of the paper-ideal vehicle also table_paper_ideal.csv and
+    its claims, with ``sens`` the sensitivity table (sensitivity.csv)."""
     from minerail.analysis.traces import save_figure
     from minerail.experiments.manifest import (
         atomic_write_bytes,
@@ -527,10 +606,34 @@ def write_study(out_dir: Path, table: pd.DataFrame, traces: pd.DataFrame, claims
                 fig5(traces, mu), out_dir / f"fig5_speed_time_mu{mu:g}.png").name
         files["adhesion"] = save_figure(adhesion_figure(), out_dir / "adhesion.png").name
     info = {**info, "figures_s": time.perf_counter() - t0}
-    atomic_write_json(out_dir / "claims.json", {"claims": claims, "recommended_range_nm": rec,
-                                                "settings": _settings(), "info": info})
-    atomic_write_text(out_dir / "summary.md", summary_markdown(table, claims, rec, files, info))
+    doc = {"claims": claims, "recommended_range_nm": rec, "settings": _settings(), "info": info}
+    extra = []
+    if ideal is not None:
+        i_table, i_claims = ideal
+        atomic_write_bytes(out_dir / "table_paper_ideal.csv",
+                           i_table.to_csv(index=False, float_format="%.6g").encode())
+        doc["paper_ideal"] = {"claims": i_claims,
+                              "recommended_range_nm": recommended_range(i_table)}
+        extra += ["", "## Claims under paper-ideal (the ideal reversible torque source)", ""]
+        extra += [f"{c['id']}. **{c['verdict']}**: {c['claim']}. {c['why']}" for c in i_claims]
+    if sens is not None:
+        atomic_write_bytes(out_dir / "sensitivity.csv", sens.to_csv(index=False).encode())
+        doc["sensitivity"] = sens.to_dict(orient="records")
+        extra += ["", "## Sensitivity of the verdicts to the spin-critical options", "",
+                  "H: holds, -: does not hold.", "", sensitivity_markdown(sens)]
+    atomic_write_json(out_dir / "claims.json", doc)
+    atomic_write_text(out_dir / "summary.md",
+                      summary_markdown(table, claims, rec, files, info) + "\n".join(extra)
+                      + ("\n" if extra else ""))
     return {"recommended": rec, "files": files, "info": info}
+
+
+def sensitivity_markdown(sens: pd.DataFrame) -> str:
+    cols = list(sens.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in sens.iterrows():
+        lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    return "\n".join(lines)
 
 
 def _settings() -> dict:
@@ -562,7 +665,8 @@ def summary_markdown(table: pd.DataFrame, claims: list[dict], rec: dict, files: 
              "`minerail.experiments.torque_study.decide_claims`.", "",
              f"Physics step {info['dt_physics_s']:g} s, control step {info['dt_control_s']:g} "
              f"s; {info['runs']} runs simulated in {info['simulate_s']:.2f} s.", "",
-             "## Claims (SPEC 3.5)", ""]
+             f"Vehicle: {info.get('vehicle_model', 'realistic')}.", "",
+             "## Claims", ""]
     for c in claims:
         lines.append(f"{c['id']}. **{c['verdict']}**: {c['claim']}. {c['why']}")
     lines += ["", "## Recommended torque range", "",
