@@ -2,6 +2,7 @@
 
     python benchmarks/bench_physics.py            # about half a minute
     python benchmarks/bench_physics.py --quick    # fewer repetitions
+    python benchmarks/bench_physics.py --ideal    # the ideal torque source (paper-ideal)
 
 Rows:
 * physics substeps/s of the compiled core on one core, single vehicle (``dynamics.advance``,
@@ -141,11 +142,15 @@ def _cpu_name() -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
+    ap.add_argument("--ideal", action="store_true",
+                    help="the ideal reversible torque source (vehicle.model = ideal, as "
+                    "paper-ideal) instead of the realistic vehicle")
     args = ap.parse_args()
     reps = 3 if args.quick else 7
-    cfg = load_config("straight")
+    cfg = load_config("straight", ["vehicle.model='ideal'"] if args.ideal else [])
     print(f"minerail physics benchmark: {_cpu_name()}, "
-          f"Python {platform.python_version()}, numba {nb.__version__}, one thread")
+          f"Python {platform.python_version()}, numba {nb.__version__}, one thread, "
+          f"vehicle model {cfg.vehicle.model}")
     print(f"dt = {DT * 1e3:g} ms, {N_SUB} substeps per control step; best of {reps} "
           "(thread CPU time)\n")
     single = bench_single(cfg, reps, 2000)

@@ -184,3 +184,28 @@ def test_paper_ideal_keeps_the_reversible_torque_source():
     assert ideal.vehicle.model == "ideal"
     _, s = _run(-388.0, 20.0, v0=2.83, cfg=load_config("straight", ["vehicle.model='ideal'"]))
     assert s["reversed"] == 1.0 and s["min_speed_mps"] < -1.0
+
+
+@pytest.mark.parametrize("model", ["realistic", "ideal"])
+@pytest.mark.parametrize("torque,mu0,v0,brake", [(388.0, 0.2, 0.0, 0.0), (-388.0, 0.4, 2.83, 0.0),
+                                                 (0.0, 0.3, 2.5, 400.0), (150.0, 0.4, 1.0, 0.0)])
+def test_chain_coupled_axles_turn_together_and_conserve_energy(model, torque, mu0, v0, brake):
+    states, s = _run(torque, 8.0, v0=v0, mu0=mu0, brake=brake, chain_coupled=True, model=model)
+    assert s["ok"] == 1.0
+    assert np.array_equal(states[:, dyn.S_W1], states[:, dyn.S_W2])
+    last = states[-1]
+    ke = 0.5 * VEH.mass_kg * (last[dyn.S_V] ** 2 - v0 ** 2) + VEH.wheelset_inertia_kgm2 * (
+        last[dyn.S_W1] ** 2 - (v0 / R) ** 2)
+    drawn = last[dyn.S_E_TRAC] - last[dyn.S_E_REGEN]
+    into = ke + last[dyn.S_E_POT] + last[dyn.S_E_CREEP] + last[dyn.S_E_RES] + last[dyn.S_E_BRAKE]
+    assert abs(drawn - into) < 1e-8 * (abs(drawn) + abs(into) + 1.0)
+    if brake:
+        assert states[:, dyn.S_V].min() > -1e-4 and math.isfinite(s["stop_time_s"])
+
+
+def test_chain_coupling_keeps_the_leading_axle_from_spinning_alone():
+    # accelerating unloads the leading axle; coupled, it cannot run ahead of the trailing one
+    free, _ = _run(300.0, 3.0, mu0=0.2)
+    chain, _ = _run(300.0, 3.0, mu0=0.2, chain_coupled=True)
+    assert np.abs(free[:, dyn.S_W1] - free[:, dyn.S_W2]).max() > 0.1
+    assert chain[-1, dyn.S_V] >= free[-1, dyn.S_V] - 1e-9  # the heavier axle's grip is shared

@@ -43,6 +43,7 @@ from minerail.physics.envelope import electric_brake_limit, traction_limit
 from minerail.physics.params import (
     P_CONTACT,
     P_FADE,
+    P_IDEAL,
     P_INERTIA,
     P_MASS,
     P_RADIUS,
@@ -146,7 +147,8 @@ def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, electric_
     fwd = np.empty(n)
     fwd[0] = min(v_start * v_start, ulim[0])
     code = 0
-    slow = (2.0 * p[P_FADE]) ** 2  # below this squared speed the envelope bends: finer steps
+    # below this squared speed the electric brake fades: finer steps (none for the ideal source)
+    slow = 0.0 if p[P_IDEAL] != 0.0 else (2.0 * p[P_FADE]) ** 2
     for i in range(n - 1):
         dx = xs[i + 1] - xs[i]
         sec = section_index(track, 0.5 * (xs[i] + xs[i + 1]), 0)

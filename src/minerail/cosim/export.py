@@ -28,14 +28,16 @@ def _require_pythonfmu():
 
 
 def physics_mapping(cfg) -> dict:
-    """The physics part of a config (vehicle, adhesion, integrator, track) as plain JSON data."""
+    """The physics part of a config (vehicle, adhesion, integrator, consist, track) as plain
+    JSON data."""
     out = cfg.to_dict()
 
     def finite(table: dict) -> dict:  # nan means "use the default rule": leave it out
         return {k: v for k, v in table.items() if not (isinstance(v, float) and v != v)}
 
     return {"vehicle": finite(out["vehicle"]), "adhesion": finite(out["adhesion"]),
-            "integrator": finite(out["integrator"]), "track": out["track"]}
+            "integrator": finite(out["integrator"]), "consist": finite(out["consist"]),
+            "track": out["track"]}
 
 
 def _copy_sources(dest: Path) -> None:

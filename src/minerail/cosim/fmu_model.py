@@ -118,7 +118,7 @@ class MinerailLocomotive(Fmi2Slave):
                 getter=lambda i=index: float(self._state[i])))
 
     def _build(self) -> None:
-        from minerail.physics.params import AdhesionParams, VehicleParams
+        from minerail.physics.params import AdhesionParams, ConsistParams, VehicleParams
         from minerail.physics.track import Track
         from minerail.records import build
 
@@ -126,7 +126,8 @@ class MinerailLocomotive(Fmi2Slave):
         self._vehicle = build(VehicleParams, ph.get("vehicle"), "vehicle")
         self._adhesion = build(AdhesionParams, ph.get("adhesion"), "adhesion")
         self._track = Track.from_mapping(ph["track"], "track")
-        self._p = self._vehicle.to_array()
+        self._consist = build(ConsistParams, ph.get("consist"), "consist")
+        self._p = self._vehicle.to_array(self._consist)
         self._track_array = self._track.to_array()
 
     def _reset_state(self) -> None:

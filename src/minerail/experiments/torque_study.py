@@ -46,6 +46,7 @@ TRACE_EVERY = 5  # saved traces: every 5th control step (0.05 s)
 MODELS = {"default": (), "paper-ideal": ("vehicle.model='ideal'",)}
 # spin-critical model options (docs/model.md section 8): name -> overrides of both presets
 OPTIONS = {
+    "chain-coupled axles": ("vehicle.chain_coupled=true",),
     "contact stiffness x0.3 (3e5 N)": ("vehicle.contact_stiffness_n=3.0e5",),
     "contact stiffness x3 (3e6 N)": ("vehicle.contact_stiffness_n=3.0e6",),
     "CG height 0.3 m": ("vehicle.cg_height_m=0.3",),

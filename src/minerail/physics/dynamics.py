@@ -44,6 +44,7 @@ from minerail.physics.params import (
     A_KS,
     A_MU0,
     P_ADH_MASS,
+    P_CHAIN,
     P_CONTACT,
     P_CURVE_A,
     P_CURVE_B,
@@ -440,6 +441,27 @@ def _update(dt, inv_dt, alpha, r, inertia, mass, tq, braking, v, w1, w2, acc, f1
             s1 or s2, l1 or l2)
 
 
+@nb.njit(**CORE)
+def _chain_solve(h, inv_h, inertia, r, mass, tq, bcmd, braking, v, w, f1, k1, f2, k2,
+                 grade_force, res_run, res_static):
+    """The substep of chain-coupled axles (one rotation for both wheelsets): the two-wheel
+    solution with the pair as one wheel of inertia 2 J under both torques, brakes and creep
+    forces (linearised with the summed slope) and the second wheel absent. Returns
+    (dω, dω, dv)."""
+    f = f1 + f2
+    k = k1 + k2
+    dirv = _sign(v)
+    if not braking and dirv != 0.0:
+        dw, _dw2, dv = _solve_free(h, 2.0 * inertia, r, mass, 2.0 * tq, f, k, 0.0, 0.0, 0.0,
+                                   -grade_force - dirv * res_run)
+        if (v + dv) * dirv >= 0.0:
+            return dw, dw, dv
+    dw, _dw2, dv = _complementarity(h, inv_h, 2.0 * inertia, r, mass, 2.0 * tq, 2.0 * bcmd,
+                                    braking, v, w, 0.0, f, k, 0.0, 0.0, grade_force, res_run,
+                                    res_static)
+    return dw, dw, dv
+
+
 # The careful pass calls these as functions (not inlined): it is the slow path, and inlining
 # the creep forces four more times into the core would triple its compile time.
 _forces_call = nb.njit(**CORE)(_forces.py_func)
@@ -564,7 +586,8 @@ def _integrate(state, p, adh, track, tq, bcmd, n_sub, dt):
                                                         davis_a)
     s1, l1 = _flags(w1, v, abs(v), r, veps, spin_creep, spin_vel)
     s2, l2 = _flags(w2, v, abs(v), r, veps, spin_creep, spin_vel)
-    careful = s1 or l1 or s2 or l2  # a wheel spins or slides: its slip keeps moving
+    chain = p[P_CHAIN] != 0.0  # chain-coupled axles: the careful pass only
+    careful = s1 or l1 or s2 or l2 or chain  # a wheel spins or slides: its slip keeps moving
     tol = FORCE_TOL * adh[A_MU0]
     if not careful:
         check = False  # the last substep moved far along the creep curve: check its forces
@@ -615,6 +638,8 @@ def _integrate(state, p, adh, track, tq, bcmd, n_sub, dt):
         tick = dt / REFINE_TICKS
         (x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res, e_brake,
          e_pot, spin_time, slide_time, spun, slid) = _load(state)
+        if chain:  # the chain keeps both wheelsets at one speed
+            w1 = w2 = 0.5 * (w1 + w2)
         sec = section_index(track, x, int(state[S_SEC]))
         lo, hi, q_total, grade_force, res_static = _section(track, sec, weight, curve_a, curve_b,
                                                             davis_a)
@@ -639,7 +664,12 @@ def _integrate(state, p, adh, track, tq, bcmd, n_sub, dt):
                         mu_fall, b_fall, ka, ks, c_eps)
                 dirv = _sign(v)
                 free = False
-                if not braking and dirv != 0.0:
+                if chain:
+                    dw1, dw2, dv = _chain_solve(h, inv_h, inertia, r, mass, tq, bcmd, braking, v,
+                                                w1, f1, k1, f2, k2, grade_force, res_run,
+                                                res_static)
+                    free = True
+                elif not braking and dirv != 0.0:
                     dw1, dw2, dv = _solve_free(h, inertia, r, mass, tq, f1, k1, tq, f2, k2,
                                                -grade_force - dirv * res_run)
                     free = (v + dv) * dirv >= 0.0
@@ -787,7 +817,7 @@ def _lane_load(lane, i, s, a, torque_nm, brake_nm, track, weight, curve_a, curve
     s1, l1 = _flags(w1, v, abs(v), r, veps, spin_creep, spin_vel)
     s2, l2 = _flags(w2, v, abs(v), r, veps, spin_creep, spin_vel)
     lane[_L_CHECK + i] = 0.0
-    lane[_L_REDO + i] = 1.0 if (s1 or l1 or s2 or l2 or bcmd > 0.0) else 0.0
+    lane[_L_REDO + i] = 1.0 if (s1 or l1 or s2 or l2 or bcmd > 0.0 or p[P_CHAIN] != 0.0) else 0.0
 
 
 @nb.njit(_nrt=False, **CORE)

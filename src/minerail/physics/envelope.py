@@ -169,15 +169,58 @@ def at_standstill(p, speed_mps, omega1, omega2):
 
 
 def envelope_curve(p, speeds_mps, direction: float = 1.0):
-    """(motoring torque limit, electric brake limit) per axle at each rolling speed, for plots
-    and tables (control step 0.01 s)."""
+    """(motoring torque limit, electric brake limit) per axle at each rolling speed (a
+    magnitude, moving in the reverser's ``direction``), for plots and tables (control step
+    0.01 s)."""
     import numpy as np
 
     r = p[P_RADIUS]
-    tr = np.array([traction_limit(p, v / r, v, direction) for v in speeds_mps])
+    tr = np.array([traction_limit(p, v / r, direction * v, direction) for v in speeds_mps])
     br = np.array([electric_brake_limit(p, v / r, 0.01) for v in speeds_mps])
     return tr, br
 
 
 __all__ = ["traction_limit", "electric_brake_limit", "motor_torque", "hydraulic_brake",
            "speed_taper", "direction_of", "at_standstill", "envelope_curve"]
+
+
+def envelope_figure(vehicle=None):
+    """Torque per axle and tractive force (both axles) against rolling speed: the motoring
+    envelope forward and in reverse, the electric brake's, and paper Table 1's points (maximum
+    tractive force, hourly rating, maximum speed)."""
+    import numpy as np
+
+    from minerail.analysis.traces import _plt
+    from minerail.physics.params import VehicleParams
+
+    v = vehicle or VehicleParams()
+    p = v.to_array()
+    r = v.wheel_radius_m
+    plt = _plt()
+    speeds = np.linspace(0.0, 3.2, 641)
+    fwd, brk = envelope_curve(p, speeds, 1.0)
+    rev, _ = envelope_curve(p, speeds, -1.0)
+    fig, (ax_t, ax_f) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, k, unit in ((ax_t, 1.0, "torque per axle (N m)"),
+                        (ax_f, 2.0 / r / 1000.0, "tractive force, both axles (kN)")):
+        ax.plot(speeds, k * fwd, lw=1.8, label="motoring, forward")
+        ax.plot(speeds, k * rev, lw=1.2, ls="--", label="motoring, reverse (shunting)")
+        ax.plot(speeds, k * brk, lw=1.2, ls=":", color="k", label="electric brake (fades at 0)")
+        ax.set_xlabel("rolling speed (m/s)")
+        ax.set_ylabel(unit)
+        ax.grid(alpha=0.3)
+    vh = 6.5 / 3.6
+    pts = [(0.0, 4.65, "max. tractive force 4.65 kN"), (vh, 3.2, "hourly 3.2 kN at 6.5 km/h"),
+           (10.2 / 3.6, 0.0, "max. speed 10.2 km/h")]
+    for x, f, text in pts:
+        ax_f.plot([x], [f], "o", color="tab:red", ms=6)
+        ax_f.annotate(text, (x, f), textcoords="offset points", xytext=(6, 6), fontsize=8,
+                      color="tab:red")
+        ax_t.plot([x], [f * 1000.0 * r / 2.0], "o", color="tab:red", ms=6)
+    ax_t.legend(fontsize=8, loc="center right")
+    ax_t.set_title("|T| <= min(T_max, P / |omega|), speed cut-off", fontsize=9)
+    ax_f.set_title("paper Table 1 points in red", fontsize=9)
+    fig.suptitle(f"CTY1.5/6 traction envelope: T_max {v.motor_torque_max_nm:g} N m, "
+                 f"P {v.motor_power_w:.0f} W per axle", fontsize=10)
+    fig.tight_layout()
+    return fig

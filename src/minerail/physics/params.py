@@ -46,8 +46,9 @@ GRAVITY_MPS2 = 9.80665
     P_VREV,
     P_FADE,
     P_BRAKE_BUILD,
-) = range(26)
-N_PARAMS = 26
+    P_CHAIN,
+) = range(27)
+N_PARAMS = 27
 # P_MASS is the mass the body equation accelerates (locomotive and cars), P_ADH_MASS the
 # locomotive's own (its weight is the normal load on the driven axles and the load transfer).
 
@@ -122,6 +123,10 @@ class VehicleParams:
     brake_build_up_s: float = param(
         0.5, 0.0, 10.0, "time for the hydraulic brake to build up from 0 to full (assumption)"
     )
+    chain_coupled: bool = param(
+        False, doc="axles coupled by the drive chain (one rotation for both wheelsets; "
+        "spin-critical option, docs/model.md)"
+    )
 
     def check_against(self, cfg) -> None:
         if self.speed_taper_mps >= self.max_speed_mps or (
@@ -172,6 +177,7 @@ class VehicleParams:
         p[P_VREV] = self.reverse_speed_mps
         p[P_FADE] = self.electric_brake_fade_mps
         p[P_BRAKE_BUILD] = self.brake_build_up_s
+        p[P_CHAIN] = 1.0 if self.chain_coupled else 0.0
         if consist is not None and consist.cars > 0:
             cars = consist.total_mass_kg
             m = self.mass_kg + cars
