@@ -1,4 +1,4 @@
-"""The physics core against closed-form answers of the same equations (SPEC 3.1).
+"""The physics core against closed-form answers of the same equations (docs/model.md section 2).
 
 Below adhesion both wheelsets roll (up to a creep of a few per mille), so the body moves as one
 mass M + 2 J / r^2 under the tractive force 2 T / r and the Davis resistance

@@ -7,7 +7,7 @@ Constant torques of +-18.5, 100, 200, 300 and 388 N m per axle, on the ``straigh
   (2.83 m/s) and re-applied below it, for ``DRIVE_DURATION_S``;
 * braking (T < 0): from the maximum speed (the limit), the torque held until the vehicle
   stands, then cut (the speed hold's lower end), for ``BRAKE_DURATION_S``; the same run with
-  the torque held throughout (SPEC 3.4's reading) is recorded as ``reverses_if_held``.
+  the torque held throughout is recorded as ``reverses_if_held``.
 
 Each of the paper's eight claims (as docs/model.md lists them) is then decided by
 :func:`decide_claims` from the table's numbers, with the thresholds below; nothing in the model
@@ -427,8 +427,8 @@ def decide_claims(table: pd.DataFrame, ideal: bool | None = None) -> list[dict]:
            f"\"fluctuates\" read as more than {FLUCTUATES:g} times the straight's. The 1-D model "
            "has a constant curve resistance and no lateral dynamics (no hunting, flange "
            "contact or curving creep forces), so the coasting speed on the curve is as smooth "
-           "as on straight track: the effect belongs to the multibody model (SPEC 3.5 expected "
-           "this). Nor can the curve's lower braking speed follow, as our braking runs start "
+           "as on straight track: the effect belongs to the multibody model. "
+           "Nor can the curve's lower braking speed follow, as our braking runs start "
            "at the limit on both tracks.")
     out.append(_claim(7, ok, ev, why))
 

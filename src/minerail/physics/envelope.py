@@ -72,20 +72,24 @@ def speed_taper(p, speed_along_mps, direction):
     return f
 
 
+@nb.njit(inline="always", **CORE)
+def _motor_limit(p, aw):
+    """min(T_max, P / |omega|) at |omega| = ``aw`` (T_max at standstill)."""
+    tmax = p[P_TORQUE_MAX]
+    if aw * tmax > p[P_POWER]:
+        return p[P_POWER] / aw
+    return tmax
+
+
 @nb.njit(**CORE)
 def traction_limit(p, omega_radps, speed_mps, direction):
     """Largest motoring torque per axle (N m, >= 0) of the realistic vehicle with the wheels at
     ``omega_radps`` (the faster axle), the vehicle at ``speed_mps`` and the reverser at
     ``direction`` (+1 / -1): min(T_max, P / |omega|) times the speed cut-off. The ideal
     vehicle: T_max."""
-    tmax = p[P_TORQUE_MAX]
     if p[P_IDEAL] != 0.0:
-        return tmax
-    aw = abs(omega_radps)
-    t = tmax
-    if aw * tmax > p[P_POWER]:
-        t = p[P_POWER] / aw
-    return t * speed_taper(p, speed_mps * direction, direction)
+        return p[P_TORQUE_MAX]
+    return _motor_limit(p, abs(omega_radps)) * speed_taper(p, speed_mps * direction, direction)
 
 
 @nb.njit(**CORE)
@@ -94,13 +98,10 @@ def electric_brake_limit(p, omega_radps, dt_control_s):
     the motor's envelope min(T_max, P / |omega|), faded linearly to zero below the fade speed,
     and at most the torque that stops the axle's share of the vehicle within ``dt_control_s``
     (so it never reverses it). The ideal vehicle: T_max."""
-    tmax = p[P_TORQUE_MAX]
     if p[P_IDEAL] != 0.0:
-        return tmax
+        return p[P_TORQUE_MAX]
     aw = abs(omega_radps)
-    t = tmax
-    if aw * tmax > p[P_POWER]:
-        t = p[P_POWER] / aw
+    t = _motor_limit(p, aw)
     r = p[P_RADIUS]
     wheel_speed = aw * r
     fade = p[P_FADE]

@@ -226,7 +226,8 @@ class ConsistParams:
 
 @dataclass(frozen=True)
 class AdhesionParams:
-    """Polach's creep-force model. Coefficients left at ``nan`` follow SPEC 3.2's fits in mu0."""
+    """Polach's creep-force model. Coefficients left at ``nan`` follow the linear fits in mu0
+    of docs/model.md section 2."""
 
     mu0: float = param(0.4, 0.01, 1.0, "static friction coefficient (paper: 0.2 wet, 0.4 dry)")
     a_ratio: float = param(math.nan, 0.0, 1.0, "A: ratio mu_inf/mu0 (nan = fit: 0.4)")
@@ -247,7 +248,7 @@ def polach_coefficients(
     k_a: float = math.nan,
     k_s: float = math.nan,
 ) -> np.ndarray:
-    """Packed (mu0, A, B, kA, kS). NaN entries take the linear fits in mu0 of SPEC 3.2, which
+    """Packed (mu0, A, B, kA, kS). NaN entries take the linear fits in mu0 (docs/model.md), which
     reproduce Polach's (2005) published dry (mu0 0.55) and wet (mu0 0.30) sets."""
     if not (0.0 < mu0 <= 1.0):
         raise ConfigError(f"mu0 = {mu0!r} is out of range; allowed (0, 1].")
