@@ -183,7 +183,7 @@ def sweep_figure(table):
         ax.set_xlabel("initial speed (m/s)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("braking distance (m)")
-    axes[-1].legend(fontsize=7, loc="center left")
+    axes[0].legend(fontsize=7, loc="center left", bbox_to_anchor=(0.0, 0.76))  # empty there
     fig.suptitle("Strongest permitted braking (electric + hydraulic, wheel-slide protection), "
                  "loaded 1-t mine cars", fontsize=10)
     fig.tight_layout()
