@@ -1,14 +1,23 @@
 """The ``minerail`` command line: parses and dispatches; each subcommand lives in its own module
-under :mod:`minerail.commands` (found automatically) and imports its heavy parts lazily."""
+under :mod:`minerail.commands` (found automatically) and imports its heavy parts lazily.
+
+One error path for every command (:func:`main`): a failure the user caused (a config value, a
+number, a path, a damaged record, a missing extra) is one line naming the field or file and what
+is allowed, exit status 2; a failure during the work (the disk filled up, the simulator failed)
+is one line, exit status 1; a closed stdout (``minerail simulate --json | head -1``) ends
+quietly. A traceback is printed only with ``MINERAIL_DEBUG=1``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
+import os
 import pkgutil
 import sys
 
-from minerail.errors import ConfigError
+from minerail.errors import ConfigError, SimulationError
 
 EPILOG = """examples:
   minerail reproduce                         the paper's evaluation, 10 seeds x 500 episodes
@@ -17,6 +26,10 @@ EPILOG = """examples:
   minerail train --schedule ieg --seed 0 --out runs/ieg0
   minerail config show --preset paper
 run 'minerail COMMAND --help' for a command's options and examples."""
+
+#: the optional extras (pyproject ``[project.optional-dependencies]``) by top-level module
+EXTRAS = {"torch": "deep", "stable_baselines3": "deep", "ray": "ray", "fmpy": "fmu",
+          "pythonfmu": "fmu", "pythonfmu3": "fmu", "openpyxl": "excel", "hypothesis": "test"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -47,20 +60,82 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _fail(message: str, code: int) -> int:
+    text = " ".join(str(message).split())  # one line, whatever the exception carried
+    sys.stderr.write(f"minerail: error: {text}\n")
+    return code
+
+
+def _os_error_text(exc: OSError) -> str:
+    where = f" {exc.filename!r}" if exc.filename else ""
+    reason = exc.strerror or str(exc)
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        at = f" writing{where}" if where else ""
+        return (f"no space left on the device{at}; files already written are intact "
+                "(writes are atomic): free some space and rerun (with --resume for train and "
+                "reproduce).")
+    if exc.errno == errno.EMFILE:
+        return f"too many open files{where} ({reason}); raise 'ulimit -n' and rerun."
+    return f"cannot use{where or ' a file'}: {reason}."
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    from minerail.commands._common import check_arguments
+
+    check_arguments(args)
+    return int(args.func(args) or 0)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
+    debug = bool(os.environ.get("MINERAIL_DEBUG"))
     try:
-        return int(args.func(args) or 0)
-    except ConfigError as exc:
-        sys.stderr.write(f"minerail: error: {exc}\n")
-        return 2
-    except KeyboardInterrupt:
-        sys.stderr.write("minerail: interrupted; saved work is intact (use --resume).\n")
-        return 130
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 2
+        try:
+            return _dispatch(args)
+        except BrokenPipeError:
+            raise
+        except ConfigError as exc:
+            return _fail(str(exc), 2)
+        except SimulationError as exc:
+            return _fail(f"the simulation failed: {exc}", 1)
+        except KeyboardInterrupt:
+            sys.stderr.write("minerail: interrupted; saved work is intact (use --resume).\n")
+            return 130
+        except ImportError as exc:
+            if debug:
+                raise
+            name = (getattr(exc, "name", None) or "").split(".")[0]
+            extra = EXTRAS.get(name)
+            if extra is None:
+                return _fail(f"a module could not be imported ({exc}); reinstall minerail.", 1)
+            return _fail(f"this needs the optional package {name!r}: pip install "
+                         f"'minerail[{extra}]'.", 2)
+        except MemoryError:
+            return _fail("out of memory: the requested sizes (episodes, seeds, grid, trace) "
+                         "do not fit; choose smaller ones.", 2)
+        except OSError as exc:
+            if debug:
+                raise
+            return _fail(_os_error_text(exc), 1)
+        except RecursionError:
+            return _fail("the input is nested too deeply.", 2)
+        except Exception as exc:  # a bug: still one line, the traceback on request
+            if debug:
+                raise
+            return _fail(f"internal error ({type(exc).__name__}: {exc}); rerun with "
+                         "MINERAIL_DEBUG=1 for the traceback and report it.", 1)
+    except BrokenPipeError:
+        # the reader went away (e.g. '| head -1'): stop quietly, no flush error at exit
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

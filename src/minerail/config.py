@@ -83,18 +83,34 @@ def preset_names() -> list[str]:
 
 
 def _read_toml(path: Path, where: str) -> dict[str, Any]:
+    if path.is_dir():
+        raise ConfigError(f"{where}: {str(path)!r} is a folder; give a TOML file or a preset.")
     try:
+        if path.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{where}: {str(path)!r} is larger than {MAX_CONFIG_BYTES:,} bytes; "
+                              "a scenario file is a few kB.")
         with open(path, "rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{where}: file {str(path)!r} does not exist.") from None
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise ConfigError(f"{where}: {str(path)!r} is not valid TOML ({exc}).") from None
+    except OSError as exc:
+        raise ConfigError(f"{where}: {str(path)!r} cannot be read ({exc.strerror or exc}).") \
+            from None
 
 
-def load_raw(source: str | Path, where: str = "--config") -> dict[str, Any]:
+def load_raw(source: str | Path, where: str = "--config",
+             _seen: tuple[str, ...] = ()) -> dict[str, Any]:
     """The merged mapping of a preset name or a TOML file (following ``base = ...``)."""
+    if not isinstance(source, str | Path):
+        raise ConfigError(f"{where} = {source!r} must be a preset name or a TOML file name.")
     text = str(source)
+    if not text.strip():
+        raise ConfigError(f"{where} must not be empty; give a preset name or a TOML file.")
+    if text in _seen or len(_seen) >= MAX_BASE_DEPTH:
+        raise ConfigError(f"{where} = {text!r}: 'base' files refer to each other in a loop or "
+                          f"nest deeper than {MAX_BASE_DEPTH}.")
     if text.endswith(".toml") or "/" in text or Path(text).exists():
         data = _read_toml(Path(text), where)
         name = Path(text).stem
@@ -109,12 +125,18 @@ def load_raw(source: str | Path, where: str = "--config") -> dict[str, Any]:
         name = text
     base = data.pop("base", None)
     if base is not None:
-        merged = load_raw(base, where=f"{where} base")
+        merged = load_raw(base, where=f"{where} base", _seen=(*_seen, text))
         merged.pop("name", None)
         _deep_merge(merged, data)
         data = merged
     data.setdefault("name", name)
     return data
+
+
+MAX_CONFIG_BYTES = 1_000_000
+MAX_BASE_DEPTH = 16
+#: the most torque actions an action grid may have (its Q-table is 16 x this x 8 bytes)
+MAX_ACTIONS = 100_001
 
 
 def _deep_merge(into: dict, new: dict) -> None:
@@ -127,6 +149,9 @@ def _deep_merge(into: dict, new: dict) -> None:
 
 def _set_path(raw: dict, dotted: str, value: Any) -> None:
     parts = dotted.split(".")
+    if not all(p.strip() and p.replace("_", "").replace("-", "").isalnum() for p in parts):
+        raise ConfigError(f"--set {dotted!r}: the key must look like section.key (letters, "
+                          "digits and _ between the dots).")
     node = raw
     for p in parts[:-1]:
         node = node.setdefault(p, {})
@@ -139,6 +164,10 @@ def parse_override(text: str) -> tuple[str, Any]:
     """``key=value`` with the value read as TOML (numbers, booleans, strings, lists)."""
     if "=" not in text:
         raise ConfigError(f"--set {text!r} must look like section.key=value.")
+    bad = [c for c in text if ord(c) < 32 and c != "\t" or ord(c) == 127]
+    if bad:
+        raise ConfigError(f"--set {text!r} contains a control character ({bad[0]!r}); one "
+                          "key=value on one line is allowed.")
     key, value = text.split("=", 1)
     key = key.strip()
     try:
@@ -151,11 +180,15 @@ def parse_override(text: str) -> tuple[str, Any]:
 def from_mapping(raw: dict[str, Any], name: str | None = None) -> Config:
     raw = copy.deepcopy(raw)
     keep = copy.deepcopy(raw)
-    name = str(raw.pop("name", name or "custom"))
-    description = str(raw.pop("description", ""))
+    name = raw.pop("name", name or "custom")
+    description = raw.pop("description", "")
+    if not isinstance(name, str) or not isinstance(description, str):
+        raise ConfigError("name and description must be strings.")
     track_raw = raw.pop("track", None)
     if track_raw is None:
         track_raw = load_raw("paper")["track"]
+    if not isinstance(track_raw, dict):
+        raise ConfigError("track must be a table with [[track.sections]].")
     track = Track.from_mapping(track_raw, "track", name=name)
     types = dict(SECTION_TYPES)
     types.update(_extra_sections())
@@ -163,13 +196,29 @@ def from_mapping(raw: dict[str, Any], name: str | None = None) -> Config:
     if unknown:
         allowed = ", ".join(["description", "track", *sorted(types)])
         raise ConfigError(f"unknown table [{unknown[0]}]; allowed tables are: {allowed}.")
+    for key in types:
+        if key in raw and not isinstance(raw[key], dict):
+            raise ConfigError(f"[{key}] must be a table of keys, not {raw[key]!r}.")
     sections = {key: build(cls, raw.get(key), key) for key, cls in types.items()}
     cfg = Config(name=name, description=description, track=track, sections=sections, raw=keep)
     for rec in sections.values():
         check = getattr(rec, "check_against", None)
         if check is not None:
             check(cfg)
+    _check_sizes(cfg)
     return cfg
+
+
+def _check_sizes(cfg: Config) -> None:
+    """Sizes that must fit in memory, refused before any array is made."""
+    m = cfg.sections.get("mdp")
+    if m is not None:
+        n = (m.torque_max_nm - m.torque_min_nm) / m.torque_step_nm + 1
+        if n > MAX_ACTIONS:
+            raise ConfigError(f"mdp.torque_step_nm = {m.torque_step_nm:g} makes {n:,.0f} torque "
+                              f"actions over [{m.torque_min_nm:g}, {m.torque_max_nm:g}] N m; "
+                              f"allowed at most {MAX_ACTIONS:,} (a step of at least "
+                              f"{(m.torque_max_nm - m.torque_min_nm) / (MAX_ACTIONS - 1):.3g}).")
 
 
 def load_config(
@@ -186,6 +235,6 @@ def load_config(
 def track_from(source: str | Path) -> Track:
     """Only the track of a preset or TOML file (``--track``)."""
     raw = load_raw(source, where="--track")
-    if "track" not in raw:
+    if not isinstance(raw.get("track"), dict):
         raise ConfigError(f"--track {source!r} has no [track] table with [[track.sections]].")
     return Track.from_mapping(raw["track"], "track", name=str(raw.get("name", "custom")))

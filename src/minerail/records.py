@@ -48,37 +48,48 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     return "any finite number"
 
 
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:30] + f"... ({len(text)} characters)"
+
+
 def check_value(where: str, value: Any, meta: Mapping[str, Any], kind: type) -> Any:
     """Validate one value against its field's type and range; return it converted."""
     choices = meta.get("choices")
     if choices is not None:
         if value not in choices:
             allowed = ", ".join(repr(c) for c in choices)
-            raise ConfigError(f"{where} = {value!r} is not allowed; choose one of {allowed}.")
+            raise ConfigError(f"{where} = {_short(value)} is not allowed; choose one of {allowed}.")
         return value
     if kind is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where} = {value!r} must be true or false.")
+            raise ConfigError(f"{where} = {_short(value)} must be true or false.")
         return value
     if kind in (int, float):
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where} = {value!r} must be a number.")
-        if kind is int and float(value) != int(value):
-            raise ConfigError(f"{where} = {value!r} must be a whole number.")
+            raise ConfigError(f"{where} = {_short(value)} must be a number.")
+        if isinstance(value, float):
+            if meta.get("nan_ok") and math.isnan(value) and kind is float:
+                return value
+            if not math.isfinite(value):
+                raise ConfigError(f"{where} = {_short(value)} must be finite, in "
+                                  f"{_range_text(meta)}.")
+            if kind is int and not value.is_integer():
+                raise ConfigError(f"{where} = {_short(value)} must be a whole number, in "
+                                  f"{_range_text(meta)}.")
+        elif kind is float and abs(value) > 1e308:
+            raise ConfigError(f"{where} = {_short(value)} must be finite, in {_range_text(meta)}.")
         value = kind(value)
-        if meta.get("nan_ok") and math.isnan(value):
-            return value
-        if not math.isfinite(value):
-            raise ConfigError(f"{where} = {value!r} must be finite, in {_range_text(meta)}.")
         lo, hi = meta.get("lo"), meta.get("hi")
         bad_lo = lo is not None and (value <= lo if meta.get("lo_open") else value < lo)
         bad_hi = hi is not None and value > hi
         if bad_lo or bad_hi:
-            raise ConfigError(f"{where} = {value!r} is out of range; allowed {_range_text(meta)}.")
+            raise ConfigError(f"{where} = {_short(value)} is out of range; allowed "
+                              f"{_range_text(meta)}.")
         return value
     if kind is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where} = {value!r} must be a string.")
+            raise ConfigError(f"{where} = {_short(value)} must be a string.")
         return value
     return value
 

@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
+import tempfile
+from pathlib import Path
 from typing import Any
+
+from minerail.errors import ConfigError
 
 
 def add_config_options(parser: argparse.ArgumentParser, default: str = "paper") -> None:
@@ -42,3 +48,105 @@ def _json_default(obj: Any) -> Any:
     from minerail.experiments.manifest import json_default
 
     return json_default(obj)
+
+
+#: positional and renamed arguments, for messages
+_NAMES = {"overrides": "--set", "run": "RUN", "run_a": "RUN_A", "run_b": "RUN_B",
+          "file": "FILE", "grid": "--grid"}
+#: arguments that name a file or folder: an empty value is refused
+_PATHS = ("out", "plot", "xlsx", "file", "run", "run_a", "run_b", "config", "track", "qtable",
+          "torque_csv", "sb3", "preset")
+#: the largest whole number any flag takes (seeds are 64-bit)
+MAX_INT = 2**63 - 1
+#: episodes per run and runs per job: beyond these the per-episode records do not fit in memory
+MAX_EPISODES = 10_000_000
+MAX_RUNS = 100_000
+
+
+def flag_name(dest: str) -> str:
+    return _NAMES.get(dest, "--" + dest.replace("_", "-"))
+
+
+def check_text(where: str, text: str) -> str:
+    """A command-line string without line breaks or other control characters."""
+    bad = [c for c in text if ord(c) < 32 or ord(c) == 127]
+    if bad:
+        raise ConfigError(f"{where} = {text!r} contains a control character ({bad[0]!r}); "
+                          "one line of printable text is allowed.")
+    return text
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Checks every command's parsed arguments get before it runs: numbers finite and within
+    64 bits, strings on one line, file and folder names not empty."""
+    for dest, value in vars(args).items():
+        if dest == "func" or value is None:
+            continue
+        name = flag_name(dest)
+        values = value if isinstance(value, list) else [value]
+        for v in values:
+            if isinstance(v, bool):
+                continue
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ConfigError(f"{name} = {v!r} must be a finite number.")
+            if isinstance(v, int) and abs(v) > MAX_INT:
+                raise ConfigError(f"{name} = {v} is too large; allowed |value| <= 2**63 - 1.")
+            if isinstance(v, str):
+                check_text(name, v)
+                if dest in _PATHS and not v.strip():
+                    raise ConfigError(f"{name} must not be empty; give a file or folder name.")
+
+
+def check_count(name: str, value: int | None, lo: int, hi: int) -> int | None:
+    """A whole-number flag within ``[lo, hi]`` (``None`` passes: the default applies)."""
+    if value is not None and not lo <= value <= hi:
+        raise ConfigError(f"{name} = {value} is out of range; allowed [{lo}, {hi:,}].")
+    return value
+
+
+def _probe_writable(folder: Path, name: str) -> None:
+    """Create and remove a file in the nearest existing ancestor of ``folder``."""
+    probe = folder
+    while not probe.exists():
+        if probe.is_symlink():
+            raise ConfigError(f"{name}: {str(probe)!r} is a dangling link; give a real folder.")
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(f"{name}: {str(probe)!r} is a file, so no folder can be made in it.")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".minerail-probe-", dir=probe)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise ConfigError(f"{name}: cannot write in {str(probe)!r} ({exc.strerror or exc}); "
+                          "choose a writable folder.") from None
+
+
+def check_out_dir(path: str | Path, name: str = "--out") -> Path:
+    """An output folder that exists as a folder or can be created, and can be written."""
+    text = str(path)
+    if not text.strip():
+        raise ConfigError(f"{name} must not be empty; give a folder name.")
+    check_text(name, text)
+    out = Path(text)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{name} {text!r} exists and is not a folder.")
+    _probe_writable(out, f"{name} {text!r}")
+    return out
+
+
+def check_out_file(path: str | Path, name: str, suffixes: tuple[str, ...] = ()) -> Path:
+    """An output file whose folder exists or can be created and can be written."""
+    text = str(path)
+    if not text.strip():
+        raise ConfigError(f"{name} must not be empty; give a file name.")
+    check_text(name, text)
+    out = Path(text)
+    if suffixes and out.suffix.lower() not in suffixes:
+        raise ConfigError(f"{name} {text!r} must end in {' or '.join(suffixes)}.")
+    if out.is_dir() or text.endswith(("/", os.sep)):
+        raise ConfigError(f"{name} {text!r} is a folder; give a file name.")
+    if out.exists() and not out.is_file():
+        raise ConfigError(f"{name} {text!r} exists and is not a regular file.")
+    _probe_writable(out.parent, f"{name} {text!r}")
+    return out

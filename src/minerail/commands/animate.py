@@ -27,7 +27,18 @@ def run(args) -> int:
     from pathlib import Path
 
     from minerail.analysis.animation import animate_episode
+    from minerail.commands._common import check_count, check_out_dir, check_out_file
 
+    if args.out is not None:
+        check_out_file(args.out, "--out", (".gif",))
+    else:
+        check_out_dir(args.run, "RUN")
+    check_count("--episode", args.episode, 1, 2**62)
+    check_count("--fps", args.fps, 1, 100)
+    if not 0.01 <= args.speedup <= 1000:
+        from minerail.errors import ConfigError
+
+        raise ConfigError(f"--speedup = {args.speedup:g} is out of range; allowed [0.01, 1000].")
     path = animate_episode(Path(args.run), args.episode, args.schedule, args.seed,
                            Path(args.out) if args.out else None, args.fps, args.speedup)
     print(f"wrote {path}")

@@ -53,8 +53,15 @@ def _matrix_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from minerail.commands._common import MAX_EPISODES, check_count, check_out_dir, check_out_file
     from minerail.errors import ConfigError
 
+    if args.out is not None:
+        if args.matrix:
+            check_out_dir(args.out)
+        else:
+            check_out_file(args.out, "--out", (".parquet",))
+    check_count("--episodes", args.episodes, 1, MAX_EPISODES)
     if args.matrix:
         try:
             module = importlib.import_module(MATRIX)

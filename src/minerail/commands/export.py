@@ -21,12 +21,11 @@ def run(args) -> int:
     from pathlib import Path
 
     from minerail.analysis.report import load_records
+    from minerail.commands._common import check_out_file
     from minerail.errors import ConfigError
     from minerail.experiments.manifest import atomic_write_bytes
 
-    out = Path(args.xlsx)
-    if out.suffix.lower() != ".xlsx":
-        raise ConfigError(f"--xlsx {args.xlsx!r} must end in .xlsx.")
+    out = check_out_file(args.xlsx, "--xlsx", (".xlsx",))
     try:
         import openpyxl  # noqa: F401
     except ImportError:

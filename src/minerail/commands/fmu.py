@@ -44,9 +44,10 @@ def register(sub) -> None:
 
 
 def _export(args) -> int:
-    from minerail.commands._common import resolve_config
+    from minerail.commands._common import check_out_file, resolve_config
     from minerail.cosim.export import export_fmu
 
+    check_out_file(args.file, "FILE", (".fmu",))
     cfg = resolve_config(args)
     path = export_fmu(cfg, args.file, bundle_sources=not args.no_sources)
     print(f"wrote {path} (config {cfg.name}, FMI 2.0 co-simulation, "
@@ -55,6 +56,7 @@ def _export(args) -> int:
 
 
 def _check(args) -> int:
+    from minerail.commands._common import check_count
     from minerail.config import load_config
     from minerail.cosim.fmu import FMUBackend
     from minerail.cosim.validate import plan_from_config
@@ -62,6 +64,7 @@ def _check(args) -> int:
 
     if args.steps < 1:
         raise ConfigError(f"--steps {args.steps} must be at least 1.")
+    check_count("--steps", args.steps, 1, 10_000_000)
     cfg = load_config(args.config, [*args.overrides, 'backend.kind="fmu"',
                                     f"backend.fmu_path={_toml_string(args.file)}"])
     plan = plan_from_config(cfg)

@@ -17,7 +17,9 @@ def run(args) -> int:
     from pathlib import Path
 
     from minerail.analysis.report import build_report
+    from minerail.commands._common import check_out_dir
 
+    check_out_dir(args.run, "RUN")
     summary = build_report(Path(args.run))
     for key in ("reward_ieg_vs_linear", "safety_ieg_vs_linear"):
         if key in summary:

@@ -227,8 +227,14 @@ def _prepare(args: argparse.Namespace) -> dict:
         torque = np.full(n_steps, float(tq))
         brake = np.full(n_steps, float(args.brake))
         source = f"constant {tq:g} N m"
-    out = check_trace_path(args.out) if args.out else None
-    plot = check_png_path(args.plot) if args.plot else None
+    from minerail.commands._common import check_out_file
+
+    out = check_trace_path(args.out) if args.out is not None else None
+    plot = check_png_path(args.plot) if args.plot is not None else None
+    if out is not None:
+        check_out_file(args.out, "--out")
+    if plot is not None:
+        check_out_file(args.plot, "--plot")
     every = args.every if (out or plot) else max(n_steps, 1)
     if out or plot:
         rows = trace_rows(n_steps, every)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from minerail.commands._common import add_quiet, subparser
 from minerail.errors import ConfigError
@@ -28,9 +27,9 @@ def register(sub) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {str(out)!r} exists and is not a directory.")
+    from minerail.commands._common import check_out_dir
+
+    out = check_out_dir(args.out)
     for text in args.overrides:
         key = text.split("=", 1)[0].strip()
         if key.split(".")[0] not in ("vehicle", "adhesion", "integrator"):

@@ -44,7 +44,12 @@ def register(sub) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from minerail.commands._common import resolve_config
+    from minerail.commands._common import (
+        MAX_EPISODES,
+        check_count,
+        check_out_dir,
+        resolve_config,
+    )
     from minerail.errors import ConfigError
     from minerail.experiments.train import train_run
 
@@ -54,6 +59,8 @@ def _run(args: argparse.Namespace) -> int:
             flag = "--" + name.replace("_", "-")
             raise ConfigError(f"{flag} = {value} must be at least "
                               f"{1 if name in ('episodes', 'timesteps') else 0}.")
+    check_count("--episodes", args.episodes, 1, MAX_EPISODES)
+    check_count("--timesteps", args.timesteps, 1, 10_000_000_000)
     overrides = list(args.overrides)
     if args.checkpoint_every is not None:
         overrides.append(f"training.checkpoint_every={args.checkpoint_every}")
@@ -64,7 +71,8 @@ def _run(args: argparse.Namespace) -> int:
     t = cfg.training
     schedule = args.schedule or t.schedule
     seed = t.seed if args.seed is None else args.seed
-    out = args.out or f"runs/train-{schedule}-seed{seed}"
+    out = args.out if args.out is not None else f"runs/train-{schedule}-seed{seed}"
+    check_out_dir(out)
     result = train_run(cfg, schedule, args.episodes, seed, out, resume=args.resume,
                        quiet=args.quiet, path=args.path, algo=args.algo, shield=args.shield,
                        timesteps=args.timesteps)
