@@ -104,7 +104,10 @@ def animate_episode(run: Path, episode: int, schedule: str | None, seed: int | N
         end = "running" if i < len(rows) - 1 else "end of trace"
         frames.append(Image.fromarray(renderer.frame(view, history, STATE_NAMES[int(row.state)],
                                                      end, float(row.torque_nm))))
-    out = out or Path(run) / f"episode-{episode}-{schedule}-seed{seed}.gif"
+    if out is None:
+        from minerail.experiments.runio import safe_name
+
+        out = Path(run) / f"episode-{episode}-{safe_name(schedule)}-seed{seed}.gif"
     if out.suffix.lower() != ".gif":
         raise ConfigError(f"--out {str(out)!r} must end in .gif.")
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -131,6 +131,9 @@ def build_figures(metrics: pd.DataFrame, traces: pd.DataFrame, cfg, episodes: in
                   out_dir: Path) -> dict[str, Path]:
     import matplotlib.pyplot as plt
 
+    from minerail.experiments.runio import check_folder, safe_name
+
+    check_folder(out_dir)  # a link here would write the figures elsewhere
     out_dir.mkdir(parents=True, exist_ok=True)
     rwin, swin = paper_windows(episodes)
     paths: dict[str, Path] = {}
@@ -153,7 +156,7 @@ def build_figures(metrics: pd.DataFrame, traces: pd.DataFrame, cfg, episodes: in
             seed = int(sorted(traces[traces["schedule"] == sched]["seed"].unique())[0])
             fig = figs.speed_position_figure(traces, cfg.track, sched, seed)
             key = f"fig10_{sched}"
-            paths[key] = out_dir / f"fig10_speed_position_{sched}.png"
+            paths[key] = out_dir / f"fig10_speed_position_{safe_name(sched)}.png"
             atomic_save_figure(paths[key], fig)
             plt.close(fig)
     from minerail.agents.schedules import plot_schedules

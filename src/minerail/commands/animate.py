@@ -34,7 +34,7 @@ def run(args) -> int:
     else:
         check_out_dir(args.run, "RUN")
     check_count("--episode", args.episode, 1, 2**62)
-    check_count("--fps", args.fps, 1, 100)
+    check_count("--fps", args.fps, 1, 60)
     if not 0.01 <= args.speedup <= 1000:
         from minerail.errors import ConfigError
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +34,24 @@ FORMAT = "minerail-checkpoint"
 VERSION = 1
 
 
+_STATE_NAME = re.compile(r"state-[0-9]{8}\.npz")
+_TRACE_NAME = re.compile(r"trace-[0-9]{8}\.npz")
+_TMP_NAME = re.compile(r"\.(checkpoint\.json|state-[0-9]{8}\.npz|trace-[0-9]{8}\.npz)\..*\.tmp")
+MAX_STATE_BYTES = 2**20
+
+
 def checkpoint_dir(run_dir: str | Path) -> Path:
-    return Path(run_dir) / DIRNAME
+    """The run's checkpoint folder; a link or a file there is refused (ConfigError), so that
+    nothing is written or deleted outside the run folder."""
+    from minerail.experiments.runio import check_folder
+
+    return check_folder(Path(run_dir) / DIRNAME, "checkpoint folder")
+
+
+def _ours(name: str) -> bool:
+    """A file name this module writes (only these are ever deleted)."""
+    return (name == STATE_JSON or bool(_STATE_NAME.fullmatch(name))
+            or bool(_TRACE_NAME.fullmatch(name)) or bool(_TMP_NAME.fullmatch(name)))
 
 
 def save_checkpoint(run_dir: str | Path, state: dict[str, Any],
@@ -49,7 +66,7 @@ def save_checkpoint(run_dir: str | Path, state: dict[str, Any],
            "npz_sha256": hashlib.sha256(blob).hexdigest()}
     atomic_write(ck / STATE_JSON, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
     for old in ck.glob("state-*.npz"):
-        if old.name != name:
+        if old.name != name and _ours(old.name):
             old.unlink(missing_ok=True)
     return ck / name
 
@@ -61,26 +78,43 @@ def load_checkpoint(run_dir: str | Path) -> tuple[dict[str, Any], dict[str, np.n
     if not ck.is_dir():
         return None
     for tmp in ck.glob(".*.tmp"):
-        tmp.unlink(missing_ok=True)
+        if _ours(tmp.name):
+            tmp.unlink(missing_ok=True)
     path = ck / STATE_JSON
     if not path.exists():
         return None
+    damaged = f"the checkpoint in {str(ck)!r} is damaged"
     try:
+        if path.is_symlink() or path.stat().st_size > MAX_STATE_BYTES:
+            raise ValueError(f"{STATE_JSON} is a link or too large")
         state = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:  # cannot happen with atomic writes; say so if it does
-        raise ConfigError(f"{str(path)!r} is not valid JSON ({exc}); the checkpoint is "
-                          "damaged, start a new run.") from None
-    if state.get("format") != FORMAT:
+    except (OSError, ValueError) as exc:  # cannot happen with atomic writes; say so if it does
+        raise ConfigError(f"{damaged} ({exc}); start a new run.") from None
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise ConfigError(f"{str(path)!r} is not a minerail checkpoint.")
-    npz = ck / state["npz_file"]
-    blob = npz.read_bytes() if npz.exists() else b""
-    if hashlib.sha256(blob).hexdigest() != state["npz_sha256"]:
+    name = state.get("npz_file")
+    episode = state.get("episode")
+    if not isinstance(name, str) or not _STATE_NAME.fullmatch(name):
+        raise ConfigError(f"{damaged}: npz_file = {name!r} is not a file name of the form "
+                          "state-NNNNNNNN.npz inside the checkpoint folder; start a new run.")
+    if isinstance(episode, bool) or not isinstance(episode, int) or episode < 0 \
+            or name != f"state-{episode:08d}.npz":
+        raise ConfigError(f"{damaged}: episode = {episode!r} does not match {name!r}; start a "
+                          "new run.")
+    npz = ck / name
+    blob = npz.read_bytes() if npz.is_file() and not npz.is_symlink() else b""
+    if hashlib.sha256(blob).hexdigest() != state.get("npz_sha256"):
         raise ConfigError(f"checkpoint arrays {str(npz)!r} are missing or do not match "
                           f"{STATE_JSON}; the checkpoint is damaged, start a new run.")
     for old in ck.glob("state-*.npz"):
-        if old.name != npz.name:
+        if old.name != npz.name and _ours(old.name):
             old.unlink(missing_ok=True)
-    return state, load_npz(npz)
+    try:
+        arrays = load_npz(npz)
+    except (OSError, ValueError, KeyError) as exc:
+        raise ConfigError(f"{damaged}: {name} cannot be read ({exc}); start a new run.") \
+            from None
+    return state, arrays
 
 
 def trace_path(run_dir: str | Path, episode: int) -> Path:
@@ -93,20 +127,30 @@ def save_trace_part(run_dir: str | Path, episode: int, arrays: dict[str, np.ndar
 
 def load_trace_part(run_dir: str | Path, episode: int) -> dict[str, np.ndarray]:
     path = trace_path(run_dir, episode)
-    if not path.exists():
+    if path.is_symlink() or not path.is_file():
         raise ConfigError(f"trace of episode {episode} ({str(path)!r}) is missing from the "
                           "checkpoint folder; the run cannot be completed, start a new run.")
-    return load_npz(path)
+    try:
+        return load_npz(path)
+    except (OSError, ValueError, KeyError) as exc:
+        raise ConfigError(f"trace of episode {episode} ({str(path)!r}) is damaged ({exc}); "
+                          "start a new run.") from None
 
 
 def remove_checkpoint(run_dir: str | Path) -> None:
-    """Delete the checkpoint folder of a finished run (its results are in the run folder)."""
-    ck = checkpoint_dir(run_dir)
-    if not ck.is_dir():
+    """Delete the checkpoint folder of a finished run (its results are in the run folder):
+    only the files this module writes; a link is never followed; a folder holding anything
+    else is kept."""
+    ck = Path(run_dir) / DIRNAME
+    if ck.is_symlink() or not ck.is_dir():
         return
     for f in ck.iterdir():
-        f.unlink(missing_ok=True)
-    ck.rmdir()
+        if _ours(f.name) and (f.is_symlink() or f.is_file()):
+            f.unlink(missing_ok=True)
+    try:
+        ck.rmdir()
+    except OSError:
+        pass  # something that is not ours is in it: leave it
 
 
 def generator_state(rng: np.random.Generator) -> dict[str, Any]:
@@ -115,10 +159,39 @@ def generator_state(rng: np.random.Generator) -> dict[str, Any]:
 
 
 def restore_generator(state: dict[str, Any]) -> np.random.Generator:
-    name = state.get("bit_generator")
-    bitgen = getattr(np.random, str(name), None)
-    if bitgen is None or not isinstance(bitgen, type):
-        raise ConfigError(f"checkpoint names an unknown bit generator {name!r}.")
-    gen = np.random.Generator(bitgen())
-    gen.bit_generator.state = state
+    """The generator of :func:`generator_state` (NumPy's PCG64); a malformed or degenerate
+    state (zero, an even increment) is refused, since it would repeat one number forever."""
+    name = state.get("bit_generator") if isinstance(state, dict) else None
+    inner = state.get("state") if isinstance(state, dict) else None
+    if name != "PCG64" or not isinstance(inner, dict):
+        raise ConfigError(f"the checkpoint's scenario generator state names {name!r}; only "
+                          "NumPy's PCG64 (what minerail writes) is allowed; start a new run.")
+    s, inc = inner.get("state"), inner.get("inc")
+    if not all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**128
+               for v in (s, inc)) or inc % 2 == 0 or s == 0:
+        raise ConfigError("the checkpoint's scenario generator state is degenerate or "
+                          "malformed (PCG64 needs a non-zero state and an odd increment below "
+                          "2**128); start a new run.")
+    gen = np.random.Generator(np.random.PCG64())
+    try:
+        gen.bit_generator.state = state
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ConfigError(f"the checkpoint's scenario generator state is malformed ({exc}); "
+                          "start a new run.") from None
     return gen
+
+
+def restore_agent_words(words: Any) -> np.ndarray:
+    """The agent's xoshiro256** state from a checkpoint; all zeros (a generator that returns
+    0 forever) or malformed is refused."""
+    from minerail.agents import prng
+
+    try:
+        state = prng.state_from_json(words)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"the checkpoint's agent generator state is malformed ({exc}); "
+                          "start a new run.") from None
+    if not state.any():
+        raise ConfigError("the checkpoint's agent generator state is all zeros (xoshiro256** "
+                          "would return 0 forever); start a new run.")
+    return state

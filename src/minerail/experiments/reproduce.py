@@ -172,14 +172,23 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     out = Path(out)
     manifest_path = out / "manifest.json"
     seeds = list(range(opts.first_seed, opts.first_seed + opts.seeds))
-    if manifest_path.exists():
+    from minerail.experiments import runio
+
+    runio.check_folder(out, "--out")
+    if manifest_path.exists() or manifest_path.is_symlink():
         if not opts.resume:
             raise ConfigError(f"--out {str(out)!r} already holds a run; pass --resume to "
                               "continue it or choose another --out.")
-        old = json.loads(manifest_path.read_text())
+        old = runio.read_manifest(out) or {}
+        if "seeds" not in old or "schedules" not in old:
+            raise ConfigError(f"--resume: {str(out)!r} does not hold a 'minerail reproduce' "
+                              "run; choose another --out.")
         if old.get("config_hash") != cfg.hash() or old.get("episodes") != opts.episodes:
             raise ConfigError(f"--resume: the run in {str(out)!r} used another config or "
                               "episode count; resume it with the same --config/--set/--episodes.")
+    for sub in ("runs", "figures"):
+        runio.check_folder(out / sub)
+    pending_runs = _verified_runs(cfg, opts, out, seeds)
     out.mkdir(parents=True, exist_ok=True)
     manifest: dict[str, Any] = {
         "command": command_line(),
@@ -198,16 +207,7 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     }
     atomic_write_json(manifest_path, manifest)
 
-    done: dict[str, Any] = {}
-    pending = []
-    for schedule in opts.schedules:
-        for seed in seeds:
-            run_dir = out / "runs" / run_name(schedule, seed)
-            mark = run_dir / DONE_MARK
-            if mark.exists():
-                done[run_name(schedule, seed)] = json.loads(mark.read_text())
-                continue
-            pending.append((schedule, seed, run_dir))
+    done, pending = pending_runs
     jobs = training_jobs(pending, cfg.raw, opts.episodes, opts.lanes,
                          opts.workers or default_workers(), opts.backend, run_name)
     lanes = any(job.func is group_job for job in jobs)
@@ -247,6 +247,64 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     manifest["timings"]["total_wall_s"] = time.perf_counter() - t0
     atomic_write_json(manifest_path, manifest)
     return summary
+
+
+def read_done(run_dir: Path, schedule: str, seed: int, episodes: int) -> dict[str, Any] | None:
+    """The run's done mark if it is intact and names this run, else None."""
+    mark = run_dir / DONE_MARK
+    try:
+        if mark.is_symlink() or not mark.is_file() or mark.stat().st_size > 2**16:
+            return None
+        record = json.loads(mark.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or (record.get("schedule"), record.get("seed"),
+                                        record.get("episodes")) != (schedule, seed, episodes):
+        return None
+    return record
+
+
+def verified_runs(runs: list[tuple[Any, str, int, Path]], episodes: int, quiet: bool,
+                  where: str) -> tuple[dict[str, Any], list[tuple[str, int, Path]], list[int]]:
+    """Sort runs [(config, schedule, seed, run dir)] of a reproduce or sweep folder into done
+    ones (their done marks, by run name) and pending ones, trusting no file: a run counts as
+    done only if its done mark names it and its manifest, hashes and row counts check out
+    (:func:`minerail.experiments.train.run_status`). A damaged run is cleared (the project's
+    files only) and trained again; a run of other settings is refused. Returns (done,
+    pending [(schedule, seed, dir)], indices of the pending runs)."""
+    import sys
+
+    from minerail.experiments import runio
+    from minerail.experiments.train import run_status
+
+    done: dict[str, Any] = {}
+    pending: list[tuple[str, int, Path]] = []
+    index: list[int] = []
+    for i, (cfg, schedule, seed, run_dir) in enumerate(runs):
+        runio.check_folder(run_dir, "run folder")
+        status, why = run_status(cfg, schedule, episodes, seed, run_dir)
+        if status == "other":
+            raise ConfigError(f"{where}: the run folder {str(run_dir)!r} holds a run of other "
+                              f"settings ({why}); choose another --out.")
+        record = read_done(run_dir, schedule, seed, episodes) if status == "ok" else None
+        if record is not None:
+            done[run_dir.name] = record
+            continue
+        if status == "damaged":
+            if not quiet:
+                sys.stderr.write(f"minerail: note: {run_dir} is damaged ({why}); training it "
+                                 "again.\n")
+            runio.clear_run(run_dir)
+        pending.append((schedule, seed, run_dir))
+        index.append(i)
+    return done, pending, index
+
+
+def _verified_runs(cfg, opts: ReproduceOptions, out: Path, seeds: list[int]):
+    runs = [(cfg, sc, sd, out / "runs" / run_name(sc, sd)) for sc in opts.schedules
+            for sd in seeds]
+    done, pending, _ = verified_runs(runs, opts.episodes, opts.quiet, "--resume")
+    return done, pending
 
 
 def gather(out: Path, schedules, seeds) -> pd.DataFrame:

@@ -24,6 +24,7 @@ from minerail.analysis.report import MET_COL, REWARD_COL, SAFETY_COL, paper_wind
 from minerail.analysis.stats import mean_band
 from minerail.config import _set_path, from_mapping, parse_override
 from minerail.errors import ConfigError
+from minerail.experiments import runio
 from minerail.experiments.manifest import (
     atomic_save_figure,
     atomic_write_json,
@@ -34,7 +35,7 @@ from minerail.experiments.manifest import (
     package_versions,
 )
 from minerail.experiments.parallel import Job, default_workers, run_jobs
-from minerail.experiments.reproduce import DONE_MARK, training_jobs, warm_up
+from minerail.experiments.reproduce import training_jobs, verified_runs, warm_up
 
 SHORTCUTS = {
     "alpha": "training.alpha",
@@ -115,6 +116,19 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
         raise ConfigError(f"--lanes = {lanes} must be >= 0 (0: automatic).")
     grid_cells = cells(base_cfg.raw, grid)
     out = Path(out)
+    runio.check_folder(out, "--out")
+    old = runio.read_manifest(out)
+    if old is not None and "grid" not in old:
+        raise ConfigError(f"--out {str(out)!r} holds something other than a sweep; choose "
+                          "another --out.")
+    runio.check_folder(out / "runs")
+    runs = []
+    for overrides, cfg in grid_cells:
+        runio.check_folder(out / "runs" / cell_name(overrides), "cell folder")
+        runs += [(cfg, cfg.training.schedule, seed, out / "runs" / cell_name(overrides) /
+                  f"seed{seed}") for seed in seeds]
+    _, verified, _ = verified_runs(runs, episodes, quiet, "sweep")  # before any work
+    verified_dirs = {p[2] for p in verified}
     out.mkdir(parents=True, exist_ok=True)
     manifest = {"command": command_line(), "grid": grid, "seeds": seeds, "episodes": episodes,
                 "base_config": base_cfg.raw, "base_config_hash": base_cfg.hash(),
@@ -125,7 +139,7 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
     for overrides, cfg in grid_cells:
         cell_dir = out / "runs" / cell_name(overrides)
         pending = [(cfg.training.schedule, seed, cell_dir / f"seed{seed}") for seed in seeds]
-        pending = [p for p in pending if not (p[2] / DONE_MARK).exists()]
+        pending = [p for p in pending if p[2] in verified_dirs]
         if pending:
             pending_cells.append((overrides, cfg, pending))
     jobs = _jobs(pending_cells, episodes, lanes, workers, backend)

@@ -176,6 +176,7 @@ def effective_config(cfg, schedule: str | None, episodes: int | None, seed: int 
 
 
 def _check_out_dir(out: Path, resume: bool) -> dict[str, Any] | None:
+    runio.check_folder(out, "--out")
     manifest = runio.read_manifest(out)
     has_ck = (ck.checkpoint_dir(out) / ck.STATE_JSON).exists()
     if not resume and (manifest is not None or has_ck):
@@ -191,6 +192,38 @@ def _check_identity(state: dict[str, Any], ident: dict[str, Any], out: Path) -> 
             raise ConfigError(f"--resume: the run in {str(out)!r} has {key} = "
                               f"{state.get(key)!r}, not {value!r}; resume it with the same "
                               "settings or choose another --out.")
+
+
+def _check_finished(out: Path, manifest: dict[str, Any]) -> None:
+    bad = runio.verify_run(out, manifest)
+    if bad:
+        raise ConfigError(f"--resume: the finished run in {str(out)!r} is damaged ({bad}); "
+                          "delete the folder to train it again, or choose another --out.")
+
+
+def run_status(cfg, schedule: str, episodes: int, seed: int, out: str | Path,
+               shield: bool = False) -> tuple[str, str | None]:
+    """What ``out`` holds for this Q-learning run: ("absent", None) nothing finished,
+    ("ok", None) the finished run, intact; ("damaged", why) a finished run whose files do not
+    match their recorded hashes or rows (train it again after :func:`runio.clear_run`);
+    ("other", why) a run of other settings (refuse to reuse the folder)."""
+    out = Path(out)
+    run_cfg = effective_config(resolve_config(cfg), schedule, episodes, seed)
+    t = run_cfg.training
+    try:
+        manifest = runio.read_manifest(out)
+    except ConfigError as exc:
+        return "damaged", str(exc)
+    if manifest is None:
+        return "absent", None
+    ident = {"kind": runio.RUN_KIND, "schedule": t.schedule, "seed": t.seed,
+             "episodes": t.episodes, "identity_hash": runio.identity_hash(run_cfg),
+             "shield": bool(shield)}
+    for key, value in ident.items():
+        if manifest.get(key) != value:
+            return "other", f"its {key} is {manifest.get(key)!r}, not {value!r}"
+    bad = runio.verify_run(out, manifest)
+    return ("damaged", bad) if bad else ("ok", None)
 
 
 def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 500,
@@ -220,6 +253,7 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
              "shield": bool(shield)}
     if manifest is not None:  # resume of a finished run: nothing to do
         _check_identity(manifest, ident, out)
+        _check_finished(out, manifest)
         ck.remove_checkpoint(out)  # in case a kill came between the manifest and the cleanup
         if progress is not None:
             progress(t.episodes)
@@ -278,6 +312,7 @@ def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
                  "shield": False}
         if manifest is not None:  # finished before
             _check_identity(manifest, ident, out)
+            _check_finished(out, manifest)
             ck.remove_checkpoint(out)
             if progress is not None:
                 progress(t.episodes)
@@ -373,7 +408,16 @@ def _load_resume(out: Path, ident: dict[str, Any], n_ep: int):
         return None
     state, arrays = loaded
     _check_identity(state, ident, out)
-    store = MetricsStore.from_arrays(n_ep, arrays)
+    ck.restore_agent_words(state.get("agent_rng"))  # refused if degenerate, before any work
+    ck.restore_generator(state.get("env_rng"))
+    if not 0 <= int(state["episode"]) <= n_ep:
+        raise ConfigError(f"checkpoint in {str(out)!r} is at episode {state['episode']} of "
+                          f"{n_ep}; start a new run.")
+    try:
+        store = MetricsStore.from_arrays(n_ep, arrays)
+    except (KeyError, ValueError, IndexError, TypeError) as exc:
+        raise ConfigError(f"checkpoint in {str(out)!r} has malformed metric arrays ({exc}); "
+                          "start a new run.") from None
     if store.count != int(state["episode"]):
         raise ConfigError(f"checkpoint in {str(out)!r} is inconsistent (episode "
                           f"{state['episode']}, {store.count} metric rows); start a new run.")
@@ -400,7 +444,7 @@ class _Run:
         if loaded is not None:
             state, arrays, self.store = loaded
             self.agent.set_q(arrays["q"])
-            self.agent.rng = prng.state_from_json(state["agent_rng"])
+            self.agent.rng = ck.restore_agent_words(state["agent_rng"])
             self.env_rng = ck.restore_generator(state["env_rng"])
             self.start = int(state["episode"])
         out.mkdir(parents=True, exist_ok=True)
@@ -520,7 +564,7 @@ def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict
     t = cfg.training
     const = {"schedule": t.schedule, "seed": t.seed}
     metrics = run.store.frame(**const)
-    runio.write_parquet(out / runio.METRICS, metrics)
+    records = {runio.METRICS: runio.write_parquet(out / runio.METRICS, metrics)}
     parts = []
     for episode in run.traced:
         part = ck.load_trace_part(out, episode)
@@ -535,10 +579,12 @@ def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict
               pd.DataFrame(columns=["episode", *TRACE_FIELDS, "mu0"]))
     traces.insert(0, "seed", t.seed)
     traces.insert(0, "schedule", t.schedule)
-    runio.write_parquet(out / runio.TRACES, traces)
+    records[runio.TRACES] = runio.write_parquet(out / runio.TRACES, traces)
     grid = task_cfg.mdp.action_grid()
     save_qtable(out / runio.QTABLE, run.agent.q, qtable_meta(cfg, task_cfg, t.schedule, t.seed,
                                                               t.episodes), actions_nm=grid)
+    for name in (runio.QTABLE, runio.QTABLE_META):
+        records[name] = runio.file_record(out / name)
     summary = summarize(metrics)
     manifest = {
         **ident,
@@ -551,6 +597,7 @@ def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict
         "traced_episodes": run.traced,
         "files": {"metrics": runio.METRICS, "traces": runio.TRACES,
                   "q_table": runio.QTABLE, "q_table_meta": runio.QTABLE_META},
+        "file_records": records,  # sha256, bytes, rows: verified on every resume
         "timings": timings,
         "summary": summary,
         "created_unix": time.time(),
