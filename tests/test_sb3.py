@@ -107,3 +107,103 @@ def test_bad_input(tmp_path):
         deep.train_sb3(cfg, "ppo", out_dir=tmp_path / "x", timesteps=0)
     with pytest.raises(ConfigError, match="not a deep RL run"):
         deep.load_agent(tmp_path)
+
+
+class _Payload:
+    """Unpickling this touches a marker file: stands in for a crafted model's code."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        import pathlib
+
+        return (pathlib.Path.touch, (pathlib.Path(self.marker),))
+
+
+def _rewrite_zip(src, dst, member, data: bytes):
+    import zipfile
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for info in zin.infolist():
+            zout.writestr(info, data if info.filename == member else zin.read(info.filename))
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sb3") / "ppo"
+    deep.train_sb3(load_config("paper"), "ppo", seed=2, out_dir=out, timesteps=128, quiet=True,
+                   eval_episodes=1)
+    return out
+
+
+def test_weights_only_load_equals_sb3s_own_load_of_our_file(ppo_run):
+    import torch
+    from stable_baselines3 import PPO
+
+    manifest = json.loads((ppo_run / "manifest.json").read_text())
+    assert set(manifest["file_records"]) == {"model.zip"}
+    ours, _ = deep.load_agent(ppo_run)
+    theirs = PPO.load(ppo_run / "model.zip", device="cpu")
+    for k, v in theirs.policy.state_dict().items():
+        assert torch.equal(v, ours.policy.state_dict()[k]), k
+    obs = np.zeros((3, *ours.observation_space.shape), dtype=np.float32)
+    assert np.array_equal(ours.predict(obs, deterministic=True)[0],
+                          theirs.predict(obs, deterministic=True)[0])
+
+
+def test_a_crafted_model_zip_never_runs_its_code(ppo_run, tmp_path):
+    import base64
+    import pickle
+    import shutil
+
+    from stable_baselines3 import PPO
+
+    marker = tmp_path / "payload-ran"
+    crafted = tmp_path / "crafted"
+    shutil.copytree(ppo_run, crafted)
+    zpath = crafted / "model.zip"
+    import zipfile
+
+    with zipfile.ZipFile(ppo_run / "model.zip") as zf:
+        data = json.loads(zf.read("data"))
+    data["policy_class"] = {":type:": "<class 'type'>",
+                            ":serialized:": base64.b64encode(pickle.dumps(_Payload(marker)))
+                            .decode()}
+    _rewrite_zip(ppo_run / "model.zip", zpath, "data", json.dumps(data).encode())
+    # the vector is real: SB3's own load runs the payload
+    try:
+        PPO.load(zpath, device="cpu")
+    except Exception:  # noqa: BLE001 - it may fail after running the payload
+        pass
+    assert marker.exists()
+    marker.unlink()
+    # minerail refuses it by hash ...
+    with pytest.raises(ConfigError, match="SHA-256"):
+        deep.load_agent(crafted)
+    # ... and, in a folder whose manifest does not vouch for it, loads the weights alone
+    manifest = json.loads((crafted / "manifest.json").read_text())
+    manifest.pop("file_records")
+    (crafted / "manifest.json").write_text(json.dumps(manifest))
+    model, _ = deep.load_agent(crafted)
+    assert not marker.exists()
+    # a policy.pth that is a pickle with code is refused, its code not run
+    _rewrite_zip(ppo_run / "model.zip", zpath, "policy.pth", pickle.dumps(_Payload(marker)))
+    with pytest.raises(ConfigError, match="policy.pth"):
+        deep.load_agent(crafted)
+    assert not marker.exists()
+    code = cli(["evaluate", "--matrix", "--sb3", str(crafted), "--out", str(tmp_path / "m")])
+    assert code == 2 and not marker.exists()
+
+
+def test_a_damaged_sb3_manifest_is_one_clear_error(ppo_run, tmp_path):
+    import shutil
+
+    crafted = tmp_path / "bad"
+    shutil.copytree(ppo_run, crafted)
+    (crafted / "manifest.json").write_text('{"kind": "minerail-sb3", "algo": "evil"}')
+    with pytest.raises(ConfigError, match="Stable-Baselines3 run"):
+        deep.load_agent(crafted)
+    (crafted / "manifest.json").write_text("[1, 2")
+    with pytest.raises(ConfigError, match="damaged"):
+        deep.load_agent(crafted)

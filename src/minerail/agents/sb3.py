@@ -11,7 +11,11 @@ step every 10 ms, and the rewards of the repeated steps are summed). The repeat 
 horizon from 15 000 to 1 500 decisions, which is what makes a 150 s episode learnable at all.
 
 Models are saved in SB3's own format (``model.zip``) beside a ``manifest.json`` that records how
-the environment was wrapped; :func:`load_agent` rebuilds the same wrappers. Evaluation uses the
+the environment was wrapped and the SHA-256 of the zip. :func:`load_agent` never hands a zip
+to SB3's ``load`` (whose ``data`` member may carry cloudpickled code): it builds a fresh model
+of the recorded algorithm and loads only the network weights, ``policy.pth``, with
+``torch.load(weights_only=True)`` (tensors only, no code), refusing a zip whose hash does not
+match the manifest, whose weights do not fit the network, or that is oversized. Evaluation uses the
 task's per-episode metrics (:func:`minerail.analysis.metrics.episode_metrics`), the same as every
 other controller's.
 """
@@ -35,6 +39,8 @@ DEFAULT_TIMESTEPS = 100_000
 DEFAULT_ACTION_REPEAT = 10
 EVAL_EPISODES = 5
 MODEL_FILE = "model.zip"
+POLICY_MEMBER = "policy.pth"
+MAX_MODEL_BYTES = 512 * 2**20
 MANIFEST = "manifest.json"
 METRICS = "metrics.parquet"
 
@@ -147,6 +153,8 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
     model.learn(total_timesteps=steps, progress_bar=False)
     train_s = time.perf_counter() - t0
     model.save(out / MODEL_FILE)
+    from minerail.experiments.runio import file_record
+
     manifest = {
         "kind": "minerail-sb3", "complete": True, "algo": algo, "seed": int(seed),
         "timesteps": steps, "action_repeat": int(action_repeat),
@@ -155,6 +163,7 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
         "observation": "continuous, scaled to [-1, 1] from the feature bounds",
         "hyperparameters": hyper, "config": cfg.to_dict(), "config_hash": cfg.hash(),
         "files": {"model": MODEL_FILE, "metrics": METRICS},
+        "file_records": {MODEL_FILE: file_record(out / MODEL_FILE)},
         "timings": {"train_s": train_s}, "created_unix": time.time(),
         **environment_record(),
     }
@@ -186,19 +195,90 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
                       "manifest": str(out / MANIFEST)}}
 
 
-def load_agent(run_dir: str | Path):
-    """(model, manifest) of a run folder written by :func:`train_sb3`."""
-    import json
+def read_manifest(run_dir: str | Path) -> dict[str, Any]:
+    """The checked manifest of a run folder written by :func:`train_sb3`."""
+    from minerail.experiments.runio import read_manifest as read
 
     run = Path(run_dir)
-    mpath = run / MANIFEST
-    if not mpath.exists():
+    manifest = read(run)
+    if manifest is None:
         raise ConfigError(f"{str(run)!r} has no {MANIFEST}; it is not a deep RL run folder.")
-    manifest = json.loads(mpath.read_text())
-    if manifest.get("kind") != "minerail-sb3":
-        raise ConfigError(f"{str(mpath)!r} does not describe a Stable-Baselines3 run.")
-    cls = algo_class(manifest["algo"])
-    model = cls.load(run / MODEL_FILE, device="cpu")
+    if manifest.get("kind") != "minerail-sb3" or manifest.get("algo") not in ALGOS:
+        raise ConfigError(f"{str(run / MANIFEST)!r} does not describe a Stable-Baselines3 run "
+                          f"(kind minerail-sb3, algo one of {', '.join(ALGOS)}).")
+    repeat = manifest.get("action_repeat")
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 1000:
+        raise ConfigError(f"{str(run / MANIFEST)!r}: action_repeat = {repeat!r}; allowed a whole "
+                          "number in [1, 1000].")
+    return manifest
+
+
+def load_weights(path: str | Path, expected_sha256: str | None = None) -> dict[str, Any]:
+    """The policy's tensors from an SB3 ``model.zip``, read by ``torch.load(weights_only=True)``
+    from its ``policy.pth`` member alone (no other member is read, nothing is unpickled)."""
+    import hashlib
+    import io
+    import zipfile
+
+    import torch
+
+    path = Path(path)
+    if path.is_symlink() or not path.is_file():
+        raise ConfigError(f"model {str(path)!r} is missing or not a regular file.")
+    if path.stat().st_size > MAX_MODEL_BYTES:
+        raise ConfigError(f"model {str(path)!r} is larger than {MAX_MODEL_BYTES >> 20} MiB.")
+    blob = path.read_bytes()
+    if expected_sha256 is not None and hashlib.sha256(blob).hexdigest() != expected_sha256:
+        raise ConfigError(f"model {str(path)!r} does not match the SHA-256 in its {MANIFEST}; "
+                          "it was changed after training. Refusing to load it.")
+    try:
+        with zipfile.ZipFile(io.BytesIO(blob)) as zf:
+            info = zf.getinfo(POLICY_MEMBER)
+            if info.file_size > MAX_MODEL_BYTES:
+                raise ValueError(f"{POLICY_MEMBER} unpacks to over {MAX_MODEL_BYTES >> 20} MiB")
+            weights = zf.read(POLICY_MEMBER)
+        state = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
+    except (zipfile.BadZipFile, KeyError, ValueError, RuntimeError, EOFError,
+            OSError) as exc:
+        # torch refuses anything but tensors and plain containers (an UnpicklingError)
+        raise ConfigError(f"model {str(path)!r} is not a Stable-Baselines3 model whose "
+                          f"{POLICY_MEMBER} holds only weights ({type(exc).__name__}: "
+                          f"{str(exc).splitlines()[0] if str(exc) else ''}).") from None
+    except Exception as exc:  # pickle.UnpicklingError and the like: not weights only
+        raise ConfigError(f"model {str(path)!r}: {POLICY_MEMBER} holds more than weights "
+                          f"({type(exc).__name__}); refusing to load it.") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)
+                                              for v in state.values()):
+        raise ConfigError(f"model {str(path)!r}: {POLICY_MEMBER} is not a table of tensors.")
+    return state
+
+
+def load_agent(run_dir: str | Path, cfg=None):
+    """(model, manifest) of a run folder written by :func:`train_sb3`: a fresh model of the
+    recorded algorithm on ``cfg``'s task (default: the paper preset) with the saved weights
+    (:func:`load_weights`). SB3's own ``load`` is never called on the zip."""
+    run = Path(run_dir)
+    manifest = read_manifest(run)
+    algo = manifest["algo"]
+    cls = algo_class(algo)
+    rec = (manifest.get("file_records") or {}).get(MODEL_FILE) or {}
+    state = load_weights(run / MODEL_FILE, rec.get("sha256"))
+    if cfg is None:
+        from minerail.config import load_config
+
+        cfg = load_config("paper")
+    hyper = dict(hyperparameters(algo))
+    if "buffer_size" in hyper:
+        hyper["buffer_size"] = 1  # no replay buffer to evaluate
+        hyper["learning_starts"] = 0
+    env = make_env(cfg, algo, action_repeat=int(manifest["action_repeat"]))
+    try:
+        model = cls("MlpPolicy", env, device="cpu", verbose=0, **hyper)
+        model.policy.load_state_dict(state, strict=True)
+    except (RuntimeError, ValueError, KeyError) as exc:
+        raise ConfigError(f"model {str(run / MODEL_FILE)!r} does not fit a {algo} network on "
+                          f"this task ({str(exc).splitlines()[0]}).") from None
+    model.policy.set_training_mode(False)
     return model, manifest
 
 
@@ -216,7 +296,7 @@ def evaluate_batch(run_dir: str | Path, cfg, rngs: Sequence[np.random.Generator]
     from minerail.envs.mine_loco import MineLocoEnv, episode_steps
 
     torch.set_num_threads(1)
-    model, manifest = load_agent(run_dir)
+    model, manifest = load_agent(run_dir, cfg)
     algo = manifest["algo"]
     repeat = int(manifest["action_repeat"])
     action = DQN_GRID_NM if algo == "dqn" else "continuous"
