@@ -21,7 +21,7 @@ from minerail.config import Config, load_config
 from minerail.control import rewards as rw
 from minerail.control import states as st
 from minerail.control.sim import TaskSim
-from minerail.control.task import END_NAMES, EP_LAST_GAP, EP_MIN_GAP, EP_PREV_TORQUE
+from minerail.control.task import END_NAMES, EP_END, EP_LAST_GAP, EP_MIN_GAP, EP_PREV_TORQUE
 from minerail.envs import features as ft
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SLIDE, S_SPIN
@@ -244,15 +244,12 @@ class MineLocoEnv(gym.Env):
             return self._tmin + i * self._tstep
         if action.__class__ is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
             u = action.item(0)
-        else:
-            try:
-                a = np.asarray(action, dtype=np.float64)
-            except (TypeError, ValueError):
-                a = np.empty(0)
-            if a.size != 1:
-                raise ValueError(f"action {action!r} must be one number, shape (1,), for "
-                                 f"{self.action_space}.")
-            u = a.item(0)
+        else:  # strict, like Box.contains: an array or sequence of one real number, shape (1,)
+            a = np.asarray(action) if isinstance(action, np.ndarray | list | tuple) else None
+            if a is None or a.shape != (1,) or a.dtype.kind not in "fiu":
+                raise ValueError(f"action {action!r} must be one real number in an array of "
+                                 f"shape (1,) for {self.action_space}.")
+            u = float(a.item(0))
         if not (-1.0 - 1e-6 <= u <= 1.0 + 1e-6):  # also rejects nan
             raise ValueError(f"action {action!r} is outside {self.action_space}: allowed "
                              "[-1, 1], mapped onto "
@@ -267,7 +264,10 @@ class MineLocoEnv(gym.Env):
         return 2.0 * (torque_nm - self._tmin) / (self._tmax - self._tmin) - 1.0
 
     # --- the API -------------------------------------------------------------------------------
+    _needs_reset = True  # until a reset succeeds (Gymnasium API: reset before step)
+
     def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None):
+        self._needs_reset = True  # cleared when this reset succeeds
         super().reset(seed=seed)
         scenario, mu0 = None, None
         if options:
@@ -283,9 +283,14 @@ class MineLocoEnv(gym.Env):
         self._last = (state, END_NAMES[0], 0.0)
         if self.render_mode is not None:
             self._trace = [(self.sim.position_m, self.sim.speed_mps)]
+        self._needs_reset = False
         return self._observe(state), self._info(state, 0, 0.0)
 
     def step(self, action):
+        if self._needs_reset or self.sim.ep[EP_END] != 0:
+            raise RuntimeError("step() " + ("before reset()" if self._needs_reset else
+                               f"after the episode ended ({END_NAMES[int(self.sim.ep[EP_END])]})")
+                               + ": call reset() to start an episode.")
         torque = self.torque_of(action)
         state, reward, end, applied = self.sim.step(torque, self.brake_nm)
         if self.render_mode is not None:
