@@ -394,9 +394,9 @@ def _resolve_args(args) -> dict[str, Any]:
         if not (Path(d) / "manifest.json").exists():
             raise ConfigError(f"--sb3 {d!r} is not a run folder of 'minerail train --algo' "
                               "(no manifest.json).")
-        from minerail.agents.sb3 import read_manifest
+        from minerail.agents.sb3 import load_agent
 
-        read_manifest(d)  # checked before any work; its weights are loaded weights-only
+        load_agent(d)  # checked before any work (weights only, hash verified)
     for name in ("qtable_ieg", "qtable_linear"):
         path = getattr(args, name, None)
         if path is not None and not Path(path).exists():
