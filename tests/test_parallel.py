@@ -21,3 +21,71 @@ def test_local_backend_runs_every_job_with_progress():
 def test_single_worker_is_in_process():
     res = run_jobs([Job("a", square, {"x": 3})], workers=1)
     assert res == {"a": {"x": 3, "y": 9}}
+
+
+def test_paths_are_made_absolute_before_jobs_leave_for_ray(tmp_path, monkeypatch):
+    import os
+
+    from minerail.experiments.parallel import absolute_paths
+
+    monkeypatch.chdir(tmp_path)
+    kwargs = {"out_dir": "runs/x", "runs": [{"out_dir": "runs/a", "seed": 1}],
+              "config_raw": {"training": {"path": "auto"}, "backend": {"fmu_path": "l.fmu",
+                                                                        "kind": "fmu"}},
+              "episodes": 3, "schedule": "ieg"}
+    out = absolute_paths(kwargs)
+    assert out["out_dir"] == os.path.join(str(tmp_path), "runs/x")
+    assert out["runs"][0] == {"out_dir": os.path.join(str(tmp_path), "runs/a"), "seed": 1}
+    assert out["config_raw"]["backend"]["fmu_path"] == os.path.join(str(tmp_path), "l.fmu")
+    assert out["config_raw"]["training"]["path"] == "auto"  # not a file
+    assert out["episodes"] == 3 and out["schedule"] == "ieg"
+    assert kwargs["out_dir"] == "runs/x"  # the driver's copy is left alone
+
+
+class _FakeRay:
+    """Stands in for ray.init: a running cluster or none."""
+
+    def __init__(self, running: bool):
+        self.running = running
+        self.calls = []
+
+    def is_initialized(self):
+        return False
+
+    def init(self, **kwargs):
+        self.calls.append(kwargs)
+        if kwargs.get("address") == "auto" and not self.running:
+            raise ConnectionError("Could not find any running Ray instance.")
+        if kwargs.get("address") not in (None, "auto") and "bad" in kwargs["address"]:
+            raise ConnectionError("Failed to connect to GCS at bad:1")
+        if kwargs.get("address") == "auto" and "num_cpus" in kwargs:
+            raise ValueError("When connecting to an existing cluster, num_cpus must not be "
+                             "provided.")
+
+
+def test_ray_connects_to_a_running_cluster_without_an_address():
+    from minerail.experiments.parallel import connect_ray
+
+    ray = _FakeRay(running=True)
+    assert connect_ray(ray, None)
+    assert [c.get("address") for c in ray.calls] == ["auto"]
+    assert "num_cpus" not in ray.calls[0]
+
+
+def test_ray_starts_a_private_instance_when_no_cluster_runs():
+    from minerail.experiments.parallel import connect_ray
+
+    ray = _FakeRay(running=False)
+    assert connect_ray(ray, None)
+    assert [c.get("address") for c in ray.calls] == ["auto", None]
+    assert ray.calls[1]["num_cpus"] >= 1
+
+
+def test_ray_bad_address_is_one_clear_error():
+    import pytest
+
+    from minerail.errors import ConfigError
+    from minerail.experiments.parallel import connect_ray
+
+    with pytest.raises(ConfigError, match="ray start --head"):
+        connect_ray(_FakeRay(running=False), "bad:1")

@@ -119,25 +119,63 @@ def _run_local(jobs, workers, on_progress, on_done) -> dict[str, Any]:
     return results
 
 
+#: keyword arguments holding a file or folder (relative ones are made absolute for Ray)
+_PATH_KEYS = ("out_dir", "run_dir", "model_dir", "fmu_path", "qtable")
+
+
+def absolute_paths(value: Any, key: str = "") -> Any:
+    """``value`` with every path entry (a key in ``_PATH_KEYS`` or ending in ``_dir``, also
+    nested in dicts and lists) made absolute against this process's working
+    folder: a Ray worker starts in another folder (the cluster's), where a relative path
+    names something else."""
+    if isinstance(value, dict):
+        return {k: absolute_paths(v, str(k)) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(absolute_paths(v, key) for v in value)
+    if isinstance(value, str | os.PathLike) and value != "" and (
+            key in _PATH_KEYS or key.endswith("_dir")):
+        return os.path.abspath(os.fspath(value))
+    return value
+
+
+RAY_HELP = ("start a local cluster with 'ray start --head --num-cpus N' (it writes its "
+            "token to ~/.ray/auth_token; on another machine copy the output of "
+            "'ray get-auth-token' there or point RAY_AUTH_TOKEN_PATH at it), then pass "
+            "--address auto or the head's host:port")
+
+
+def connect_ray(ray, address: str | None) -> bool:
+    """Connect to the cluster at ``address``; without one, to a running local cluster if
+    there is one, else start a private local instance. True if this call started Ray."""
+    if ray.is_initialized():
+        return False
+    kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                              "configure_logging": False}
+    try:
+        if address:
+            ray.init(address=address, **kwargs)
+            return True
+        try:
+            ray.init(address="auto", **kwargs)  # a cluster started with 'ray start'
+        except ConnectionError:
+            ray.init(num_cpus=default_workers(), **kwargs)
+        return True
+    except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        where = f"--address {address!r}" if address else "a local Ray instance"
+        raise ConfigError(f"cannot connect to {where} ({first}); {RAY_HELP}.") from None
+
+
 def _run_ray(jobs, address, on_progress, on_done) -> dict[str, Any]:
     try:
         import ray
     except ImportError:
         raise ConfigError("--backend ray needs the 'ray' extra: pip install 'minerail[ray]'.") \
             from None
-    started = False
-    if not ray.is_initialized():
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                  "configure_logging": False}
-        if address:
-            kwargs["address"] = address
-        else:
-            kwargs["num_cpus"] = default_workers()
-        ray.init(**kwargs)
-        started = True
+    started = connect_ray(ray, address)
     try:
         remote = ray.remote(_ray_job)
-        refs = {remote.remote(job.func, job.kwargs): job for job in jobs}
+        refs = {remote.remote(job.func, absolute_paths(job.kwargs)): job for job in jobs}
         results: dict[str, Any] = {}
         waiting = list(refs)
         while waiting:
