@@ -6,7 +6,9 @@ into a temporary folder. Parameters choose the fault:
 - ``fault``: 0 none, 1 raise a Python exception (FMI error status), 2 hang forever, 3 report a
   NaN speed with an OK status, 4 ``os._exit(3)``, 5 SIGKILL of its own process, 6 report an
   absurd speed (1e6 m/s) with an OK status, 7 return False from do_step (fmi2Error),
-  8 segfault (read address 0);
+  8 segfault (read address 0), 9 leak 2 MiB per doStep from then on, 10 freeze (time and
+  state stop advancing, status OK), 11 start a child process (its pid written to
+  ``child_pid_file``) and hang, 12 log an error message of its own, then raise;
 - ``fault_step_min`` / ``fault_step_max``: the fault strikes at a doStep drawn uniformly from
   this range (0 = during initialisation);
 - ``fault_probability``: the chance that an episode has a fault at all;
@@ -25,7 +27,8 @@ from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real, String
 
 from minerail.cosim.fmu_model import MinerailLocomotive
 
-FAULTS = ("none", "raise", "hang", "nan", "exit", "sigkill", "lie", "false", "segfault")
+FAULTS = ("none", "raise", "hang", "nan", "exit", "sigkill", "lie", "false", "segfault",
+          "leak", "freeze", "spawn", "log")
 
 
 class FaultyLocomotive(MinerailLocomotive):
@@ -39,6 +42,7 @@ class FaultyLocomotive(MinerailLocomotive):
         self.fault_seed = 0
         self.fault_probability = 1.0
         self.counter_file = ""
+        self.child_pid_file = ""
         for name in ("fault", "fault_step_min", "fault_step_max", "fault_seed"):
             self.register_variable(Integer(name, causality=Fmi2Causality.parameter,
                                            variability=Fmi2Variability.fixed))
@@ -46,6 +50,11 @@ class FaultyLocomotive(MinerailLocomotive):
                                     variability=Fmi2Variability.fixed))
         self.register_variable(String("counter_file", causality=Fmi2Causality.parameter,
                                       variability=Fmi2Variability.fixed))
+        self.register_variable(String("child_pid_file", causality=Fmi2Causality.parameter,
+                                      variability=Fmi2Variability.fixed))
+        self._hog = []
+        self._leak = False
+        self._freeze = False
         self._count = 0
         self._fault_at = -1
         self._corrupt = False
@@ -69,6 +78,8 @@ class FaultyLocomotive(MinerailLocomotive):
         self._fault_at = at if hit and self.fault else -1
         self._count = 0
         self._corrupt = False
+        self._leak = False
+        self._freeze = False
         if self._fault_at == 0:
             self._inject()
 
@@ -89,6 +100,24 @@ class FaultyLocomotive(MinerailLocomotive):
             ctypes.string_at(0)
         if kind in ("nan", "lie"):
             self._corrupt = True
+        if kind == "leak":
+            self._leak = True
+        if kind == "freeze":
+            self._freeze = True
+        if kind == "spawn":
+            import subprocess
+
+            child = subprocess.Popen(["sleep", "1000"])
+            if self.child_pid_file:
+                with open(self.child_pid_file, "w") as fh:
+                    fh.write(str(child.pid))
+            while True:
+                time.sleep(0.05)
+        if kind == "log":
+            from pythonfmu.enums import Fmi2Status
+
+            self.log("injected fault: the FMU's own error text", status=Fmi2Status.error)
+            raise RuntimeError("injected fault: log")
         if kind == "false":
             return False
         return None
@@ -99,6 +128,10 @@ class FaultyLocomotive(MinerailLocomotive):
             verdict = self._inject()
             if verdict is False:
                 return False
+        if self._leak:
+            self._hog.append(b"x" * (2 * 2**20))
+        if self._freeze:
+            return True
         ok = super().do_step(current_time, step_size)
         if self._corrupt:
             self._state[2] = math.nan if FAULTS[int(self.fault)] == "nan" else 1e6

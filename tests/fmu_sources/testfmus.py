@@ -15,18 +15,22 @@ HERE = Path(__file__).parent
 FAULTY_SCRIPT = HERE / "faulty_locomotive.py"
 
 
-def locomotive(dest_dir: Path, config: str = "paper", name: str = "loco.fmu") -> Path:
+def locomotive(dest_dir: Path, config: str = "paper", name: str = "loco.fmu",
+               precompile: bool = False) -> Path:
+    """The exported locomotive; its numba cache is built and shipped only with
+    ``precompile`` (the worker of the tests imports minerail itself and does not need it)."""
     from minerail.config import load_config
     from minerail.cosim.export import export_fmu
 
-    return export_fmu(load_config(config), Path(dest_dir) / name)
+    return export_fmu(load_config(config), Path(dest_dir) / name, precompile=precompile)
 
 
 def faulty(dest_dir: Path, config: str = "paper") -> Path:
     from minerail.config import load_config
     from minerail.cosim.export import export_fmu
 
-    return export_fmu(load_config(config), Path(dest_dir) / "faulty.fmu", script=FAULTY_SCRIPT)
+    return export_fmu(load_config(config), Path(dest_dir) / "faulty.fmu", script=FAULTY_SCRIPT,
+                      precompile=False)
 
 
 def mutate(src: Path, dest: Path, edit: Callable[[str], str] = lambda x: x,

@@ -139,6 +139,16 @@ class BackendParams:
     check_units: bool = param(True, doc="reject declared units that do not match")
     spin_us: float = param(200.0, 0.0, 1e6, "busy-wait this long for a reply before "
                            "sleeping (0: always sleep; lower CPU, higher latency)")
+    memory_limit_mb: float = param(4096.0, 0.0, 1e7, "a worker whose resident memory grows "
+                                   "beyond this (MiB) is flagged like a crash and restarted "
+                                   "(0: no limit)")
+    freeze_steps: int = param(200, 0, 10_000_000, "this many control steps in a row with every "
+                              "output bit-identical while |speed| > freeze_speed_mps is a "
+                              "frozen FMU: sim_error (0: off)")
+    freeze_speed_mps: float = param(0.01, 0.0, 1e4, "the speed above which outputs must change")
+    max_failed_episodes: int = param(20, 1, 1_000_000, "consecutive episodes ending in a "
+                                     "simulator failure before the run stops with "
+                                     "SimulationError")
     mapping: MappingParams = dataclasses.field(default_factory=MappingParams,
                                                metadata={"doc": "variable roles"})
     parameters: dict[str, Any] = param({}, doc="FMU parameters set before initialisation")

@@ -4,13 +4,25 @@
 parameters of a config (JSON) and the minerail sources (``.py`` and ``.toml`` only), then lets
 pythonfmu zip them with its FMI 2.0 wrapper library. :func:`build_fmu` builds any pythonfmu
 script (the fault-injection FMUs of the tests use it).
+
+The compiled physics goes along: at export the FMU's numba code is compiled once from the
+staged sources into numba's cache beside them (``__pycache__``, keyed by each source file's
+modification time and size, not by its path), the cache is added to the FMU, and the sources'
+modification times are recorded (``minerail_sources.json``); the FMU restores them after the
+host extracted it, so that it loads the machine code at instantiation instead of compiling it
+(docs/cosim.md section 6: seconds instead of a minute). A host with another CPU or numba
+version compiles as before.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 import tempfile
+import zipfile
 from pathlib import Path
 
 from minerail.errors import ConfigError
@@ -50,6 +62,52 @@ def _copy_sources(dest: Path) -> None:
             shutil.copy2(src, target)
 
 
+SOURCES_FILE = "minerail_sources.json"
+_COMPILE = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from minerail.cosim.fmu_model import MinerailLocomotive
+m = MinerailLocomotive(instance_name="export", resources=sys.argv[1])
+m.exit_initialization_mode()
+m.do_step(0.0, 0.01)
+"""
+
+
+def build_jit_cache(extra: Path, timeout_s: float = 1800.0) -> list[Path]:
+    """Compile the FMU's numba code from the staged sources in ``extra/minerail`` into their
+    own ``__pycache__`` folders, in a fresh process, and record the sources' modification
+    times in ``extra/SOURCES_FILE``. Returns the cache files (to be added to the FMU)."""
+    root = extra / "minerail"
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR",
+                                                              "NUMBA_DISABLE_JIT")}
+    env["PYTHONPATH"] = str(extra)
+    try:
+        res = subprocess.run([sys.executable, "-c", _COMPILE, str(extra)], env=env,
+                             cwd=str(extra), capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        raise ConfigError(f"compiling the FMU's physics took longer than {timeout_s:g} s.") \
+            from None
+    if res.returncode != 0:
+        tail = " ".join(res.stderr.split())[-400:]
+        raise ConfigError(f"compiling the FMU's physics failed: {tail}")
+    times = {p.relative_to(root).as_posix(): [p.stat().st_mtime_ns, p.stat().st_size]
+             for p in sorted(root.rglob("*.py")) if "__pycache__" not in p.parts}
+    (extra / SOURCES_FILE).write_text(json.dumps(times, indent=0, sort_keys=True))
+    return sorted(p for p in root.rglob("__pycache__/*")
+                  if p.suffix in (".nbi", ".nbc") or p.name.endswith(".sha256"))
+
+
+def _add_to_fmu(fmu: Path, files: list[Path], extra: Path) -> None:
+    """Add ``files`` (under ``extra``) to the FMU's resources (pythonfmu leaves out every
+    ``__pycache__``)."""
+    with zipfile.ZipFile(fmu, "a", compression=zipfile.ZIP_DEFLATED) as zf:
+        have = set(zf.namelist())
+        for f in files:
+            name = "resources/" + f.relative_to(extra).as_posix()
+            if name not in have:
+                zf.write(f, arcname=name)
+
+
 def build_fmu(script: str | Path, dest: str | Path, project_files: list[Path] = (),
               class_name: str | None = None) -> Path:
     """Build the pythonfmu ``script`` into ``dest`` (a ``.fmu`` path); returns the path."""
@@ -75,11 +133,13 @@ def build_fmu(script: str | Path, dest: str | Path, project_files: list[Path] = 
 
 
 def export_fmu(cfg, dest: str | Path, script: str | Path | None = None,
-               bundle_sources: bool = True) -> Path:
+               bundle_sources: bool = True, precompile: bool = True) -> Path:
     """The built-in locomotive of ``cfg`` as an FMI 2.0 co-simulation FMU at ``dest``.
 
     ``script`` replaces the slave script (a subclass of ``MinerailLocomotive``, e.g. a
-    fault-injection FMU); the config's physics goes along in either case."""
+    fault-injection FMU); the config's physics goes along in either case. With the sources
+    bundled and ``precompile``, the compiled physics is built and shipped too
+    (:func:`build_jit_cache`)."""
     from minerail.cosim.fmu_model import CONFIG_FILE
 
     script = Path(script) if script is not None else MODEL_SCRIPT
@@ -92,7 +152,14 @@ def export_fmu(cfg, dest: str | Path, script: str | Path | None = None,
         extra.mkdir()
         (extra / CONFIG_FILE).write_text(json.dumps(physics_mapping(cfg), indent=1))
         files = [extra / CONFIG_FILE]
+        cache: list[Path] = []
         if bundle_sources:
             _copy_sources(extra)
             files.append(extra / "minerail")
-        return build_fmu(staged, dest, files)
+            if precompile:
+                cache = build_jit_cache(extra)
+                files.append(extra / SOURCES_FILE)
+        out = build_fmu(staged, dest, files)
+        if cache:
+            _add_to_fmu(out, cache, extra)
+        return out

@@ -17,6 +17,7 @@ import mmap
 import os
 import select
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -30,7 +31,8 @@ from minerail.errors import SimulationError
 
 STAT_KEYS = ("steps", "episodes", "sim_errors", "crashes", "timeouts", "fmi_errors",
              "nonfinite", "implausible", "reset_failures", "worker_starts", "restarts",
-             "brake_dropped_steps")
+             "brake_dropped_steps", "memory", "frozen", "failed_episodes")
+MEMORY_CHECK_EVERY = 256  # control steps between two reads of the worker's resident size
 
 
 WINDOW = 256  # requests per measuring window of the wait mode (see FMUBackend._learn)
@@ -70,13 +72,37 @@ class _Worker:
             pass
 
 
+def kill_group(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """SIGKILL the worker's whole process group (it leads its own session, so the group is
+    the worker and every process the FMU started), then reap the worker."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        try:
+            proc.kill()
+        except OSError:
+            pass
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        pass
+
+
+def rss_mb(pid: int) -> float:
+    """Resident memory of process ``pid`` in MiB (0 if it cannot be read)."""
+    try:
+        with open(f"/proc/{pid}/statm", "rb") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
 def _kill(state: dict) -> None:
     """Finaliser: stop the worker and remove the extracted FMU (also at interpreter exit)."""
     w = state.get("worker")
     if w is not None:
         try:
-            w.proc.kill()
-            w.proc.wait(timeout=5)
+            kill_group(w.proc, 5.0)
         except Exception:  # noqa: BLE001 - best effort at exit
             pass
         w.close_fds()
@@ -130,7 +156,29 @@ class FMUBackend:
         self._max_speed = params.max_speed_mps
         self._max_jump = params.max_speed_mps * plan.control_dt_s
         self._steps = 0  # successful steps, folded into stats["steps"] when stats are read
+        self._mem_limit = float(getattr(params, "memory_limit_mb", 0.0))
+        self._freeze_n = int(getattr(params, "freeze_steps", 0))
+        self._freeze_v = float(getattr(params, "freeze_speed_mps", 0.01))
+        self._max_failed_eps = int(getattr(params, "max_failed_episodes", 10**9))
+        self._frozen = 0  # control steps in a row with identical outputs while moving
+        self._prev_out: tuple = ()
+        self._episode_failed = False  # the current episode has had a simulator failure
+        self._failed_eps = 0  # consecutive episodes that did
 
+    def keep_log_in(self, folder: str | os.PathLike) -> str:
+        """Write the worker's log (the FMU's own messages, errors and tracebacks) to
+        ``folder/fmu-worker.log`` from now on, so that it outlives the temporary folder;
+        what was logged so far is copied there. Returns the path."""
+        os.makedirs(folder, exist_ok=True)
+        path = os.path.join(os.fspath(folder), "fmu-worker.log")
+        if os.path.abspath(path) != os.path.abspath(self.log_path):
+            try:
+                with open(self.log_path, "rb") as src, open(path, "ab") as dst:
+                    shutil.copyfileobj(src, dst)
+            except OSError:
+                pass
+            self.log_path = path
+        return path
     @classmethod
     def from_config(cls, cfg) -> FMUBackend:
         """Validate ``cfg.backend`` against the FMU (ConfigError on any mismatch) and open it."""
@@ -153,9 +201,12 @@ class FMUBackend:
         reply_r, reply_w = os.pipe()
         child = (shm.fileno(), wake_r, cmd_r, reply_w)
         log = open(self.log_path, "ab")
+        cap = 0.0 if self._mem_limit <= 0 else max(4.0 * self._mem_limit,
+                                                    self._mem_limit + 8192.0)
         try:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "minerail.cosim.worker", *map(str, child)],
+                [sys.executable, "-u", "-m", "minerail.cosim.worker", *map(str, child),
+                 str(os.getpid()), str(cap)],
                 pass_fds=child, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                 start_new_session=True, close_fds=True)
         finally:
@@ -177,11 +228,7 @@ class FMUBackend:
         if w is None:
             return
         self._state["worker"] = None
-        try:
-            w.proc.kill()
-            w.proc.wait(timeout=10)
-        except (OSError, subprocess.TimeoutExpired):
-            pass
+        kill_group(w.proc, 10.0)
         w.close_fds()
 
     def _log_tail(self, n: int = 600) -> str:
@@ -293,8 +340,10 @@ class FMUBackend:
                     return q[W.STATUS]
                 left = deadline - time.perf_counter()
                 if left <= 0.0:
+                    tail = self._log_tail()
                     raise _Failure("timeouts", f"the FMU did not answer within "
-                                   f"{timeout_s:g} s during {what} (hang); worker killed")
+                                   f"{timeout_s:g} s during {what} (hang); worker killed"
+                                   + (f"; its log ends: {tail}" if tail else ""))
                 if w.poller.poll(min(left, 0.05) * 1000.0):
                     if not os.read(w.reply_r, 4096):  # end of file: the worker is gone
                         if q[rep] == seq:
@@ -318,8 +367,32 @@ class FMUBackend:
         kind = {W.ST_NONFINITE: "nonfinite"}.get(status, "fmi_errors")
         raise _Failure(kind, f"{what}: {text}")
 
+    def _check_memory(self, w: _Worker, what: str) -> None:
+        if self._mem_limit > 0.0:
+            used = rss_mb(w.proc.pid)
+            if used > self._mem_limit:
+                raise _Failure("memory", f"the FMU worker uses {used:.0f} MiB during {what}, "
+                               f"beyond backend.memory_limit_mb = {self._mem_limit:g}; worker "
+                               "killed (a leak or a runaway FMU)")
+
+    def _check_frozen(self, x: float, v: float) -> None:
+        if self._freeze_n <= 0:
+            return
+        out = (x, v, *self.last_outputs.values()) if self.last_outputs else (x, v)
+        if out == self._prev_out and abs(v) > self._freeze_v:
+            self._frozen += 1
+            if self._frozen >= self._freeze_n:
+                raise _Failure("frozen", f"step {self._k + 1}: every output of the FMU stayed "
+                               f"the same for {self._frozen} steps while the speed is {v:g} "
+                               f"m/s (frozen time or outputs; backend.freeze_steps = "
+                               f"{self._freeze_n})")
+        else:
+            self._frozen = 0
+        self._prev_out = out
+
     def _fail(self, exc: _Failure) -> None:
         self.stats[exc.kind] += 1
+        self._episode_failed = True
         self.last_error = str(exc)
         self._stop()  # a fresh worker at the next reset; never reuse a faulted FMU
         self._broken = True
@@ -345,14 +418,34 @@ class FMUBackend:
         If the FMU cannot be started twice in a row, the episode's first step fails (the
         episode ends as ``sim_error``); after ``max_failed_resets`` such episodes in a row,
         :class:`~minerail.errors.SimulationError` stops the run with the last error."""
+        if self.stats["episodes"] and self._episode_failed:
+            self._failed_eps += 1
+            self.stats["failed_episodes"] += 1
+        elif self.stats["episodes"]:
+            self._failed_eps = 0
+        if self._failed_eps >= self._max_failed_eps:
+            raise SimulationError(
+                f"the FMU {self.plan.fmu_path!r} failed in {self._failed_eps} episodes in a "
+                f"row (backend.max_failed_episodes = {self._max_failed_eps}); last error: "
+                f"{self.last_error}")
+        self._episode_failed = False
         self.stats["episodes"] += 1
         self._k = 0
+        self._frozen = 0
+        self._prev_out = ()
         self._last_reply = None
         self.last_outputs = {}
         message = {"op": "reset", "position_m": float(position_m),
                    "speed_mps": float(speed_mps), "mu0": float(mu0)}
         for _attempt in range(2):
             try:
+                w = self._state["worker"]
+                if w is not None:
+                    try:  # a reused worker that has grown too big is restarted
+                        self._check_memory(w, "the previous episode")
+                    except _Failure as exc:
+                        self._fail(exc)
+                        self._episode_failed = False  # flagged; this episode starts afresh
                 if self._state["worker"] is None:
                     self._start()
                     self._check_status(self._request(
@@ -409,6 +502,12 @@ class FMUBackend:
                 raise _Failure("implausible", f"step {self._k + 1}: the FMU reports x = {x:g} "
                                f"m, v = {v:g} m/s after x = {self._x:g} m; beyond "
                                f"backend.max_speed_mps = {self._max_speed:g}")
+            if self._other_labels:
+                base = W.OUTPUTS + 2
+                self.last_outputs = {k: r[base + i] for i, k in enumerate(self._other_labels)}
+            self._check_frozen(x, v)
+            if (self._k + 1) % MEMORY_CHECK_EVERY == 0:
+                self._check_memory(w, f"step {self._k + 1}")
         except _Failure as exc:
             self.stats["sim_errors"] += 1
             self._fail(exc)
@@ -417,9 +516,6 @@ class FMUBackend:
         self._k += 1
         self._x = x
         self._v = v
-        if self._other_labels:
-            base = W.OUTPUTS + 2
-            self.last_outputs = {k: r[base + i] for i, k in enumerate(self._other_labels)}
         return self._k * self.control_dt_s, x, v, True
 
     def close(self) -> None:

@@ -37,6 +37,7 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real
 
 CONFIG_FILE = "minerail_physics.json"
+SOURCES_FILE = "minerail_sources.json"  # written by minerail.cosim.export.build_jit_cache
 
 # (FMU name, state field, unit); the state indices come from minerail.physics.dynamics
 OUTPUTS = (
@@ -76,6 +77,26 @@ def _find_resources(resources: str | None) -> str:
     return resources or os.path.dirname(os.path.abspath(__file__))
 
 
+def _restore_source_times(resources: str) -> None:
+    """Give the bundled sources back the modification times they had when the FMU was
+    exported (unzipping sets them to now), so numba finds the machine code shipped in their
+    ``__pycache__`` instead of compiling again (see minerail.cosim.export)."""
+    path = os.path.join(resources, SOURCES_FILE)
+    try:
+        with open(path) as fh:
+            table = json.load(fh)
+    except (OSError, ValueError):
+        return
+    root = os.path.join(resources, "minerail")
+    for rel, (mtime_ns, size) in table.items():
+        f = os.path.join(root, rel)
+        try:
+            if os.path.getsize(f) == size:
+                os.utime(f, ns=(int(mtime_ns), int(mtime_ns)))
+        except (OSError, TypeError, ValueError):
+            pass
+
+
 class MinerailLocomotive(Fmi2Slave):
     """The CTY1.5/6 locomotive of minerail: 1-D body, two wheelsets, Polach adhesion."""
 
@@ -85,6 +106,7 @@ class MinerailLocomotive(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         resources = _find_resources(self.resources)
+        _restore_source_times(resources)
         if resources not in sys.path:  # the bundled minerail sources, if not installed
             sys.path.append(resources)
         from minerail.physics import dynamics

@@ -115,6 +115,58 @@ class FMIError(Exception):
         label = self.LABELS[status] if 0 <= status < len(self.LABELS) else "illegal"
         super().__init__(f"{function} failed with status {status} ({label})")
 
+# --- the FMU's own log -----------------------------------------------------------------------
+
+LOG_BUDGET = 8 * 2**20  # bytes of FMU log messages written to the worker's log, then dropped
+_LOG: dict = {"left": LOG_BUDGET, "last": []}  # "last": the latest warnings and errors
+
+
+def fmu_message(status: int, category, message) -> None:
+    """An FMU log message: into the worker's log (stdout, a file), within ``LOG_BUDGET``;
+    the last warning or error is kept for the failure report (``last_fmu_message``)."""
+    def text(b):
+        return b.decode("utf-8", "replace") if isinstance(b, bytes) else str(b or "")
+
+    label = FMIError.LABELS[status] if 0 <= status < len(FMIError.LABELS) else str(status)
+    line = f"[fmu {label}] {text(category)}: {text(message)}"
+    if status >= 1:
+        _LOG["last"] = [*_LOG["last"][-2:], " ".join(line.split())[:300]]
+    if _LOG["left"] > 0:
+        _LOG["left"] -= len(line) + 1
+        sys.stdout.write(line + "\n")
+        if _LOG["left"] <= 0:
+            sys.stdout.write(f"[minerail] FMU log truncated after {LOG_BUDGET} bytes\n")
+
+
+def last_fmu_message() -> str:
+    """The FMU's latest (up to three) warnings and errors, oldest first."""
+    return " | ".join(_LOG["last"])
+
+
+def _fmi2_callbacks():
+    """FMI 2.0 callbacks whose logger is :func:`fmu_message` (FMPy's varargs proxy formats
+    the message first); FMPy's own allocator."""
+    from ctypes import byref
+
+    from fmpy.fmi2 import defaultCallbacks as default
+    from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+    def logger(_component, _instance, status, category, message):
+        fmu_message(status, category, message)
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = default.allocateMemory
+    cb.freeMemory = default.freeMemory
+    try:
+        from fmpy.logging import addLoggerProxy
+
+        addLoggerProxy(byref(cb))
+    except (ImportError, OSError, AttributeError):  # no proxy: messages unformatted
+        pass
+    return cb
+
+
 class Runner:
     """One FMU instance stepped at the communication step with preallocated ctypes buffers."""
 
@@ -150,13 +202,19 @@ class Runner:
             self.fmu = FMU2Slave(guid=self.plan["guid"], unzipDirectory=self.unzip_dir,
                                  modelIdentifier=self.plan["model_identifier"],
                                  instanceName="minerail")
+            self._callbacks = _fmi2_callbacks()  # kept alive as long as the FMU
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
         else:
             from fmpy.fmi3 import FMU3Slave
 
             self.fmu = FMU3Slave(guid=self.plan["guid"], unzipDirectory=self.unzip_dir,
                                  modelIdentifier=self.plan["model_identifier"],
                                  instanceName="minerail")
-        self.fmu.instantiate()
+
+            def log3(_env, status, category, message):
+                fmu_message(status, category, message)
+
+            self.fmu.instantiate(loggingOn=True, logMessage=log3)
         self.fresh = True
         c = self.fmu.component
         f = self.fmu
@@ -375,9 +433,11 @@ def serve(page, wake_fd: int, cmd_fd: int, reply_fd: int) -> None:
             fmi = isinstance(exc, FMICallException | FMIError)
             status = ST_FMI_ERROR if fmi else ST_EXCEPTION
             where = f" at t = {runner.t:g} s" if runner is not None else ""
-            set_error(page, f"{type(exc).__name__}{where}: {exc}")
-            if status == ST_EXCEPTION:
-                traceback.print_exc()
+            said = last_fmu_message()
+            set_error(page, f"{type(exc).__name__}{where}: {exc}"
+                      + (f"; the FMU's last messages: {said}" if said else ""))
+            traceback.print_exc()
+            sys.stdout.flush()
         q[STATUS] = status
         q[REP] = seq
         fence()
@@ -395,17 +455,70 @@ def _finish(runner: Runner | None) -> None:
         pass
 
 
+def _orphaned() -> None:
+    """The parent is gone: remove the extracted FMU (nobody else will) and kill this
+    worker's whole process group (the FMU's own child processes too)."""
+    import shutil
+    import signal
+
+    for folder in _CLEANUP:
+        shutil.rmtree(folder, ignore_errors=True)
+    try:
+        sys.stdout.write("[minerail] the trainer is gone: worker exits\n")
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        pass
+    try:
+        os.killpg(os.getpgrp(), signal.SIGKILL)
+    finally:
+        os._exit(1)
+
+
+def watch_parent(parent_pid: int, interval_s: float = 0.2) -> threading.Thread:
+    """A daemon thread that ends the worker when its parent dies, even while the FMU hangs in
+    a step (ctypes releases the GIL; a Python FMU yields it every few ms): the parent's
+    death shows as a new parent process id (the worker is re-parented)."""
+    def run():
+        while True:
+            if os.getppid() != parent_pid:
+                _orphaned()
+            time.sleep(interval_s)
+
+    thread = threading.Thread(target=run, name="minerail-parent-watch", daemon=True)
+    thread.start()
+    return thread
+
+
+def _limit_memory(limit_mb: float) -> None:
+    """A hard cap on the worker's address space at ``limit_mb`` MiB (the parent flags a
+    resident size beyond its limit first; this stops a runaway allocation from taking the
+    machine down meanwhile)."""
+    if limit_mb <= 0:
+        return
+    try:
+        import resource
+
+        cap = int(limit_mb * 2**20)
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+    except (ImportError, ValueError, OSError):
+        pass
+
+
 def main(argv: list[str]) -> int:
     shm_fd, wake_fd, cmd_fd, reply_fd = (int(a) for a in argv[:4])
+    if len(argv) > 4:  # the parent's pid: it may already be gone
+        parent = int(argv[4])
+        if os.getppid() != parent:
+            os._exit(1)
+        watch_parent(parent)
+    if len(argv) > 5:
+        _limit_memory(float(argv[5]))
     page = mmap.mmap(shm_fd, PAGE)
     os.close(shm_fd)
     try:
         serve(page, wake_fd, cmd_fd, reply_fd)
     except ParentGone:  # nobody will remove the extracted FMU: do it here
-        import shutil
-
-        for folder in _CLEANUP:
-            shutil.rmtree(folder, ignore_errors=True)
+        _orphaned()
     finally:
         sys.stdout.flush()
     return 0

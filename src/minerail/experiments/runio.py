@@ -87,7 +87,7 @@ def check_folder(path: str | Path, what: str = "folder") -> Path:
 
 
 #: every file a training run writes into its folder (nothing else is ever removed)
-RUN_FILES = (METRICS, TRACES, QTABLE, QTABLE_META, MANIFEST, "done.json")
+RUN_FILES = (METRICS, TRACES, QTABLE, QTABLE_META, MANIFEST, "done.json", "fmu-worker.log")
 
 
 def clear_run(run_dir: str | Path) -> None:
