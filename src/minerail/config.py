@@ -111,7 +111,11 @@ def load_raw(source: str | Path, where: str = "--config",
     if text in _seen or len(_seen) >= MAX_BASE_DEPTH:
         raise ConfigError(f"{where} = {text!r}: 'base' files refer to each other in a loop or "
                           f"nest deeper than {MAX_BASE_DEPTH}.")
-    if text.endswith(".toml") or "/" in text or Path(text).exists():
+    try:
+        exists = Path(text).exists()
+    except (OSError, ValueError):  # a name too long or with a NUL byte: not a file
+        exists = False
+    if text.endswith(".toml") or "/" in text or exists:
         data = _read_toml(Path(text), where)
         name = Path(text).stem
     else:
