@@ -86,11 +86,14 @@ def _read_toml(path: Path, where: str) -> dict[str, Any]:
     if path.is_dir():
         raise ConfigError(f"{where}: {str(path)!r} is a folder; give a TOML file or a preset.")
     try:
-        if path.stat().st_size > MAX_CONFIG_BYTES:
+        if path.exists() and not path.is_file():  # a FIFO or a device: read at most a bit
+            raise ConfigError(f"{where}: {str(path)!r} is not a regular file.")
+        with open(path, "rb") as fh:
+            blob = fh.read(MAX_CONFIG_BYTES + 1)
+        if len(blob) > MAX_CONFIG_BYTES:
             raise ConfigError(f"{where}: {str(path)!r} is larger than {MAX_CONFIG_BYTES:,} bytes; "
                               "a scenario file is a few kB.")
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
+        return tomllib.loads(blob.decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{where}: file {str(path)!r} does not exist.") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:

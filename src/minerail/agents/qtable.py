@@ -113,6 +113,9 @@ def save_qtable(path: str | Path, q: np.ndarray, meta: dict[str, Any],
     return path, mpath
 
 
+MAX_FILE_BYTES = 1 << 30
+
+
 def load_qtable(path: str | Path) -> tuple[np.ndarray, dict[str, Any]]:
     """Read a Q-table and its metadata; refuses missing, mismatched or malformed files."""
     path = Path(path)
@@ -123,23 +126,28 @@ def load_qtable(path: str | Path) -> tuple[np.ndarray, dict[str, Any]]:
     mpath = meta_path(path)
     if not mpath.exists():
         raise ConfigError(f"--qtable {str(path)!r} has no metadata file {mpath.name!r} beside it.")
+    for p in (path, mpath):  # a FIFO or a device would be read forever
+        if not p.is_file() or p.stat().st_size > MAX_FILE_BYTES:
+            raise ConfigError(f"--qtable: {str(p)!r} is not a regular file of at most "
+                              f"{MAX_FILE_BYTES >> 20} MiB.")
     try:
         meta = json.loads(mpath.read_text())
-    except json.JSONDecodeError as exc:
+    except (ValueError, OSError) as exc:
         raise ConfigError(f"{str(mpath)!r} is not valid JSON ({exc}).") from None
-    if meta.get("format") != FORMAT:
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ConfigError(f"{str(mpath)!r} is not a minerail Q-table (format "
-                          f"{meta.get('format')!r}).")
+                          f"{meta.get('format') if isinstance(meta, dict) else meta!r}).")
     blob = path.read_bytes()
     if meta.get("npz_sha256") not in (None, hashlib.sha256(blob).hexdigest()):
         raise ConfigError(f"{str(path)!r} does not match its metadata (SHA-256 differs); "
                           "the pair was mixed up or modified.")
     try:
         arrays = load_npz(path)
-    except (ValueError, OSError, zipfile.BadZipFile) as exc:
+    except (ValueError, OSError, zipfile.BadZipFile, KeyError, EOFError) as exc:
         raise ConfigError(f"{str(path)!r} is not a readable .npz ({exc}).") from None
     q = arrays.get("q")
-    if q is None or q.ndim != 2 or q.shape != (meta.get("n_states"), meta.get("n_actions")):
+    if q is None or q.dtype.kind not in "fiu" or q.ndim != 2 \
+            or q.shape != (meta.get("n_states"), meta.get("n_actions")):
         raise ConfigError(f"{str(path)!r} has no Q-table of the shape its metadata states.")
     if not np.isfinite(q).all():
         raise ConfigError(f"{str(path)!r} holds non-finite Q values.")

@@ -14,9 +14,10 @@ def register(sub) -> None:
         "the paper's torque study: +-18.5 to 388 N m, straight and curve, mu0 0.2 and 0.4",
         "  minerail torque-study --out runs/torque\n"
         "  minerail torque-study --out runs/torque-h03 --set vehicle.cg_height_m=0.3\n"
-        "writes table.csv, traces.parquet, claims.json (each of SPEC 3.5's eight claims: holds /\n"
-        "does not hold, with the evidence), summary.md and the figures (fig4_friction.png,\n"
-        "fig5_speed_time_mu0.4.png, fig5_speed_time_mu0.2.png, adhesion.png) to DIR.")
+        "writes table.csv, traces.parquet, claims.json (each of the eight claims of the paper's\n"
+        "section II.D: holds / does not hold, with the evidence), summary.md and the figures\n"
+        "(fig4_friction.png, fig5_speed_time_mu0.4.png, fig5_speed_time_mu0.2.png, adhesion.png)\n"
+        "to DIR.")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a vehicle, adhesion or integrator value of both track presets, "
