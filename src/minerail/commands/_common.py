@@ -104,6 +104,16 @@ def check_count(name: str, value: int | None, lo: int, hi: int) -> int | None:
     return value
 
 
+def check_training_grid(args: argparse.Namespace, min_seeds: int) -> None:
+    """The output folder and the sizes of a job of many training runs (reproduce, sweep)."""
+    check_out_dir(args.out)
+    check_count("--seeds", args.seeds, min_seeds, MAX_RUNS)
+    check_count("--first-seed", args.first_seed, 0, MAX_INT - args.seeds)
+    check_count("--episodes", args.episodes, 1, MAX_EPISODES)
+    check_count("--workers", args.workers, 1, 1024)
+    check_count("--lanes", args.lanes, 0, MAX_RUNS)
+
+
 def _probe_writable(folder: Path, name: str) -> None:
     """Create and remove a file in the nearest existing ancestor of ``folder``."""
     probe = folder

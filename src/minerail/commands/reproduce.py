@@ -39,15 +39,10 @@ def register(sub) -> None:
 def run(args) -> int:
     from pathlib import Path
 
-    from minerail.commands._common import MAX_EPISODES, MAX_RUNS, check_count, check_out_dir
+    from minerail.commands._common import check_training_grid
     from minerail.experiments.reproduce import ReproduceOptions, reproduce
 
-    check_out_dir(args.out)
-    check_count("--seeds", args.seeds, 2, MAX_RUNS)
-    check_count("--first-seed", args.first_seed, 0, 2**63 - 1 - args.seeds)
-    check_count("--episodes", args.episodes, 1, MAX_EPISODES)
-    check_count("--workers", args.workers, 1, 1024)
-    check_count("--lanes", args.lanes, 0, MAX_RUNS)
+    check_training_grid(args, min_seeds=2)
     cfg = resolve_config(args)
     opts = ReproduceOptions(seeds=args.seeds, first_seed=args.first_seed,
                             episodes=args.episodes,

@@ -35,15 +35,10 @@ def register(sub) -> None:
 def run(args) -> int:
     from pathlib import Path
 
-    from minerail.commands._common import MAX_EPISODES, MAX_RUNS, check_count, check_out_dir
+    from minerail.commands._common import check_training_grid
     from minerail.experiments.sweep import parse_grid, run_sweep
 
-    check_out_dir(args.out)
-    check_count("--seeds", args.seeds, 1, MAX_RUNS)
-    check_count("--first-seed", args.first_seed, 0, 2**63 - 1 - args.seeds)
-    check_count("--episodes", args.episodes, 1, MAX_EPISODES)
-    check_count("--workers", args.workers, 1, 1024)
-    check_count("--lanes", args.lanes, 0, MAX_RUNS)
+    check_training_grid(args, min_seeds=1)
     cfg = resolve_config(args)
     items = list(args.grid)
     for name in ("alpha", "gamma", "schedule", "smoothing", "mu0", "action_step"):
