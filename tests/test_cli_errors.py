@@ -108,3 +108,17 @@ def test_a_bug_is_still_one_line(capsys, monkeypatch):
     monkeypatch.setattr(cmd, "_list", boom)
     code, err = run(["config", "list"], capsys)
     assert code == 1 and "internal error" in one_line(err) and "MINERAIL_DEBUG" in err
+
+
+@pytest.mark.parametrize("command", [["report"], ["animate", "--episode", "1"], ["compare"],
+                                     ["export", "--xlsx", "x.xlsx"]])
+def test_damaged_records_are_one_line_exit_2(command, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "metrics.parquet").write_bytes(b"PAR1 not a table PAR1")
+    (run_dir / "traces.parquet").write_bytes(b"garbage")
+    (run_dir / "manifest.json").write_text("[1, 2]")
+    argv = [command[0], run_dir, *([run_dir] if command[0] == "compare" else []), *command[1:]]
+    code, err = run(argv, capsys)
+    assert code == 2 and ("damaged" in one_line(err) or "not a JSON object" in err)

@@ -185,6 +185,8 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 
 def from_mapping(raw: dict[str, Any], name: str | None = None) -> Config:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"a config must be a table of tables, not {type(raw).__name__}.")
     raw = copy.deepcopy(raw)
     keep = copy.deepcopy(raw)
     name = raw.pop("name", name or "custom")

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from minerail.errors import ConfigError
 
@@ -45,7 +43,9 @@ def _load(run: Path):
     manifest_path = run / "manifest.json"
     if not manifest_path.exists():
         raise ConfigError(f"RUN {str(run)!r} has no manifest.json; is it a run folder?")
-    manifest = json.loads(manifest_path.read_text())
+    from minerail.experiments.runio import read_manifest, read_table
+
+    manifest = read_manifest(run) or {}
     raw = manifest.get("config_raw") or manifest.get("config")
     if raw is None:
         raise ConfigError(f"RUN {str(run)!r}: manifest.json lacks the run's config.")
@@ -53,9 +53,9 @@ def _load(run: Path):
     traces = run / "traces.parquet"
     if not traces.exists():
         raise ConfigError(f"RUN {str(run)!r} has no traces.parquet.")
-    metrics = pd.read_parquet(run / "metrics.parquet") if (run / "metrics.parquet").exists() \
+    metrics = read_table(run / "metrics.parquet") if (run / "metrics.parquet").exists() \
         else None
-    return cfg, pd.read_parquet(traces), metrics
+    return cfg, read_table(traces), metrics
 
 
 def animate_episode(run: Path, episode: int, schedule: str | None, seed: int | None,

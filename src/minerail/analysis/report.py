@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -64,19 +63,23 @@ def load_records(run_dir: Path, all_traces: bool = False) -> tuple[pd.DataFrame,
     if not mpath.exists():
         raise ConfigError(f"RUN {str(run_dir)!r} has no metrics.parquet; is it a finished "
                           "'minerail reproduce' run folder?")
-    metrics = pd.read_parquet(mpath)
+    from minerail.experiments.runio import read_manifest, read_table
+
+    metrics = read_table(mpath)
+    for col in ("schedule", "seed", "episode"):
+        if col not in metrics:
+            raise ConfigError(f"{str(mpath)!r} has no column {col!r}; it is not the metrics "
+                              "table of a 'minerail reproduce' run.")
     tpath = run_dir / "traces.parquet"
     traces = pd.DataFrame()
     if tpath.exists() and all_traces:
-        traces = pd.read_parquet(tpath)
+        traces = read_table(tpath)
     elif tpath.exists():
         # Fig. 10 shows one seed per schedule: read only those rows (traces are large)
         first = metrics.groupby("schedule")["seed"].min()
         filters = [[("schedule", "==", s), ("seed", "==", int(k))] for s, k in first.items()]
-        traces = pd.read_parquet(tpath, filters=filters or None)
-    manifest = {}
-    if (run_dir / "manifest.json").exists():
-        manifest = json.loads((run_dir / "manifest.json").read_text())
+        traces = read_table(tpath, filters=filters or None)
+    manifest = read_manifest(run_dir) or {}
     return metrics, traces, manifest
 
 

@@ -52,6 +52,21 @@ def write_parquet(path: str | Path, frame) -> dict[str, Any]:
     return {"sha256": hashlib.sha256(blob).hexdigest(), "bytes": len(blob), "rows": len(frame)}
 
 
+def read_table(path: str | Path, **kwargs):
+    """A Parquet table the project wrote; a damaged or foreign file is a ConfigError."""
+    import pandas as pd
+
+    path = Path(path)
+    if path.is_symlink() or not path.is_file():
+        raise ConfigError(f"{str(path)!r} is missing or not a regular file.")
+    try:
+        return pd.read_parquet(path, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises many kinds for a bad file
+        first = (str(exc).splitlines() or [type(exc).__name__])[0][:120]
+        raise ConfigError(f"{str(path)!r} is damaged or not a minerail Parquet table "
+                          f"({first}); rebuild the run.") from None
+
+
 # ---- containment: names from records, paths inside the run folder, links -------------------
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._+=-]+")
