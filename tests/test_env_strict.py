@@ -37,7 +37,7 @@ def test_bad_discrete_actions_raise_value_error(action):
         env.step(action)
 
 
-@pytest.mark.parametrize("action", [0.5, "0.5", [[0.5]], np.array([[0.5]]), np.array([0.1, 0.2]),
+@pytest.mark.parametrize("action", [True, "0.5", [[0.5]], np.array([[0.5]]), np.array([0.1, 0.2]),
                                     np.array([np.nan]), np.array([np.inf]), np.array([1.5]),
                                     np.array([True]), [None], np.array(["0.5"]), {0: 0.5}])
 def test_bad_continuous_actions_raise_value_error(action):
@@ -50,5 +50,6 @@ def test_bad_continuous_actions_raise_value_error(action):
 def test_good_continuous_actions_step():
     env = MineLocoEnv("paper", action="continuous")
     env.reset(seed=0)
-    for a in (np.array([0.5], dtype=np.float32), [0.25], (1,), np.array([-1.0])):
+    for a in (np.array([0.5], dtype=np.float32), [0.25], (1,), np.array([-1.0]), 0.5,
+              np.float32(-0.5)):
         env.step(a)

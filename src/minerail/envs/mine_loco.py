@@ -244,11 +244,16 @@ class MineLocoEnv(gym.Env):
             return self._tmin + i * self._tstep
         if action.__class__ is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
             u = action.item(0)
-        else:  # strict, like Box.contains: an array or sequence of one real number, shape (1,)
-            a = np.asarray(action) if isinstance(action, np.ndarray | list | tuple) else None
+        else:  # one real number: shape (1,) (or a bare number, what action_of returns)
+            if isinstance(action, bool | np.bool_):
+                a = None
+            elif isinstance(action, int | float | np.integer | np.floating):
+                a = np.asarray([action])
+            else:
+                a = np.asarray(action) if isinstance(action, np.ndarray | list | tuple) else None
             if a is None or a.shape != (1,) or a.dtype.kind not in "fiu":
-                raise ValueError(f"action {action!r} must be one real number in an array of "
-                                 f"shape (1,) for {self.action_space}.")
+                raise ValueError(f"action {action!r} must be one real number (an array of "
+                                 f"shape (1,)) for {self.action_space}.")
             u = float(a.item(0))
         if not (-1.0 - 1e-6 <= u <= 1.0 + 1e-6):  # also rejects nan
             raise ValueError(f"action {action!r} is outside {self.action_space}: allowed "
