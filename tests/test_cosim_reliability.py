@@ -196,3 +196,14 @@ def test_the_exported_fmu_instantiates_in_seconds_in_an_outside_host(tmp_path):
     assert "resources" in source  # the FMU's bundled minerail, not this checkout
     assert abs(float(x) - 6.12473e-05) < 1e-9
     assert float(seconds) < 8.0, f"instantiation took {float(seconds):.1f} s"
+
+
+def test_a_training_whose_every_episode_fails_exits_1(faulty, tmp_path, capsys):
+    code = cli.main(["train", "--episodes", "2", "--out", str(tmp_path / "r"), "--quiet",
+                     "--set", 'backend.kind="fmu"', "--set", f'backend.fmu_path="{faulty}"',
+                     "--set", "backend.parameters.fault=1", "--set",
+                     "backend.parameters.fault_step_min=3", "--set",
+                     "backend.parameters.fault_step_max=3", "--set", "mdp.run_time_s=1"])
+    err = capsys.readouterr().err
+    assert code == 1 and "all 2 episodes failed" in err and "Traceback" not in err
+    assert (tmp_path / "r" / "fmu-worker.log").is_file()

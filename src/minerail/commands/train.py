@@ -80,6 +80,14 @@ def _run(args: argparse.Namespace) -> int:
         print_json(result)
     elif not args.quiet:
         print(closing_summary(result))
+    failed = (result.get("summary") or {}).get("failed_episodes") or 0
+    if failed and failed >= (result.get("episodes") or 0):
+        import sys
+
+        sys.stderr.write(f"minerail: error: all {failed} episodes failed in the simulator "
+                         "(sim_error; see fmu-worker.log in the run folder); nothing was "
+                         "learned.\n")
+        return 1
     return 0
 
 
