@@ -122,3 +122,16 @@ def test_damaged_records_are_one_line_exit_2(command, tmp_path, capsys, monkeypa
     argv = [command[0], run_dir, *([run_dir] if command[0] == "compare" else []), *command[1:]]
     code, err = run(argv, capsys)
     assert code == 2 and ("damaged" in one_line(err) or "not a JSON object" in err)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["reproduce", "--schedules", ",", "--seeds", "2"], "--schedules"),
+    (["reproduce", "--schedules", "ieg,ieg", "--seeds", "2"], "--schedules"),
+    (["sweep", "--alpha", "0.1,0.1", "--seeds", "1"], "repeats a value"),
+    (["evaluate", "--qtable", "q.npz", "--seed", "-3"], "--seed = -3"),
+])
+def test_nonsense_is_refused(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, err = run(argv, capsys)
+    assert code == 2 and words in one_line(err)
+    assert not any(tmp_path.iterdir())  # refused before anything was written

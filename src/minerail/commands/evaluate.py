@@ -62,6 +62,7 @@ def _run(args: argparse.Namespace) -> int:
         else:
             check_out_file(args.out, "--out", (".parquet",))
     check_count("--episodes", args.episodes, 1, MAX_EPISODES)
+    check_count("--seed", args.seed, 0, 2**63 - 1)
     if args.matrix:
         try:
             module = importlib.import_module(MATRIX)

@@ -43,6 +43,12 @@ def run(args) -> int:
     from minerail.experiments.reproduce import ReproduceOptions, reproduce
 
     check_training_grid(args, min_seeds=2)
+    schedules = [s.strip() for s in args.schedules.split(",") if s.strip()]
+    if not schedules or len(set(schedules)) != len(schedules):
+        from minerail.errors import ConfigError
+
+        raise ConfigError(f"--schedules = {args.schedules!r} must name one or more different "
+                          "schedules, e.g. linear,ieg.")
     cfg = resolve_config(args)
     opts = ReproduceOptions(seeds=args.seeds, first_seed=args.first_seed,
                             episodes=args.episodes,

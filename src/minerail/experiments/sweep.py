@@ -59,6 +59,14 @@ def parse_grid(items: list[str]) -> dict[str, list[Any]]:
                   v.strip()]
         if not parsed:
             raise ConfigError(f"--grid {key} has no values.")
+        seen = [json.dumps(v, sort_keys=True, default=str) for v in parsed]
+        if len(set(seen)) != len(seen):
+            raise ConfigError(f"--grid {key} repeats a value ({values.strip()!r}); give each "
+                              "value once.")
+        if key in grid:
+            raise ConfigError(f"--grid {key} is given twice; give its values once.")
+        if len(parsed) > 10_000:
+            raise ConfigError(f"--grid {key} has {len(parsed)} values; allowed at most 10,000.")
         grid[key] = parsed
     return grid
 
