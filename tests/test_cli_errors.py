@@ -59,7 +59,7 @@ def test_a_file_shaped_out_is_refused_before_the_work(tmp_path, capsys):
     for argv in (["train", "--out", f], ["reproduce", "--out", f],
                  ["torque-study", "--out", f], ["sweep", "--alpha", "0.1", "--out", f]):
         code, err = run(argv, capsys)
-        assert code == 2 and "is not a folder" in one_line(err)
+        assert code == 2 and "is not a directory" in one_line(err)
     assert f.read_text() == "mine"
 
 

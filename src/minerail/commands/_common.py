@@ -140,7 +140,7 @@ def check_out_dir(path: str | Path, name: str = "--out") -> Path:
     check_text(name, text)
     out = Path(text)
     if out.exists() and not out.is_dir():
-        raise ConfigError(f"{name} {text!r} exists and is not a folder.")
+        raise ConfigError(f"{name} {text!r} exists and is not a directory.")
     _probe_writable(out, f"{name} {text!r}")
     return out
 
