@@ -24,7 +24,9 @@ def register(sub) -> None:
                    help="comma-separated schedules (default: linear,ieg)")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="where the runs execute (default: local processes)")
-    p.add_argument("--address", default=None, help="Ray cluster address (default: local Ray)")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster address, e.g. auto or HOST:6379 (default: a local cluster "
+                        "started with 'ray start --head', else a private local Ray)")
     p.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: all cores)")
     p.add_argument("--lanes", type=int, default=0,

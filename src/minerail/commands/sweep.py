@@ -22,7 +22,9 @@ def register(sub) -> None:
     p.add_argument("--episodes", type=int, default=500, help="episodes per run (default: 500)")
     p.add_argument("--out", default="runs/sweep", help="output folder (default: %(default)s)")
     p.add_argument("--backend", choices=("local", "ray"), default="local")
-    p.add_argument("--address", default=None, help="Ray cluster address")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster address, e.g. auto or HOST:6379 (default: a local cluster "
+                        "started with 'ray start --head', else a private local Ray)")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--lanes", type=int, default=0,
                    help="seeds of a cell stepped together in one worker (default 0: split over "
