@@ -330,6 +330,15 @@ def gather(out: Path, schedules, seeds) -> pd.DataFrame:
                 if writer is None:
                     writer = pq.ParquetWriter(tmp, table.schema)
                 writer.write_table(table.cast(writer.schema))
+    except BaseException:  # e.g. the disk filled up: leave no partial file behind
+        if writer is not None:
+            try:
+                writer.close()
+            except OSError:
+                pass
+            writer = None
+        tmp.unlink(missing_ok=True)
+        raise
     finally:
         if writer is not None:
             writer.close()
