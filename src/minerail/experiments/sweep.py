@@ -47,6 +47,9 @@ SHORTCUTS = {
 }
 
 
+MAX_SWEEP_RUNS = 100_000  # runs (cells x seeds): every cell's config is built before any work
+
+
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
     """``key=v1,v2,...`` strings into {key: [values]} (values read as TOML scalars)."""
     grid: dict[str, list[Any]] = {}
@@ -122,6 +125,10 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
         raise ConfigError("sweep needs --episodes >= 1 and --seeds >= 1.")
     if lanes < 0:
         raise ConfigError(f"--lanes = {lanes} must be >= 0 (0: automatic).")
+    n_cells = math.prod(len(v) for v in grid.values())
+    if n_cells * len(seeds) > MAX_SWEEP_RUNS:
+        raise ConfigError(f"the sweep would train {n_cells:,} cells x {len(seeds)} seeds = "
+                          f"{n_cells * len(seeds):,} runs; allowed at most {MAX_SWEEP_RUNS:,}.")
     grid_cells = cells(base_cfg.raw, grid)
     out = Path(out)
     runio.check_folder(out, "--out")
