@@ -146,12 +146,16 @@ def test_consecutive_failed_episodes_stop_the_run(faulty):
             b.reset(0.0, 0.0, 0.4)
 
 
+def _train_on(faulty, out, fault: int, at: int, episodes: int) -> int:
+    sets = ['backend.kind="fmu"', f'backend.fmu_path="{faulty}"',
+            f"backend.parameters.fault={fault}", f"backend.parameters.fault_step_min={at}",
+            f"backend.parameters.fault_step_max={at}", "mdp.run_time_s=1"]
+    return cli.main(["train", "--episodes", str(episodes), "--out", str(out), "--quiet",
+                     *[a for s in sets for a in ("--set", s)]])
+
+
 def test_training_on_an_fmu_that_cannot_start_is_one_line(faulty, tmp_path, capsys):
-    code = cli.main(["train", "--episodes", "3", "--out", str(tmp_path / "r"), "--quiet",
-                     "--set", 'backend.kind="fmu"', "--set", f'backend.fmu_path="{faulty}"',
-                     "--set", "backend.parameters.fault=1", "--set",
-                     "backend.parameters.fault_step_min=0", "--set",
-                     "backend.parameters.fault_step_max=0", "--set", "mdp.run_time_s=1"])
+    code = _train_on(faulty, tmp_path / "r", 1, 0, 3)
     err = capsys.readouterr().err
     assert code == 1
     assert err.count("\n") == 1 and "could not be started" in err and "Traceback" not in err
@@ -199,11 +203,7 @@ def test_the_exported_fmu_instantiates_in_seconds_in_an_outside_host(tmp_path):
 
 
 def test_a_training_whose_every_episode_fails_exits_1(faulty, tmp_path, capsys):
-    code = cli.main(["train", "--episodes", "2", "--out", str(tmp_path / "r"), "--quiet",
-                     "--set", 'backend.kind="fmu"', "--set", f'backend.fmu_path="{faulty}"',
-                     "--set", "backend.parameters.fault=1", "--set",
-                     "backend.parameters.fault_step_min=3", "--set",
-                     "backend.parameters.fault_step_max=3", "--set", "mdp.run_time_s=1"])
+    code = _train_on(faulty, tmp_path / "r", 1, 3, 2)
     err = capsys.readouterr().err
     assert code == 1 and "all 2 episodes failed" in err and "Traceback" not in err
     assert (tmp_path / "r" / "fmu-worker.log").is_file()

@@ -43,10 +43,9 @@ def test_paths_are_made_absolute_before_jobs_leave_for_ray(tmp_path, monkeypatch
 
 
 class _FakeRay:
-    """Stands in for ray.init: a running cluster or none."""
+    """Stands in for ray.init: records the calls; a bad address fails."""
 
-    def __init__(self, running: bool):
-        self.running = running
+    def __init__(self):
         self.calls = []
 
     def is_initialized(self):
@@ -54,31 +53,47 @@ class _FakeRay:
 
     def init(self, **kwargs):
         self.calls.append(kwargs)
-        if kwargs.get("address") == "auto" and not self.running:
-            raise ConnectionError("Could not find any running Ray instance.")
-        if kwargs.get("address") not in (None, "auto") and "bad" in kwargs["address"]:
+        if "bad" in str(kwargs.get("address")):
             raise ConnectionError("Failed to connect to GCS at bad:1")
-        if kwargs.get("address") == "auto" and "num_cpus" in kwargs:
-            raise ValueError("When connecting to an existing cluster, num_cpus must not be "
-                             "provided.")
 
 
-def test_ray_connects_to_a_running_cluster_without_an_address():
-    from minerail.experiments.parallel import connect_ray
+def test_ray_connects_to_a_running_cluster_without_an_address(monkeypatch):
+    from minerail.experiments import parallel
 
-    ray = _FakeRay(running=True)
-    assert connect_ray(ray, None)
-    assert [c.get("address") for c in ray.calls] == ["auto"]
+    monkeypatch.setattr(parallel, "running_cluster", lambda: "127.0.0.1:6379")
+    ray = _FakeRay()
+    assert parallel.connect_ray(ray, None)
+    assert [c.get("address") for c in ray.calls] == ["127.0.0.1:6379"]
     assert "num_cpus" not in ray.calls[0]
 
 
-def test_ray_starts_a_private_instance_when_no_cluster_runs():
-    from minerail.experiments.parallel import connect_ray
+def test_ray_starts_a_private_instance_when_no_cluster_runs(monkeypatch):
+    from minerail.experiments import parallel
 
-    ray = _FakeRay(running=False)
-    assert connect_ray(ray, None)
-    assert [c.get("address") for c in ray.calls] == ["auto", None]
-    assert ray.calls[1]["num_cpus"] >= 1
+    monkeypatch.setattr(parallel, "running_cluster", lambda: None)
+    ray = _FakeRay()
+    assert parallel.connect_ray(ray, None)
+    assert [c.get("address") for c in ray.calls] == ["local"]
+    assert ray.calls[0]["num_cpus"] >= 1
+
+
+def test_a_stale_cluster_file_is_not_a_running_cluster(tmp_path, monkeypatch):
+    import socket
+    import time
+
+    from minerail.experiments.parallel import running_cluster
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert running_cluster(str(tmp_path)) is None  # no file
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(1)
+        port = srv.getsockname()[1]
+        (tmp_path / "ray_current_cluster").write_text(f"127.0.0.1:{port}\n")
+        assert running_cluster(str(tmp_path)) == f"127.0.0.1:{port}"
+    t0 = time.monotonic()  # the cluster was killed: its file stays, its port is closed
+    assert running_cluster(str(tmp_path)) is None
+    assert time.monotonic() - t0 < 2.0
 
 
 def test_ray_bad_address_is_one_clear_error():
@@ -88,4 +103,4 @@ def test_ray_bad_address_is_one_clear_error():
     from minerail.experiments.parallel import connect_ray
 
     with pytest.raises(ConfigError, match="ray start --head"):
-        connect_ray(_FakeRay(running=False), "bad:1")
+        connect_ray(_FakeRay(), "bad:1")

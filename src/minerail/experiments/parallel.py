@@ -144,6 +144,30 @@ RAY_HELP = ("start a local cluster with 'ray start --head --num-cpus N' (it writ
             "--address auto or the head's host:port")
 
 
+def running_cluster(temp_dir: str = "/tmp/ray", timeout_s: float = 1.0) -> str | None:
+    """The address of a local cluster started with ``ray start`` (``RAY_ADDRESS``, else the
+    address Ray records in ``/tmp/ray/ray_current_cluster``) if its GCS port answers, else
+    None: a cluster that was killed leaves that file behind, and connecting to it would
+    retry for minutes."""
+    import socket
+
+    address = os.environ.get("RAY_ADDRESS") or ""
+    if not address:
+        try:
+            with open(os.path.join(temp_dir, "ray_current_cluster")) as fh:
+                address = fh.read().strip()
+        except OSError:
+            return None
+    host, _, port = address.rpartition(":")
+    if address.startswith(("ray://", "http://", "https://")) or not port.isdigit():
+        return address or None  # a client or dashboard address: let Ray judge it
+    try:
+        with socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s):
+            return address
+    except OSError:
+        return None
+
+
 def connect_ray(ray, address: str | None) -> bool:
     """Connect to the cluster at ``address``; without one, to a running local cluster if
     there is one, else start a private local instance. True if this call started Ray."""
@@ -155,10 +179,14 @@ def connect_ray(ray, address: str | None) -> bool:
         if address:
             ray.init(address=address, **kwargs)
             return True
-        try:
-            ray.init(address="auto", **kwargs)  # a cluster started with 'ray start'
-        except ConnectionError:
-            ray.init(num_cpus=default_workers(), **kwargs)
+        found = running_cluster()
+        if found is not None:
+            try:
+                ray.init(address=found, **kwargs)  # a cluster started with 'ray start'
+                return True
+            except ConnectionError:
+                pass
+        ray.init(address="local", num_cpus=default_workers(), **kwargs)
         return True
     except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
