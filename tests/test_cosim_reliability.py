@@ -177,7 +177,11 @@ fmu.setupExperiment(startTime=0.0); fmu.enterInitializationMode(); fmu.exitIniti
 vr = {v.name: v.valueReference for v in md.modelVariables}
 fmu.setReal([vr["torque_nm"]], [200.0])
 fmu.doStep(0.0, 0.01)
-print(dt, fmu.getReal([vr["position_m"]])[0], sys.modules["minerail"].__file__)
+print(dt, fmu.getReal([vr["position_m"]])[0], sys.modules["minerail"].__file__, flush=True)
+fmu.terminate()
+fmu.freeInstance()
+import os
+os._exit(0)  # pythonfmu embeds Python in this Python: skip the interpreter's teardown
 """
 
 
