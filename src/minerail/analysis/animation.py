@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from minerail.errors import ConfigError
 
@@ -63,7 +61,9 @@ def _load(run: Path):
     manifest_path = run / "manifest.json"
     if not manifest_path.exists():
         raise ConfigError(f"RUN {str(run)!r} has no manifest.json; is it a run folder?")
-    manifest = json.loads(manifest_path.read_text())
+    from minerail.experiments.runio import read_manifest, read_table
+
+    manifest = read_manifest(run) or {}
     raw = manifest.get("config_raw") or manifest.get("config")
     if raw is None:
         raise ConfigError(f"RUN {str(run)!r}: manifest.json lacks the run's config.")
@@ -71,9 +71,9 @@ def _load(run: Path):
     traces = run / "traces.parquet"
     if not traces.exists():
         raise ConfigError(f"RUN {str(run)!r} has no traces.parquet.")
-    metrics = pd.read_parquet(run / "metrics.parquet") if (run / "metrics.parquet").exists() \
+    metrics = read_table(run / "metrics.parquet") if (run / "metrics.parquet").exists() \
         else None
-    return cfg, pd.read_parquet(traces), metrics
+    return cfg, read_table(traces), metrics
 
 
 def animate_episode(run: Path, episode: int, schedule: str | None, seed: int | None,
@@ -124,7 +124,10 @@ def animate_episode(run: Path, episode: int, schedule: str | None, seed: int | N
         end = "running" if i < len(rows) - 1 else end_label
         frames.append(Image.fromarray(renderer.frame(view, history, STATE_NAMES[int(row.state)],
                                                      end, float(row.torque_nm))))
-    out = out or Path(run) / f"episode-{episode}-{schedule}-seed{seed}.gif"
+    if out is None:
+        from minerail.experiments.runio import safe_name
+
+        out = Path(run) / f"episode-{episode}-{safe_name(schedule)}-seed{seed}.gif"
     if out.suffix.lower() != ".gif":
         raise ConfigError(f"--out {str(out)!r} must end in .gif.")
     out.parent.mkdir(parents=True, exist_ok=True)

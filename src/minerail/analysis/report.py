@@ -90,19 +90,23 @@ def load_records(run_dir: Path, all_traces: bool = False) -> tuple[pd.DataFrame,
     if not mpath.exists():
         raise ConfigError(f"RUN {str(run_dir)!r} has no metrics.parquet; is it a finished "
                           "'minerail reproduce' run folder?")
-    metrics = pd.read_parquet(mpath)
+    from minerail.experiments.runio import read_manifest, read_table
+
+    metrics = read_table(mpath)
+    for col in ("schedule", "seed", "episode"):
+        if col not in metrics:
+            raise ConfigError(f"{str(mpath)!r} has no column {col!r}; it is not the metrics "
+                              "table of a 'minerail reproduce' run.")
     tpath = run_dir / "traces.parquet"
     traces = pd.DataFrame()
     if tpath.exists() and all_traces:
-        traces = pd.read_parquet(tpath)
+        traces = read_table(tpath)
     elif tpath.exists():
         # Fig. 10 shows one seed per schedule: read only those rows (traces are large)
         first = metrics.groupby("schedule")["seed"].min()
         filters = [[("schedule", "==", s), ("seed", "==", int(k))] for s, k in first.items()]
-        traces = pd.read_parquet(tpath, filters=filters or None)
-    manifest = {}
-    if (run_dir / "manifest.json").exists():
-        manifest = json.loads((run_dir / "manifest.json").read_text())
+        traces = read_table(tpath, filters=filters or None)
+    manifest = read_manifest(run_dir) or {}
     return metrics, traces, manifest
 
 
@@ -258,6 +262,9 @@ def build_figures(metrics: pd.DataFrame, traces: pd.DataFrame, cfg, episodes: in
                   out_dir: Path, greedy: pd.DataFrame | None = None) -> dict[str, Path]:
     import matplotlib.pyplot as plt
 
+    from minerail.experiments.runio import check_folder, safe_name
+
+    check_folder(out_dir)  # a link here would write the figures elsewhere
     out_dir.mkdir(parents=True, exist_ok=True)
     rwin, swin = paper_windows(episodes)
     scaled = windows_scaled(episodes)
@@ -275,7 +282,7 @@ def build_figures(metrics: pd.DataFrame, traces: pd.DataFrame, cfg, episodes: in
             fig = figs.speed_position_figure(traces, cfg.track, sched, seed,
                                              ends=ends.get((sched, seed)))
             key = f"fig10_{sched}"
-            paths[key] = out_dir / f"fig10_speed_position_{sched}.png"
+            paths[key] = out_dir / f"fig10_speed_position_{safe_name(sched)}.png"
             atomic_save_figure(paths[key], fig)
             plt.close(fig)
     safety = metrics.copy()
@@ -506,7 +513,17 @@ def _markdown(summary: dict, figures: dict[str, Path], run_dir: Path, manifest: 
 
 def _sensitivity(run_dir: Path) -> dict | None:
     path = run_dir / "sensitivity" / "sensitivity.json"
-    return json.loads(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{str(path)!r} is damaged ({exc}); run minerail sensitivity "
+                          "again.") from None
+    if not isinstance(record, dict):
+        raise ConfigError(f"{str(path)!r} is not a sensitivity record; run minerail "
+                          "sensitivity again.")
+    return record
 
 
 def _caption(key: str) -> str:

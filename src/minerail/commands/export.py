@@ -163,13 +163,10 @@ def export_workbook(run_dir: Path, out: Path) -> dict[str, Any]:
 
 
 def run(args) -> int:
+    from minerail.commands._common import check_out_file
     from minerail.errors import ConfigError
 
-    out = Path(args.xlsx)
-    if out.suffix.lower() != ".xlsx":
-        raise ConfigError(f"--xlsx {args.xlsx!r} must end in .xlsx.")
-    if out.is_dir():
-        raise ConfigError(f"--xlsx {args.xlsx!r} is a directory; give a file name.")
+    out = check_out_file(args.xlsx, "--xlsx", (".xlsx",))
     try:
         import openpyxl  # noqa: F401
     except ImportError:

@@ -24,7 +24,9 @@ def register(sub) -> None:
                    help="comma-separated schedules (default: linear,ieg)")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="where the runs execute (default: local processes)")
-    p.add_argument("--address", default=None, help="Ray cluster address (default: local Ray)")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster address, e.g. auto or HOST:6379 (default: a local cluster "
+                        "started with 'ray start --head', else a private local Ray)")
     p.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: all cores)")
     p.add_argument("--lanes", type=int, default=0,
@@ -44,8 +46,16 @@ def register(sub) -> None:
 def run(args) -> int:
     from pathlib import Path
 
+    from minerail.commands._common import check_training_grid
     from minerail.experiments.reproduce import ReproduceOptions, reproduce
 
+    check_training_grid(args, min_seeds=2)
+    schedules = [s.strip() for s in args.schedules.split(",") if s.strip()]
+    if not schedules or len(set(schedules)) != len(schedules):
+        from minerail.errors import ConfigError
+
+        raise ConfigError(f"--schedules = {args.schedules!r} must name one or more different "
+                          "schedules, e.g. linear,ieg.")
     cfg = resolve_config(args)
     opts = ReproduceOptions(seeds=args.seeds, first_seed=args.first_seed,
                             episodes=args.episodes,

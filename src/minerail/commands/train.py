@@ -45,7 +45,12 @@ def register(sub) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from minerail.commands._common import resolve_config
+    from minerail.commands._common import (
+        MAX_EPISODES,
+        check_count,
+        check_out_dir,
+        resolve_config,
+    )
     from minerail.errors import ConfigError
     from minerail.experiments.train import train_run
 
@@ -55,6 +60,8 @@ def _run(args: argparse.Namespace) -> int:
             flag = "--" + name.replace("_", "-")
             raise ConfigError(f"{flag} = {value} must be at least "
                               f"{1 if name in ('episodes', 'timesteps') else 0}.")
+    check_count("--episodes", args.episodes, 1, MAX_EPISODES)
+    check_count("--timesteps", args.timesteps, 1, 10_000_000_000)
     overrides = list(args.overrides)
     if args.checkpoint_every is not None:
         overrides.append(f"training.checkpoint_every={args.checkpoint_every}")
@@ -65,7 +72,8 @@ def _run(args: argparse.Namespace) -> int:
     t = cfg.training
     schedule = args.schedule or t.schedule
     seed = t.seed if args.seed is None else args.seed
-    out = args.out or f"runs/train-{schedule}-seed{seed}"
+    out = args.out if args.out is not None else f"runs/train-{schedule}-seed{seed}"
+    check_out_dir(out)
     result = train_run(cfg, schedule, args.episodes, seed, out, resume=args.resume,
                        quiet=args.quiet, path=args.path, algo=args.algo, shield=args.shield,
                        timesteps=args.timesteps)
@@ -73,6 +81,14 @@ def _run(args: argparse.Namespace) -> int:
         print_json(result)
     elif not args.quiet:
         print(closing_summary(result))
+    failed = (result.get("summary") or {}).get("failed_episodes") or 0
+    if failed and failed >= (result.get("episodes") or 0):
+        import sys
+
+        sys.stderr.write(f"minerail: error: all {failed} episodes failed in the simulator "
+                         "(sim_error; see fmu-worker.log in the run folder); nothing was "
+                         "learned.\n")
+        return 1
     return 0
 
 

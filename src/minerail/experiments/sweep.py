@@ -24,6 +24,7 @@ from minerail.analysis.report import MET_COL, REWARD_COL, SAFETY_COL, paper_wind
 from minerail.analysis.stats import mean_band
 from minerail.config import _set_path, from_mapping, parse_override
 from minerail.errors import ConfigError
+from minerail.experiments import runio
 from minerail.experiments.manifest import (
     atomic_save_figure,
     atomic_write_json,
@@ -34,7 +35,7 @@ from minerail.experiments.manifest import (
     package_versions,
 )
 from minerail.experiments.parallel import Job, default_workers, run_jobs
-from minerail.experiments.reproduce import DONE_MARK, training_jobs, warm_up
+from minerail.experiments.reproduce import training_jobs, verified_runs, warm_up
 
 SHORTCUTS = {
     "alpha": "training.alpha",
@@ -44,6 +45,9 @@ SHORTCUTS = {
     "mu0": "adhesion.mu0",
     "action_step": "mdp.torque_step_nm",
 }
+
+
+MAX_SWEEP_RUNS = 100_000  # runs (cells x seeds): every cell's config is built before any work
 
 
 def parse_grid(items: list[str]) -> dict[str, list[Any]]:
@@ -58,6 +62,14 @@ def parse_grid(items: list[str]) -> dict[str, list[Any]]:
                   v.strip()]
         if not parsed:
             raise ConfigError(f"--grid {key} has no values.")
+        seen = [json.dumps(v, sort_keys=True, default=str) for v in parsed]
+        if len(set(seen)) != len(seen):
+            raise ConfigError(f"--grid {key} repeats a value ({values.strip()!r}); give each "
+                              "value once.")
+        if key in grid:
+            raise ConfigError(f"--grid {key} is given twice; give its values once.")
+        if len(parsed) > 10_000:
+            raise ConfigError(f"--grid {key} has {len(parsed)} values; allowed at most 10,000.")
         grid[key] = parsed
     return grid
 
@@ -113,8 +125,25 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
         raise ConfigError("sweep needs --episodes >= 1 and --seeds >= 1.")
     if lanes < 0:
         raise ConfigError(f"--lanes = {lanes} must be >= 0 (0: automatic).")
+    n_cells = math.prod(len(v) for v in grid.values())
+    if n_cells * len(seeds) > MAX_SWEEP_RUNS:
+        raise ConfigError(f"the sweep would train {n_cells:,} cells x {len(seeds)} seeds = "
+                          f"{n_cells * len(seeds):,} runs; allowed at most {MAX_SWEEP_RUNS:,}.")
     grid_cells = cells(base_cfg.raw, grid)
     out = Path(out)
+    runio.check_folder(out, "--out")
+    old = runio.read_manifest(out)
+    if old is not None and "grid" not in old:
+        raise ConfigError(f"--out {str(out)!r} holds something other than a sweep; choose "
+                          "another --out.")
+    runio.check_folder(out / "runs")
+    runs = []
+    for overrides, cfg in grid_cells:
+        runio.check_folder(out / "runs" / cell_name(overrides), "cell folder")
+        runs += [(cfg, cfg.training.schedule, seed, out / "runs" / cell_name(overrides) /
+                  f"seed{seed}") for seed in seeds]
+    _, verified, _ = verified_runs(runs, episodes, quiet, "sweep")  # before any work
+    verified_dirs = {p[2] for p in verified}
     out.mkdir(parents=True, exist_ok=True)
     manifest = {"command": command_line(), "grid": grid, "seeds": seeds, "episodes": episodes,
                 "base_config": base_cfg.raw, "base_config_hash": base_cfg.hash(),
@@ -125,7 +154,7 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
     for overrides, cfg in grid_cells:
         cell_dir = out / "runs" / cell_name(overrides)
         pending = [(cfg.training.schedule, seed, cell_dir / f"seed{seed}") for seed in seeds]
-        pending = [p for p in pending if not (p[2] / DONE_MARK).exists()]
+        pending = [p for p in pending if p[2] in verified_dirs]
         if pending:
             pending_cells.append((overrides, cfg, pending))
     jobs = _jobs(pending_cells, episodes, lanes, workers, backend)
