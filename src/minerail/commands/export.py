@@ -88,18 +88,37 @@ class _Sheets:
         return v
 
 
+def _damaged(path: Path, exc: Exception):
+    from minerail.errors import ConfigError
+
+    first = (str(exc).splitlines() or [type(exc).__name__])[0][:120]
+    return ConfigError(f"{str(path)!r} is damaged or not a minerail Parquet table ({first}); "
+                       "rebuild the run.")
+
+
 def _batches(path: Path, drop: tuple[str, ...] = ()) -> tuple[list[str], Iterator[tuple]]:
     """The columns of a Parquet file and its rows as Python tuples, one record batch at a
-    time (numbers stay numbers: ints, floats, bools; text stays text)."""
+    time (numbers stay numbers: ints, floats, bools; text stays text). A damaged or foreign
+    file is a ConfigError, also when the damage shows only in a later batch."""
     import pyarrow.parquet as pq
 
-    f = pq.ParquetFile(path)
-    columns = [c for c in f.schema_arrow.names if c not in drop]
+    from minerail.errors import ConfigError
+
+    if path.is_symlink() or not path.is_file():
+        raise ConfigError(f"{str(path)!r} is missing or not a regular file.")
+    try:
+        f = pq.ParquetFile(path)
+        columns = [c for c in f.schema_arrow.names if c not in drop]
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises many kinds for a bad file
+        raise _damaged(path, exc) from None
 
     def rows() -> Iterator[tuple]:
-        for batch in f.iter_batches(batch_size=BATCH_ROWS, columns=columns):
-            yield from zip(*(batch.column(i).to_pylist() for i in range(batch.num_columns)),
-                           strict=True)
+        try:
+            for batch in f.iter_batches(batch_size=BATCH_ROWS, columns=columns):
+                yield from zip(*(batch.column(i).to_pylist()
+                                 for i in range(batch.num_columns)), strict=True)
+        except Exception as exc:  # noqa: BLE001
+            raise _damaged(path, exc) from None
 
     return columns, rows()
 
@@ -122,6 +141,7 @@ def export_workbook(run_dir: Path, out: Path) -> dict[str, Any]:
     from minerail.analysis.report import GREEDY_FILE
     from minerail.errors import ConfigError
     from minerail.experiments.manifest import atomic_write_bytes
+    from minerail.experiments.runio import read_manifest
 
     run_dir = Path(run_dir)
     if not (run_dir / "metrics.parquet").exists():
@@ -138,9 +158,7 @@ def export_workbook(run_dir: Path, out: Path) -> dict[str, Any]:
     if (run_dir / GREEDY_FILE).exists():
         cols, rows = _batches(run_dir / GREEDY_FILE)
         written["greedy"] = sheets.write("greedy", cols, rows, NOTES)
-    manifest = {}
-    if (run_dir / "manifest.json").exists():
-        manifest = json.loads((run_dir / "manifest.json").read_text())
+    manifest = read_manifest(run_dir) or {}
     sheets.write("manifest", ["key", "value"],
                  iter(sorted((k, v if isinstance(v, str | int | float) and not
                               isinstance(v, bool) else json.dumps(v, sort_keys=True))
