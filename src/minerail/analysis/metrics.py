@@ -25,10 +25,14 @@ from minerail.control.task import (
     EP_MAX_JERK,
     EP_MAX_OVER,
     EP_MET_OBSTACLE,
+    EP_MAX_REV_SPEED,
     EP_MIN_GAP,
+    EP_OVERRUN,
     EP_RETURN,
+    EP_REV_DIST,
     EP_STEP,
     EP_TIME_OVER,
+    EP_TIME_OVER_ABS,
 )
 from minerail.physics import dynamics as dyn
 from minerail.scenarios.obstacles import KINDS
@@ -40,7 +44,8 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("return", "float64", "sum of rewards"),
     ("mean_reward", "float64", "return / steps (Algorithm 2's reward_avg)"),
     ("steps", "int64", "control steps taken"),
-    ("end_reason", "str", "destination, rollback, sim_error, collision or time_limit"),
+    ("end_reason", "str", "destination, rollback, sim_error, collision, time_limit, overrun or "
+     "reverse"),
     ("failed", "bool", "simulation failed or gave an extreme value: Q updates rolled back"),
     ("destination_reached", "bool", "stopped at the destination"),
     ("duration_s", "float64", "simulated time of the episode"),
@@ -54,6 +59,10 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("collisions", "int64", "steps ending in contact with the obstacle"),
     ("time_over_limit_s", "float64", "time above the section's speed limit"),
     ("max_overspeed_mps", "float64", "largest speed above the limit"),
+    ("time_over_limit_abs_s", "float64", "time with |v| above the limit (either direction)"),
+    ("reverse_distance_m", "float64", "distance travelled backwards"),
+    ("max_reverse_speed_mps", "float64", "largest reverse speed (0: never ran backwards)"),
+    ("overrun_m", "float64", "largest distance past the destination (0: never past it)"),
     ("traction_energy_j", "float64", "motor energy delivered (NaN for external backends)"),
     ("regen_energy_j", "float64", "energy regenerated (NaN for external backends)"),
     ("spin_time_s", "float64", "time with a spinning axle (NaN for external backends)"),
@@ -71,6 +80,7 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
 )
 COLUMN_NAMES = tuple(c[0] for c in COLUMNS)
 CODES: dict[str, tuple[str, ...]] = {"end_reason": END_LABELS, "scenario_kind": KINDS}
+REVERSE_TOL_M = 0.5  # reverse travel counted in the summaries (issue 11's target)
 TERM_COLUMNS = tuple(f"reward_{name}" for name in rw.TERM_NAMES)
 
 
@@ -112,6 +122,10 @@ def episode_metrics(sim, episode: int, epsilon: float, end_code: int, failed: bo
         "collisions": int(ep[EP_COLLISIONS]),
         "time_over_limit_s": float(ep[EP_TIME_OVER]),
         "max_overspeed_mps": float(ep[EP_MAX_OVER]),
+        "time_over_limit_abs_s": float(ep[EP_TIME_OVER_ABS]),
+        "reverse_distance_m": float(ep[EP_REV_DIST]),
+        "max_reverse_speed_mps": float(ep[EP_MAX_REV_SPEED]),
+        "overrun_m": float(ep[EP_OVERRUN]),
         "traction_energy_j": energy[0],
         "regen_energy_j": energy[1],
         "spin_time_s": energy[2],
@@ -193,9 +207,17 @@ def summarize(frame, last: int = 50) -> dict[str, Any]:
     out["window_safety_violations"] = int(met["safety_violation"].sum())
     out["window_mean_trip_time_s"] = _mean(ok["trip_time_s"].dropna())
     out["window_time_over_limit_s"] = _mean(ok["time_over_limit_s"])
+    out["window_time_over_limit_abs_s"] = _mean(ok["time_over_limit_abs_s"])
+    out["window_reverse_episodes"] = int((ok["reverse_distance_m"] > REVERSE_TOL_M).sum())
+    out["window_max_reverse_speed_mps"] = _max(ok["max_reverse_speed_mps"])
+    out["window_overrun_episodes"] = int((ok["overrun_m"] > 0.0).sum())
     out["end_reasons"] = {str(k): int(v) for k, v in frame["end_reason"].value_counts().items()}
     out["total_steps"] = int(frame["steps"].sum())
     return out
+
+
+def _max(series) -> float | None:
+    return float(series.max()) if len(series) else None
 
 
 def _mean(series) -> float | None:

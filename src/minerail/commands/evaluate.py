@@ -81,6 +81,8 @@ def _run(args: argparse.Namespace) -> int:
         print_json({"qtable": args.qtable, "notes": notes, "summary": summary})
         return 0
     if not args.quiet:
+        from minerail.analysis.metrics import REVERSE_TOL_M
+
         for note in notes:
             print(f"note: {note}")
         print(evaluation_table(frame))
@@ -88,11 +90,14 @@ def _run(args: argparse.Namespace) -> int:
               f"{summary['destination_rate']:.0%}, collisions {summary['collisions']}, "
               f"safety violations {summary['safety_violations']} of "
               f"{summary['episodes_with_obstacle']} episodes with an obstacle, "
-              f"failed {summary['failed']}")
+              f"reverse travel > {REVERSE_TOL_M:g} m in {summary['reverse_episodes']}, "
+              f"overrun in {summary['overrun_episodes']}, failed {summary['failed']}")
     return 0
 
 
 def evaluation_summary(frame) -> dict:
+    from minerail.analysis.metrics import REVERSE_TOL_M
+
     met = frame[frame["obstacle_met"]]
     reached = frame[frame["destination_reached"]]
     return {
@@ -105,6 +110,12 @@ def evaluation_summary(frame) -> dict:
         "mean_safety_index_m": float(met["safety_index_m"].mean()) if len(met) else None,
         "safety_violations": int(met["safety_violation"].sum()),
         "mean_time_over_limit_s": float(frame["time_over_limit_s"].mean()),
+        "mean_time_over_limit_abs_s": float(frame["time_over_limit_abs_s"].mean()),
+        "reverse_episodes": int((frame["reverse_distance_m"] > REVERSE_TOL_M).sum()),
+        "max_reverse_distance_m": float(frame["reverse_distance_m"].max()),
+        "max_reverse_speed_mps": float(frame["max_reverse_speed_mps"].max()),
+        "overrun_episodes": int((frame["overrun_m"] > 0.0).sum()),
+        "max_overrun_m": float(frame["overrun_m"].max()),
         "failed": int(frame["failed"].sum()),
         "end_reasons": {str(k): int(v) for k, v in frame["end_reason"].value_counts().items()},
     }
@@ -112,5 +123,6 @@ def evaluation_summary(frame) -> dict:
 
 def evaluation_table(frame) -> str:
     cols = ["episode", "return", "steps", "end_reason", "duration_s", "safety_index_m",
-            "collisions", "time_over_limit_s", "mu0", "scenario_kind"]
+            "collisions", "time_over_limit_s", "reverse_distance_m", "max_reverse_speed_mps",
+            "overrun_m", "mu0", "scenario_kind"]
     return frame[cols].to_string(index=False, float_format=lambda v: f"{v:.2f}")

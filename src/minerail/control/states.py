@@ -1,11 +1,14 @@
-"""The paper's 16 discrete states (Table 3) and their classifier (SPEC 4.1).
+"""The paper's 16 discrete states (Table 3) and their classifier (docs/mdp.md).
 
 The paper names the states but gives no thresholds. Ours, all in ``[mdp]``:
 
 - a speed is *over* when v > limit, *max* when limit - max_band_mps <= v <= limit, *below*
   otherwise;
 - braking distance from v to v_target is (v^2 - v_target^2) / (2 plan_decel_mps2);
-- an obstacle is *near* when gap < s_safe_m + braking distance to 0 + obstacle_margin_m.
+- an obstacle is *near* when gap < s_safe_m + braking distance to 0 + obstacle_margin_m, the
+  braking distance computed from the forward speed max(v, 0) (``mdp.reading = "mine"``, the
+  default: a locomotive running backwards closes on no obstacle ahead and on no destination
+  ahead) or from |v| (``"paper-literal"``, the reading of the first implementation);
 
 Priority order (the first rule that matches wins):
 
@@ -13,8 +16,9 @@ Priority order (the first rule that matches wins):
 2. ``obstacle_stop``: an obstacle is near and |v| <= obstacle_stop_speed_mps.
 3. ``c_within_obstacle`` / ``l_within_obstacle``: an obstacle is near, on a curve / straight.
 4. ``near_to_the_end_brake`` / ``near_to_the_end_drive``: the destination is within the braking
-   distance plus end_margin_m (or behind us); *brake* when v > end_creep_speed_mps or past the
-   destination, *drive* otherwise.
+   distance plus end_margin_m (or behind us); *brake* when v > end_creep_speed_mps or closer
+   than half the arrival tolerance to the destination (``mine``; ``paper-literal``: past the
+   destination by more than the tolerance), *drive* otherwise.
 5. ``begin``: x < begin_zone_m.
 6. on a curve: ``over/max/below_spd_c_no_obstacle`` against the curve's limit.
 7. on straight with a section of lower limit ahead within the braking distance to that limit
@@ -82,8 +86,9 @@ N_STATES = len(STATE_NAMES)
     C_DEST,
     C_DEST_TOL,
     C_ARRIVE_SPEED,
-) = range(12)
-N_CLASSIFIER = 12
+    C_LITERAL,  # 1: the paper's literal reading (braking distances from |v|), 0: forward speed
+) = range(13)
+N_CLASSIFIER = 13
 
 
 @nb.njit(cache=True, inline="always")
@@ -125,13 +130,20 @@ def classify(x, v, gap, track, sec, c):
         return TO_THE_END
     curve = track[sec, T_RADIUS] > 0.0
     decel = c[C_PLAN_DECEL]
-    if gap < c[C_S_SAFE] + braking_distance(v, 0.0, decel) + c[C_OBSTACLE_MARGIN]:
+    # the speed toward the obstacle and the destination: forward speed (running backwards
+    # closes on neither), or |v| in the paper's literal reading
+    vf = av if c[C_LITERAL] > 0.0 else max(v, 0.0)
+    d_stop = braking_distance(vf, 0.0, decel)
+    if gap < c[C_S_SAFE] + d_stop + c[C_OBSTACLE_MARGIN]:
         if av <= c[C_OBSTACLE_STOP_SPEED]:
             return OBSTACLE_STOP
         return C_WITHIN_OBSTACLE if curve else L_WITHIN_OBSTACLE
     to_go = dest - x
-    if to_go <= braking_distance(v, 0.0, decel) + c[C_END_MARGIN]:
-        if v > c[C_END_CREEP_SPEED] or to_go < -c[C_DEST_TOL]:
+    if to_go <= d_stop + c[C_END_MARGIN]:
+        # mine reading: brake also once within half the arrival tolerance before the
+        # destination (a creeping locomotive must stop in the zone, not run through it)
+        stop_at = -c[C_DEST_TOL] if c[C_LITERAL] > 0.0 else 0.5 * c[C_DEST_TOL]
+        if v > c[C_END_CREEP_SPEED] or to_go < stop_at:
             return NEAR_END_BRAKE
         return NEAR_END_DRIVE
     if x < c[C_BEGIN_ZONE]:

@@ -2,9 +2,13 @@
 episode end. The Gymnasium environment and the fused trainer both call :func:`task_step`, so
 the MDP exists once.
 
-Episode ends (SPEC 4.7): ``destination`` (state ``to_the_end``), ``rollback`` (x < rollback_m),
-``sim_error`` (non-finite physics), ``collision`` (gap <= 0). The run time is a truncation that
-belongs to the environment's registration (``max_episode_steps``), not to this module.
+Episode ends (docs/mdp.md, "Episode End"): ``destination`` (state ``to_the_end``), ``rollback``
+(x < rollback_m), ``sim_error`` (non-finite physics), ``collision`` (gap <= 0) and, in the
+default ``mine`` reading, ``overrun`` (past the destination by more than ``overrun_m``, or at
+the buffer stop at the end of the track) and ``reverse`` (reverse travel beyond
+``reverse_end_m``). The run time is a truncation that belongs to the environment's
+registration (``max_episode_steps``), not to this module; trainers record it as
+``time_limit``.
 """
 
 from __future__ import annotations
@@ -24,14 +28,22 @@ from minerail.physics.track import T_LIMIT
 from minerail.records import param
 from minerail.scenarios.obstacles import gap_ahead, obstacle_step
 
-END_NAMES = ("running", "destination", "rollback", "sim_error", "collision")
-END_RUNNING, END_DESTINATION, END_ROLLBACK, END_SIM_ERROR, END_COLLISION = range(5)
-END_TIME_LIMIT = 5  # recorded by trainers when the run time truncates an episode
-END_LABELS = (*END_NAMES, "time_limit")
+# every code keeps its number: new ends are appended (time_limit, 5, is what trainers record
+# when the run time truncates an episode; the task itself never returns it)
+END_NAMES = ("running", "destination", "rollback", "sim_error", "collision", "time_limit",
+             "overrun", "reverse")
+(END_RUNNING, END_DESTINATION, END_ROLLBACK, END_SIM_ERROR, END_COLLISION, END_TIME_LIMIT,
+ END_OVERRUN, END_REVERSE) = range(8)
+END_LABELS = END_NAMES
+assert (rw._DESTINATION, rw._ROLLBACK, rw._COLLISION, rw._OVERRUN, rw._REVERSE) == (
+    END_DESTINATION, END_ROLLBACK, END_COLLISION, END_OVERRUN, END_REVERSE)
+
+READINGS = ("mine", "paper-literal")
 
 # packed task settings
-K_SMOOTH_ON, K_SMOOTH_THR, K_TMIN, K_TMAX, K_ROLLBACK, K_REWARD_FREE = range(6)
-N_TASK = 6
+(K_SMOOTH_ON, K_SMOOTH_THR, K_TMIN, K_TMAX, K_ROLLBACK, K_REWARD_FREE, K_OVERRUN_X,
+ K_REVERSE_END) = range(8)
+N_TASK = 8
 
 # per-episode accumulators
 (
@@ -49,8 +61,13 @@ N_TASK = 6
     EP_MAX_JERK,
     EP_LAST_GAP,
     EP_V_RECORD,
-) = range(14)
-N_EPISODE = 14
+    EP_PREV_X,  # position after the last step
+    EP_REV_DIST,  # distance travelled backwards this episode
+    EP_MAX_REV_SPEED,  # largest reverse speed (a positive number)
+    EP_OVERRUN,  # largest distance past the destination
+    EP_TIME_OVER_ABS,  # time with |v| above the section's limit (either direction)
+) = range(19)
+N_EPISODE = 19
 
 
 @dataclass(frozen=True)
@@ -70,6 +87,14 @@ class MDPParams:
     dest_tolerance_m: float = param(0.5, 0.0, 100.0, "arrival tolerance around the destination")
     arrive_speed_mps: float = param(0.05, 0.0, 5.0, "speed counted as stopped at the destination")
     rollback_m: float = param(-0.05, -1000.0, 0.0, "episode ends when x falls below this")
+    reading: str = param("mine", doc="the states, reward and ends: 'mine' (forward closing "
+                         "speed, no reward for running backwards; the default) or "
+                         "'paper-literal' (the first implementation's reading)",
+                         choices=READINGS)
+    overrun_m: float = param(0.5, 0.0, 1000.0, "episode ends 'overrun' this far past the "
+                             "destination (mine reading; also at the end of the track)")
+    reverse_end_m: float = param(1.0, 0.0, 1000.0, "episode ends 'reverse' after this much "
+                                 "reverse travel (mine reading)")
     reward_free_steps: int = param(5, 0, 10000, "steps at the start with reward 0 (paper: 5)")
     smoothing: bool = param(True, doc="action smoothing of Fig. 7b")
     smoothing_threshold_nm: float = param(20.0, 0.0, 1000.0, "largest torque change per step",
@@ -113,10 +138,21 @@ class RewardParams:
 
     speed_c: float = param(10.0, 0.0, 1e6, "c of paper eq. 7, per m/s of speed change")
     overspeed_c: float = param(1.0, 0.0, 1e6, "penalty per m/s over the limit, per step")
-    gap_c: float = param(1.0, 0.0, 1e6, "penalty per m inside s_safe, per step")
-    arrival: float = param(10.0, 0.0, 1e6, "bonus on reaching the destination")
-    collision: float = param(100.0, 0.0, 1e6, "penalty on hitting the obstacle")
-    rollback: float = param(10.0, 0.0, 1e6, "penalty on rolling back behind the start")
+    gap_c: float = param(2.0, 0.0, 1e6, "penalty per m closed on the obstacle inside s_safe "
+                         "(paper-literal: per m inside s_safe per step, 1)")
+    arrival: float = param(200.0, 0.0, 1e6, "bonus on reaching the destination "
+                           "(paper-literal: 10)")
+    collision: float = param(200.0, 0.0, 1e6, "penalty on hitting the obstacle "
+                             "(paper-literal: 100)")
+    rollback: float = param(200.0, 0.0, 1e6, "penalty on rolling back behind the start "
+                            "(paper-literal: 10)")
+    overrun: float = param(200.0, 0.0, 1e6, "penalty on running past the destination")
+    reverse_end: float = param(200.0, 0.0, 1e6, "penalty on the 'reverse' end")
+    progress_c: float = param(1.0, 0.0, 1e6, "reward per metre gained toward the destination")
+    time_c: float = param(0.5, 0.0, 1e6, "penalty per second of the episode")
+    reverse_c: float = param(1.0, 0.0, 1e6, "penalty per m/s of reverse speed, per step")
+    hold_accel_mps2: float = param(0.2, 0.0, 100.0, "'hold' states: the speed term is "
+                                   "positive below this |acceleration| (mine reading)")
 
 
 @dataclass(frozen=True)
@@ -147,6 +183,8 @@ class TaskArrays:
         c[st.C_DEST] = dest
         c[st.C_DEST_TOL] = m.dest_tolerance_m
         c[st.C_ARRIVE_SPEED] = m.arrive_speed_mps
+        literal = m.reading == "paper-literal"
+        c[st.C_LITERAL] = 1.0 if literal else 0.0
         rc = np.zeros(rw.N_REWARD_COEFS)
         rc[rw.RC_SPEED] = r.speed_c
         rc[rw.RC_OVERSPEED] = r.overspeed_c
@@ -155,6 +193,14 @@ class TaskArrays:
         rc[rw.RC_COLLISION] = r.collision
         rc[rw.RC_ROLLBACK] = r.rollback
         rc[rw.RC_S_SAFE] = m.s_safe_m
+        rc[rw.RC_OVERRUN] = r.overrun
+        rc[rw.RC_REVERSE_END] = r.reverse_end
+        rc[rw.RC_PROGRESS] = r.progress_c
+        rc[rw.RC_TIME] = r.time_c
+        rc[rw.RC_REVERSE] = r.reverse_c
+        rc[rw.RC_DEST] = dest
+        rc[rw.RC_LITERAL] = 1.0 if literal else 0.0
+        rc[rw.RC_HOLD_ACCEL] = r.hold_accel_mps2
         k = np.zeros(N_TASK)
         k[K_SMOOTH_ON] = 1.0 if m.smoothing else 0.0
         k[K_SMOOTH_THR] = (m.smoothing_threshold_nm if smoothing_threshold_nm is None
@@ -163,6 +209,9 @@ class TaskArrays:
         k[K_TMAX] = m.torque_max_nm
         k[K_ROLLBACK] = m.rollback_m
         k[K_REWARD_FREE] = m.reward_free_steps
+        # the literal reading has neither end (the paper lists none)
+        k[K_OVERRUN_X] = math.inf if literal else dest + m.overrun_m
+        k[K_REVERSE_END] = math.inf if literal else m.reverse_end_m
         return cls(c, rc, k, rw.SPEED_MODE.copy(), dest)
 
 
@@ -186,6 +235,7 @@ def task_reset(loco, track, obs, ep, cls):
         ep[EP_MET_OBSTACLE] = 1.0
         ep[EP_MIN_GAP] = gap
     ep[EP_V_RECORD] = loco[S_V]
+    ep[EP_PREV_X] = x
     s = st.classify(x, loco[S_V], gap, track, sec, cls)
     ep[EP_STATE] = s
     return s
@@ -217,6 +267,14 @@ def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
     gap = gap_ahead(obs, x)
     sec = section_index(track, x, sec_hint)
     state = st.classify(x, v, gap, track, sec, cls)
+    x_prev = ep[EP_PREV_X]
+    if x < x_prev:
+        ep[EP_REV_DIST] += x_prev - x
+    if -v > ep[EP_MAX_REV_SPEED]:
+        ep[EP_MAX_REV_SPEED] = -v
+    past = x - cls[st.C_DEST]
+    if past > ep[EP_OVERRUN]:
+        ep[EP_OVERRUN] = past
     end = END_RUNNING
     if gap <= 0.0:
         end = END_COLLISION
@@ -225,21 +283,28 @@ def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
         end = END_DESTINATION
     elif x < kp[K_ROLLBACK]:
         end = END_ROLLBACK
+    elif x > kp[K_OVERRUN_X]:
+        end = END_OVERRUN
+    elif ep[EP_REV_DIST] > kp[K_REVERSE_END]:
+        end = END_REVERSE
     limit = track[sec, T_LIMIT]
     if ep[EP_STEP] <= kp[K_REWARD_FREE]:
         for i in range(terms.shape[0]):
             terms[i] = 0.0
         r = 0.0
     else:
-        r = rw.reward_terms(state, v_record, v, limit, gap, end, rc, modes, terms)
+        r = rw.reward_terms(state, x_prev, x, v_record, v, limit, ep[EP_LAST_GAP], gap, ctrl_dt,
+                            end, rc, modes, terms)
     if math.isfinite(gap):
         ep[EP_MET_OBSTACLE] = 1.0
         if gap < ep[EP_MIN_GAP]:
             ep[EP_MIN_GAP] = gap
-    if v > limit:  # the metric counts forward overspeed (what the shield guarantees)
+    if v > limit:  # forward overspeed (what the shield guarantees)
         ep[EP_TIME_OVER] += ctrl_dt
         if v - limit > ep[EP_MAX_OVER]:
             ep[EP_MAX_OVER] = v - limit
+    if abs(v) > limit:
+        ep[EP_TIME_OVER_ABS] += ctrl_dt
     acc = (v - v_record) / ctrl_dt
     if ep[EP_STEP] > 1.0:
         jerk = abs(acc - ep[EP_PREV_ACC]) / ctrl_dt
@@ -250,6 +315,7 @@ def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
     ep[EP_STATE] = state
     ep[EP_END] = end
     ep[EP_LAST_GAP] = gap
+    ep[EP_PREV_X] = x
     return state, r, end
 
 

@@ -94,10 +94,14 @@ class MineLocoEnv(gym.Env):
 
     ## Rewards
 
-    The sum of named terms (``info["terms"]``, coefficients in ``[reward]``): ``speed`` = c
-    (v - v_record) with a sign set by the state (paper eq. 7), ``overspeed``, ``gap`` (inside the
-    5 m safety distance) and ``terminal`` (arrival bonus, collision and rollback penalties).
-    The first 5 steps of an episode earn 0 (paper Algorithm 2). Table in docs/mdp.md.
+    The sum of named terms (``info["terms"]``, coefficients in ``[reward]``, names in
+    ``minerail.control.rewards.TERM_NAMES``): ``speed`` (paper eq. 7, per state: speeding up,
+    slowing down in either direction, or holding), ``overspeed`` (|v| over the limit),
+    ``gap`` (closing in inside the 5 m safety distance), ``terminal`` (arrival bonus;
+    collision, rollback, overrun and reverse penalties), ``progress`` (toward the destination),
+    ``time`` and ``reverse`` (running backwards). ``[mdp] reading = "paper-literal"`` (preset
+    ``paper-literal``) restores the first implementation's reading. The first 5 steps of an
+    episode earn 0 (paper Algorithm 2). Tables in docs/mdp.md.
 
     ## Starting State
 
@@ -111,8 +115,10 @@ class MineLocoEnv(gym.Env):
     ## Episode End
 
     Terminated: the destination is reached (within ``dest_tolerance_m`` and stopped), the
-    locomotive rolls back behind ``rollback_m`` (-0.05 m), it hits the obstacle (gap <= 0), or
-    the simulator fails (non-finite state, or an external backend's error).
+    locomotive rolls back behind ``rollback_m`` (-0.05 m), it hits the obstacle (gap <= 0), it
+    runs more than ``overrun_m`` past the destination (``overrun``), it has travelled more than
+    ``reverse_end_m`` backwards (``reverse``), or the simulator fails (non-finite state, or an
+    external backend's error); the last two ends do not exist in the ``paper-literal`` reading.
     ``info["end_reason"]`` names it. Truncated: the run time ``[mdp] run_time_s`` through the
     registration's ``max_episode_steps`` (paper: 150 s = 15000 steps; paper-45s: 4500). Use
     ``minerail.envs.make(config)``, which sets the time limit from the config.
@@ -312,7 +318,7 @@ class MineLocoEnv(gym.Env):
         return {
             "state": state,
             "state_name": st.STATE_NAMES[state],
-            "terms": {"speed": t[0], "overspeed": t[1], "gap": t[2], "terminal": t[3]},
+            "terms": dict(zip(rw.TERM_NAMES, t, strict=True)),
             "torque_nm": applied,
             "action_applied": (round((applied - self._tmin) / self._tstep)
                                if self._discrete_action else self.action_of(applied)),
@@ -359,4 +365,3 @@ class MineLocoEnv(gym.Env):
             self._spin_state = self.sim.loco.state
 
 
-assert rw.TERM_NAMES == ("speed", "overspeed", "gap", "terminal")  # the info dict spells them

@@ -1,0 +1,121 @@
+"""Scripted controllers the reward must rank as a mine would (issue 11, docs/mdp.md "Ranking").
+
+Each is a :class:`~minerail.control.baselines.Policy` (``reset(info)``, ``act(obs, info)``)
+reading only the environment's ``info``, so it runs in any observation mode:
+
+- ``pi``: the PI baseline of :mod:`minerail.control.baselines`;
+- ``timid``: the same PI controller planning on half of every speed limit;
+- ``stop_midway``: the PI controller with its destination halfway along the route (it stops
+  there and holds with the brake);
+- ``idle``: no torque at all;
+- ``full_throttle``: the highest torque of the action range, always;
+- ``reverser``: the PI controller for ``reverse_after_s`` (10 s), then the lowest torque of
+  the action range for good: on a vehicle whose motor reverses at standstill it brakes, stops
+  and runs backwards (on a vehicle that cannot it stops and stands).
+
+The ranking a mine wants, and the test of the reward (tests/test_ranking.py): pi > timid >
+idle, and idle above full_throttle and reverser; stop_midway lies between pi and idle.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from typing import Any
+
+from minerail.control.baselines import PIController, run_policy
+from minerail.errors import ConfigError
+
+SCRIPTED = ("pi", "timid", "stop_midway", "idle", "full_throttle", "reverser")
+
+
+def _half_limits(cfg):
+    from minerail.config import from_mapping
+
+    raw = copy.deepcopy(cfg.raw)
+    raw["track"] = cfg.track.to_mapping()
+    for sec in raw["track"]["sections"]:
+        sec["speed_limit_mps"] = 0.5 * float(sec["speed_limit_mps"])
+    return from_mapping(raw, name=cfg.name)
+
+
+class ConstantTorque:
+    """The same torque every step."""
+
+    def __init__(self, torque_nm: float, name: str):
+        self.torque = float(torque_nm)
+        self.name = name
+
+    def reset(self, info: Mapping[str, Any] | None = None) -> None:
+        pass
+
+    def act(self, obs, info: Mapping[str, Any]) -> tuple[float, float]:
+        return self.torque, 0.0
+
+
+class Reverser:
+    """The PI controller until ``reverse_after_s``, then the lowest torque for good."""
+
+    name = "reverser"
+
+    def __init__(self, cfg, mu0: float | None = None, reverse_after_s: float = 10.0):
+        self.pi = PIController(cfg, mu0)
+        self.after = float(reverse_after_s)
+        self.tmin = float(cfg.mdp.torque_min_nm)
+
+    def reset(self, info: Mapping[str, Any] | None = None) -> None:
+        self.pi.reset(info)
+
+    def act(self, obs, info: Mapping[str, Any]) -> tuple[float, float]:
+        if float(info["time_s"]) < self.after:
+            return self.pi.act(obs, info)
+        return self.tmin, 0.0
+
+
+def make_scripted(name: str, cfg, mu0: float | None = None):
+    """The scripted controller ``name`` (one of :data:`SCRIPTED`) for ``cfg``."""
+    if name == "pi":
+        return PIController(cfg, mu0)
+    if name == "timid":
+        policy = PIController(_half_limits(cfg), mu0)
+        policy.name = "timid"
+        return policy
+    if name == "stop_midway":
+        dest = cfg.mdp.destination(cfg.track)
+        policy = PIController(cfg.replace(**{"mdp.destination_m": 0.5 * dest}), mu0)
+        policy.name = "stop_midway"
+        return policy
+    if name == "idle":
+        return ConstantTorque(0.0, "idle")
+    if name == "full_throttle":
+        return ConstantTorque(cfg.mdp.torque_max_nm, "full_throttle")
+    if name == "reverser":
+        return Reverser(cfg, mu0)
+    raise ConfigError(f"scripted controller {name!r} is not known; choose one of "
+                      f"{', '.join(SCRIPTED)}.")
+
+
+def scripted_returns(cfg, names=SCRIPTED, seeds=(0, 1, 2), scenario: str | None = None,
+                     mu0: float | None = None, observation: str = "paper",
+                     action: str = "paper") -> dict[str, dict[str, Any]]:
+    """Mean return and end reasons of each scripted controller over the seeded episodes of
+    the environment made from ``cfg`` (``reset(seed=s)`` for each seed; ``scenario`` fixes
+    the obstacle family)."""
+    from minerail.envs import make
+
+    out: dict[str, dict[str, Any]] = {}
+    env = make(cfg, observation=observation, action=action, mu0=mu0)
+    try:
+        for name in names:
+            policy = make_scripted(name, cfg, mu0)
+            returns, ends = [], []
+            for s in seeds:
+                options = {"scenario": scenario} if scenario is not None else None
+                res = run_policy(env, policy, seed=int(s), options=options)
+                returns.append(float(res["return"]))
+                ends.append(str(res["end_reason"]))
+            out[name] = {"mean_return": sum(returns) / len(returns), "returns": returns,
+                         "ends": ends}
+    finally:
+        env.close()
+    return out
