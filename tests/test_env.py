@@ -16,6 +16,7 @@ from gymnasium.utils.env_checker import check_env
 
 import minerail  # noqa: F401  (registers the env)
 import minerail.envs as menvs
+from minerail.config import load_config
 from minerail.control import states as st
 from minerail.control.sim import TaskSim
 from minerail.control.task import END_NAMES
@@ -131,7 +132,8 @@ def test_info_carries_the_named_terms():
     for _ in range(50):
         obs, r, term, trunc, info = env.step(600)
     assert set(info) == INFO_KEYS
-    assert set(info["terms"]) == {"speed", "overspeed", "gap", "terminal"}
+    assert set(info["terms"]) == {"speed", "overspeed", "gap", "terminal", "progress", "time",
+                                  "reverse"}
     assert r == pytest.approx(sum(info["terms"].values()))
     assert info["state"] == obs and info["state_name"] == st.STATE_NAMES[obs]
     assert info["end_reason"] == "running" and info["scenario"] == "sudden"
@@ -246,7 +248,7 @@ def test_end_destination_over_the_whole_route():
     info = _drive_route(MineLocoEnv(config="clear"), 0)
     assert info["end_reason"] == "destination", info
     assert abs(info["position_m"] - 150.0) <= 0.5 and abs(info["speed_mps"]) <= 0.05
-    assert info["terms"]["terminal"] == pytest.approx(10.0)  # the arrival bonus
+    assert info["terms"]["terminal"] == load_config("clear").reward.arrival
     assert info["time_s"] < 150.0  # the paper preset's run time is long enough
 
 
@@ -258,7 +260,7 @@ def test_end_rollback():
         if term:
             break
     assert info["end_reason"] == "rollback" and info["position_m"] < -0.05
-    assert info["terms"]["terminal"] == pytest.approx(-10.0)
+    assert info["terms"]["terminal"] == -load_config("clear").reward.rollback
 
 
 def test_end_collision():
@@ -272,7 +274,7 @@ def test_end_collision():
             break
     assert info["end_reason"] == "collision" and info["gap_m"] <= 0.0
     assert info["min_gap_m"] <= 0.0
-    assert info["terms"]["terminal"] == pytest.approx(-100.0)
+    assert info["terms"]["terminal"] == -load_config("standing").reward.collision
 
 
 class FailingBackend:

@@ -1,4 +1,4 @@
-"""The 16-state classifier (SPEC 4.1): every state from a hand-made situation, the priority
+"""The 16-state classifier (paper Table 3, docs/mdp.md): every state from a hand-made situation, the priority
 order, configurable thresholds, and a few states reached through the environment."""
 
 import math
@@ -67,7 +67,7 @@ def test_second_straight_has_no_lower_limit_ahead():
         (0.2, 0.3, INF, "begin", "begin beats the speed classes"),
         (49.5, 1.0, 6.0, "l_within_obstacle", "an obstacle beats the curve ahead"),
         (70.0, 0.0, 3.0, "obstacle_stop", "stopped at an obstacle on a curve"),
-        (150.4, 0.2, INF, "near_to_the_end_drive", "just past, within tolerance, creeping"),
+        (150.4, 0.2, INF, "near_to_the_end_brake", "just past, within tolerance: stop here"),
         (151.0, 0.0, INF, "near_to_the_end_brake", "beyond the tolerance past the destination"),
         (20.0, 1.0, 20.0, "below_spd_l_no_obstacle", "an obstacle far ahead is not near"),
     ],
@@ -100,6 +100,32 @@ def test_thresholds_are_configurable():
 def test_classify_handles_reverse_and_nonfinite_gap():
     assert classify(20.0, -1.0) == "below_spd_l_no_obstacle"
     assert classify(20.0, 0.0, -0.5) == "obstacle_stop"  # touching: still near
+
+
+LIT = TaskArrays.from_config(load_config("paper-literal")).classifier
+
+
+def test_running_backwards_closes_on_nothing_ahead():
+    # 48 m behind an obstacle at -12 m/s: the literal reading's braking distance from |v|
+    # (90 m) made it "near"; running backwards closes on no obstacle ahead
+    assert classify(20.0, -12.0, 48.0) == "below_spd_l_no_obstacle"
+    assert classify(20.0, -12.0, 48.0, cls=LIT) == "l_within_obstacle"
+    # still near when really close, whatever the direction, and stopping there is a stop
+    assert classify(20.0, -1.0, 6.0) == "l_within_obstacle"
+    assert classify(20.0, 0.0, 6.0) == "obstacle_stop"
+    # forward, the braking distance counts: 2 m/s needs 2.5 m at 0.8 m/s^2
+    assert classify(20.0, 2.0, 9.4) == "l_within_obstacle"
+    # the destination 2 m ahead is not near for a locomotive running away from it
+    assert classify(148.0, -2.0) == "below_spd_l_no_obstacle"
+    assert classify(148.0, -2.0, cls=LIT) == "near_to_the_end_drive"
+
+
+def test_creeping_into_the_arrival_zone_brakes():
+    # within half the tolerance (0.25 m) before the destination: brake to stop in the zone
+    assert classify(149.8, 0.2) == "near_to_the_end_brake"
+    assert classify(149.8, 0.2, cls=LIT) == "near_to_the_end_drive"
+    assert classify(149.6, 0.2) == "near_to_the_end_drive"
+    assert classify(150.4, 0.2, cls=LIT) == "near_to_the_end_drive"  # literal: creep on
 
 
 def test_lower_limit_ahead():

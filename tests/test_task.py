@@ -14,6 +14,9 @@ from minerail.control.smoothing import smooth
 from minerail.control.task import (
     END_COLLISION,
     END_DESTINATION,
+    END_NAMES,
+    END_OVERRUN,
+    END_REVERSE,
     END_ROLLBACK,
     END_RUNNING,
     END_SIM_ERROR,
@@ -47,30 +50,53 @@ def test_task_pre_clips_then_smooths():
     assert task_pre(ep, kp, 1e6) == 300.0 and task_pre(ep, kp, -1e6) == -300.0
 
 
-def _terms(state, v_rec, v, limit=2.83, gap=math.inf, end=0, rc=None):
+LIT = load_config("paper-literal")
+TL = TaskArrays.from_config(LIT)
+DT = 0.01
+
+
+def _terms(state, v_rec, v, limit=2.83, gap=math.inf, end=0, rc=None, x_prev=20.0, x=20.0,
+           gap_prev=math.inf):
     out = np.zeros(rw.N_TERMS)
-    total = rw.reward_terms(st.STATE_NAMES.index(state), v_rec, v, limit, gap, end,
-                            TA.reward if rc is None else rc, rw.SPEED_MODE, out)
+    total = rw.reward_terms(st.STATE_NAMES.index(state), x_prev, x, v_rec, v, limit, gap_prev,
+                            gap, DT, end, TA.reward if rc is None else rc, rw.SPEED_MODE, out)
     return total, dict(zip(rw.TERM_NAMES, out.tolist(), strict=True))
 
 
 @pytest.mark.parametrize("state", st.STATE_NAMES)
 def test_speed_term_sign_per_state(state):
     c = CFG.reward.speed_c
+    hold = CFG.reward.hold_accel_mps2 * DT
     mode = rw.SPEED_MODE[st.STATE_NAMES.index(state)]
     _, up = _terms(state, 1.0, 1.01)
     _, down = _terms(state, 1.0, 0.99)
-    expected_up = {rw.ACCELERATE: c * 0.01, rw.DECELERATE: -c * 0.01, rw.HOLD: -c * 0.01,
-                   rw.NONE: 0.0}[mode]
-    expected_down = {rw.ACCELERATE: -c * 0.01, rw.DECELERATE: c * 0.01, rw.HOLD: -c * 0.01,
-                     rw.NONE: 0.0}[mode]
+    expected_up = {rw.ACCELERATE: c * 0.01, rw.DECELERATE: -c * 0.01,
+                   rw.HOLD: c * (hold - 0.01), rw.NONE: 0.0}[mode]
+    expected_down = {rw.ACCELERATE: -c * 0.01, rw.DECELERATE: c * 0.01,
+                     rw.HOLD: c * (hold - 0.01), rw.NONE: 0.0}[mode]
     assert up["speed"] == pytest.approx(expected_up)
     assert down["speed"] == pytest.approx(expected_down)
+    # the literal reading: hold is -c |dv|
+    if mode == rw.HOLD:
+        assert _terms(state, 1.0, 1.01, rc=TL.reward)[1]["speed"] == pytest.approx(-c * 0.01)
 
 
-def test_speed_modes_follow_spec():
-    # SPEC 4.4: speeding up rewarded below the limit / driving to the end; slowing down
-    # rewarded over the limit, near an obstacle, braking for the end
+@pytest.mark.parametrize("state", [n for n, m in zip(st.STATE_NAMES, rw.SPEED_MODE.tolist(),
+                                                      strict=True) if m == rw.DECELERATE])
+def test_slowing_down_pays_only_for_a_smaller_speed(state):
+    c = CFG.reward.speed_c
+    # running backwards faster is a larger speed: the mine reading penalises it ...
+    assert _terms(state, -1.0, -1.01)[1]["speed"] == pytest.approx(-c * 0.01)
+    # ... slowing a reverse run pays, and passing through zero pays only for the net decrease
+    assert _terms(state, -1.0, -0.99)[1]["speed"] == pytest.approx(c * 0.01)
+    assert _terms(state, 0.1, -0.05)[1]["speed"] == pytest.approx(c * 0.05)
+    # the literal reading pays for any dv < 0, also for speeding up backwards
+    assert _terms(state, -1.0, -1.01, rc=TL.reward)[1]["speed"] == pytest.approx(c * 0.01)
+
+
+def test_speed_modes_follow_the_paper():
+    # paper section III: speeding up rewarded below the limit / driving to the end; slowing
+    # down rewarded over the limit, near an obstacle, braking for the end
     m = dict(zip(st.STATE_NAMES, rw.SPEED_MODE.tolist(), strict=True))
     for name in ("below_spd_c_no_obstacle", "below_spd_l_to_c", "below_spd_l_no_obstacle",
                  "near_to_the_end_drive", "begin"):
@@ -87,14 +113,50 @@ def test_overspeed_gap_and_terminal_terms():
     r = CFG.reward
     total, t = _terms("over_spd_l_no_obstacle", 3.0, 3.0, limit=2.83)
     assert t["overspeed"] == pytest.approx(-r.overspeed_c * 0.17) and t["speed"] == 0.0
-    total, t = _terms("l_within_obstacle", 1.0, 1.0, gap=3.0)
-    assert t["gap"] == pytest.approx(-r.gap_c * 2.0)
+    # the limit holds in both directions (mine); the literal reading counts forward speed only
+    assert _terms("below_spd_l_no_obstacle", -3.0, -3.0)[1]["overspeed"] == pytest.approx(
+        -r.overspeed_c * 0.17)
+    assert _terms("below_spd_l_no_obstacle", -3.0, -3.0, rc=TL.reward)[1]["overspeed"] == 0.0
+    # gap: per metre closed inside s_safe; backing off or standing earns nothing
+    t = _terms("l_within_obstacle", 1.0, 1.0, gap=3.0, gap_prev=3.01)[1]
+    assert t["gap"] == pytest.approx(-r.gap_c * 0.01)
+    assert _terms("l_within_obstacle", -1.0, -1.0, gap=3.0, gap_prev=2.99)[1]["gap"] == 0.0
+    assert _terms("obstacle_stop", 0.0, 0.0, gap=3.0, gap_prev=3.0)[1]["gap"] == 0.0
+    assert _terms("l_within_obstacle", 1.0, 1.0, gap=3.0, gap_prev=math.inf)[1]["gap"] == 0.0
+    assert _terms("l_within_obstacle", 1.0, 1.0, gap=3.0, rc=TL.reward)[1]["gap"] == (
+        pytest.approx(-LIT.reward.gap_c * 2.0))
     assert _terms("to_the_end", 0.0, 0.0, end=END_DESTINATION)[1]["terminal"] == r.arrival
     assert _terms("obstacle_stop", 0.0, 0.0, gap=-0.1,
                   end=END_COLLISION)[1]["terminal"] == -r.collision
     assert _terms("begin", 0.0, -0.1, end=END_ROLLBACK)[1]["terminal"] == -r.rollback
+    assert _terms("near_to_the_end_brake", 0.5, 0.5, end=END_OVERRUN)[1]["terminal"] == (
+        -r.overrun)
+    assert _terms("begin", -0.5, -0.5, end=END_REVERSE)[1]["terminal"] == -r.reverse_end
     total, t = _terms("l_within_obstacle", 1.0, 0.9, limit=0.5, gap=2.0, end=END_COLLISION)
     assert total == pytest.approx(sum(t.values()))
+
+
+def test_rollback_reverse_and_overrun_are_at_least_as_bad_as_a_collision():
+    for cfg in (CFG, load_config("wet"), load_config("mixed")):
+        r = cfg.reward
+        assert min(r.rollback, r.reverse_end, r.overrun) >= r.collision
+        assert r.arrival >= r.collision
+
+
+def test_progress_time_and_reverse_terms():
+    r = CFG.reward
+    t = _terms("below_spd_l_no_obstacle", 1.0, 1.0, x_prev=20.0, x=20.01)[1]
+    assert t["progress"] == pytest.approx(r.progress_c * 0.01)
+    assert t["time"] == pytest.approx(-r.time_c * DT) and t["reverse"] == 0.0
+    t = _terms("below_spd_l_no_obstacle", -1.0, -1.0, x_prev=20.0, x=19.99)[1]
+    assert t["progress"] == pytest.approx(-r.progress_c * 0.01)
+    assert t["reverse"] == pytest.approx(-r.reverse_c * 1.0)
+    # past the destination, moving on is moving away
+    t = _terms("near_to_the_end_brake", 0.3, 0.3, x_prev=150.2, x=150.21)[1]
+    assert t["progress"] == pytest.approx(-r.progress_c * 0.01)
+    # the literal preset has none of the three
+    t = _terms("below_spd_l_no_obstacle", -1.0, -1.0, x_prev=20.0, x=19.99, rc=TL.reward)[1]
+    assert t["progress"] == 0.0 and t["time"] == 0.0 and t["reverse"] == 0.0
 
 
 def test_coefficients_come_from_config():
@@ -129,6 +191,36 @@ def test_task_post_end_codes():
     o = empty_obstacle()
     o[O_KIND], o[O_ACTIVE], o[O_POS], o[O_T_CLEAR] = KIND_STANDING, 1.0, 10.0, 100.0
     assert _post(10.01, 1.0, 1.0, obs=o)[2] == END_COLLISION
+    # overrun: more than overrun_m past the destination (150 m); none in the literal reading
+    assert _post(150.49, 0.3, 0.3)[2] == END_RUNNING
+    assert _post(150.51, 0.3, 0.3)[2] == END_OVERRUN
+    assert _post(150.51, 0.3, 0.3, kp=TL.task)[2] == END_RUNNING
+
+
+def test_end_codes_keep_their_numbers():
+    assert END_NAMES[:6] == ("running", "destination", "rollback", "sim_error", "collision",
+                             "time_limit")
+    assert END_NAMES[END_OVERRUN] == "overrun" and END_NAMES[END_REVERSE] == "reverse"
+
+
+def test_reverse_end_counts_the_distance_travelled_backwards():
+    from minerail.control.task import EP_MAX_REV_SPEED, EP_PREV_X, EP_REV_DIST
+    ep = new_episode()
+    ep[EP_STEP] = 10
+    ep[EP_PREV_X] = 20.0
+    terms = np.zeros(rw.N_TERMS)
+    track = CFG.track.to_array()
+    o = empty_obstacle()
+    x, end = 20.0, END_RUNNING
+    n = 0
+    while end == END_RUNNING:
+        x -= 0.02
+        _, _, end = task_post(1.0, x, -2.0, -2.0, True, DT, -50.0, track, 0, o, ep,
+                              TA.classifier, TA.reward, TA.task, rw.SPEED_MODE, terms)
+        n += 1
+    assert end == END_REVERSE
+    assert ep[EP_REV_DIST] == pytest.approx(CFG.mdp.reverse_end_m, abs=0.021)
+    assert ep[EP_MAX_REV_SPEED] == 2.0 and n == 51
 
 
 def test_reward_free_steps_are_configurable():

@@ -153,7 +153,7 @@ def classify(x, v, gap, track, sec, c):
     if curve:
         return _speed_class(v, lim, band, OVER_SPD_C, MAX_SPD_C, BELOW_SPD_C)
     start, lim_ahead = lower_limit_ahead(track, sec)
-    if start - x <= braking_distance(v, lim_ahead, decel) + c[C_APPROACH_MARGIN]:
+    if start - x <= braking_distance(vf, lim_ahead, decel) + c[C_APPROACH_MARGIN]:
         return _speed_class(v, lim_ahead, band, OVER_SPD_L_TO_C, MAX_SPD_L_TO_C, BELOW_SPD_L_TO_C)
     return _speed_class(v, lim, band, OVER_SPD_L, MAX_SPD_L, BELOW_SPD_L)
 
