@@ -1,5 +1,6 @@
-"""The 16-state classifier (paper Table 3, docs/mdp.md): every state from a hand-made situation, the priority
-order, configurable thresholds, and a few states reached through the environment."""
+"""The 16-state classifier (paper Table 3, docs/mdp.md): every state from a hand-made
+situation, the priority order, configurable thresholds, and a few states reached through the
+environment."""
 
 import math
 

@@ -24,8 +24,8 @@ The default reading, ``"mine"`` (docs/mdp.md, "Two readings"):
 
 The paper's literal reading, ``"paper-literal"`` (the first implementation): ``speed`` is
 -c dv where slowing down is wanted (so speeding up backwards pays), ``overspeed`` counts the
-forward speed only, ``HOLD`` is -c |dv|, ``gap`` is -gap_c (s_safe - gap) per step, and the coefficients of the
-last three terms are 0 in ``configs/paper-literal.toml``.
+forward speed only, ``HOLD`` is -c |dv|, ``gap`` is -gap_c (s_safe - gap) per step, and the
+coefficients of the last three terms are 0 in ``configs/paper-literal.toml``.
 
 All terms are 0 during the first ``reward_free_steps`` steps of an episode (Algorithm 2).
 """
