@@ -82,7 +82,9 @@ def make_scripted(name: str, cfg, mu0: float | None = None):
         return policy
     if name == "stop_midway":
         dest = cfg.mdp.destination(cfg.track)
-        policy = PIController(cfg.replace(**{"mdp.destination_m": 0.5 * dest}), mu0)
+        # the controller's own view of the route ends halfway (its scenario is irrelevant)
+        view = cfg.replace(**{"mdp.destination_m": 0.5 * dest, "scenario.kind": "none"})
+        policy = PIController(view, mu0)
         policy.name = "stop_midway"
         return policy
     if name == "idle":
