@@ -250,3 +250,137 @@ def test_bad_input():
         shield_arrays(cfg, 0.4, {"adhesion_factor": 0.0})
     assert ShieldParams().use_brake
     assert math.isnan(ShieldParams().mu_assumed)
+
+
+# --- issue 11: both directions, and the stopping distance checked independently ------------
+
+def _independent_stop(cfg, mu0, state, motor_prev):
+    """Where the locomotive stops from ``state`` under the best of a family of full-braking
+    strategies, simulated with the physics alone (nothing of the shield): the motor ramps to
+    its lowest torque at the smoothing rate while the hydraulic brake holds one of eleven
+    levels from 0 to its maximum; the smallest stopping position of the family."""
+    from minerail.control.smoothing import smooth
+    from minerail.physics.dynamics import S_V as V
+    from minerail.physics.dynamics import S_X as X
+    from minerail.physics.dynamics import advance
+
+    lo = TaskSim(cfg, mu0=mu0).loco
+    m = cfg.mdp
+    thr = m.smoothing_threshold_nm if m.smoothing else math.inf
+    best = math.inf
+    for level in np.linspace(0.0, 1.0, 11):
+        s = state.copy()
+        motor = motor_prev
+        for _ in range(5000):
+            motor = smooth(motor, m.torque_min_nm, thr)
+            advance(s, lo.p, lo.adh, lo.track_array, motor,
+                    level * cfg.vehicle.hydraulic_brake_max_nm, lo.n_sub, lo.dt)
+            if s[V] <= 1e-9:
+                break
+        best = min(best, s[X])
+    return best
+
+
+@pytest.mark.slow
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(config=st.sampled_from(sorted(CONFIGS)), mu0=st.floats(0.15, 0.45),
+       x=st.floats(1.0, 100.0), v=st.floats(0.0, 2.8), gap=st.floats(5.5, 25.0),
+       prev=st.floats(-300.0, 300.0), proposal=st.floats(-300.0, 300.0))
+def test_what_the_shield_lets_pass_can_still_stop_by_an_independent_computation(
+        config, mu0, x, v, gap, prev, proposal):
+    """Whenever the shield passes or reduces a command, the locomotive (after the step) can
+    still stop s_safe behind the obstacle, by a braking computation of its own."""
+    from minerail.physics.dynamics import S_TORQUE, S_W1, S_W2, S_X, advance, section_index
+    from minerail.scenarios.obstacles import KIND_STANDING, O_ACTIVE, O_KIND, O_POS, O_T_CLEAR
+
+    cfg = CONFIGS[config]
+    sim = TaskSim(cfg, mu0=mu0)
+    sim.reset(np.random.default_rng(0), "none")
+    lo = sim.loco
+    s = lo.state
+    r = cfg.vehicle.wheel_radius_m
+    limit = cfg.track.sections[section_index(lo.track_array, x, 0)].speed_limit_mps
+    v = min(v, limit)
+    s[S_X], s[2], s[S_W1], s[S_W2], s[S_TORQUE] = x, v, v / r, v / r, prev
+    obs = sim.obs
+    obs[O_KIND], obs[O_ACTIVE], obs[O_POS], obs[O_T_CLEAR] = KIND_STANDING, 1.0, x + gap, 1e9
+    sa = shield_arrays(cfg, mu0)
+    counters = np.zeros(N_COUNTERS)
+    t, b, flag = shielded_command(s, obs, lo.track_array, lo.p, lo.adh, sa, counters,
+                                  proposal, 0.0)
+    if flag & FLAG_EMERGENCY:
+        return  # the shield said no command of the motor was safe: nothing was claimed
+    m = cfg.mdp
+    applied = min(max(t, m.torque_min_nm), m.torque_max_nm)
+    if m.smoothing:
+        from minerail.control.smoothing import smooth
+        applied = smooth(prev, applied, m.smoothing_threshold_nm)
+    after = s.copy()
+    advance(after, lo.p, lo.adh, lo.track_array, applied, b, lo.n_sub, lo.dt)
+    stop = _independent_stop(cfg, mu0, after, applied)
+    assert stop <= x + gap - m.s_safe_m + 1e-3, (stop, x + gap - m.s_safe_m, flag)
+
+
+def test_reverse_running_is_prevented():
+    """A policy that brakes to a stop and keeps commanding the lowest torque (which drives the
+    ideal reversible motor backwards) runs no more than a hair backwards behind the shield;
+    without the shield it ends 'reverse' or 'rollback'."""
+    from minerail.control.task import EP_REV_DIST
+
+    cfg = CONFIGS["paper"]
+    for shielded in (True, False):
+        sim = TaskSim(cfg, mu0=0.4)
+        sim.reset(np.random.default_rng(0), "none")
+        shield = Shield(sim)
+        shield.reset()
+        end = 0
+        for k in range(3000):
+            torque = 300.0 if k < 300 else -300.0
+            brake = 0.0
+            if shielded:
+                torque, brake, _ = shield.filter(torque)
+            _, _, end, _ = sim.step(torque, brake)
+            if end:
+                break
+        if shielded:
+            assert end == 0 and sim.ep[EP_REV_DIST] < 0.01
+            assert shield.summary()["shield_interventions"] > 0
+        else:
+            assert sim.end_name(end) in ("reverse", "rollback")
+
+
+def test_rolling_away_on_a_grade_is_prevented():
+    """Standing on a 30 per mille climb with no torque rolls back; the shield holds it."""
+    from minerail.control.task import EP_REV_DIST
+
+    raw = load_raw("paper")
+    raw["track"] = {"name": "climb", "sections": [
+        {"length_m": 150.0, "speed_limit_mps": 2.83, "grade_permille": 30.0}]}
+    cfg = from_mapping(raw)
+    for shielded in (True, False):
+        sim = TaskSim(cfg, mu0=0.4)
+        sim.reset(np.random.default_rng(0), "none")
+        shield = Shield(sim)
+        shield.reset()
+        for k in range(2000):
+            torque = 300.0 if k < 100 else 0.0
+            brake = 0.0
+            if shielded:
+                torque, brake, _ = shield.filter(torque)
+            _, _, end, _ = sim.step(torque, brake)
+            if end:
+                break
+        if shielded:
+            assert sim.ep[EP_REV_DIST] < 0.05
+        else:
+            assert sim.end_name(end) in ("reverse", "rollback")
+
+
+def test_the_end_of_authority_is_the_overrun_line():
+    cfg = CONFIGS["paper"]
+    from minerail.control.shield import SH_DEST_AUTH
+    sa = shield_arrays(cfg, 0.4)
+    m = cfg.mdp
+    assert sa[SH_DEST_AUTH] == pytest.approx(150.0 + min(m.dest_tolerance_m, m.overrun_m)
+                                             - ShieldParams().margin_m)

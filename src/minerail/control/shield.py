@@ -9,7 +9,11 @@ the state), does it still leave an emergency-braking continuation that
   conservative),
 - is at or below every lower speed limit ahead where it begins (and within the current limit
   after the step), and
-- (optional) stops before the end of the destination's arrival zone.
+- (optional) stops before the end of authority at the destination: the end of the arrival
+  zone, or the overrun line (the buffer stop) if it comes first, and
+- (optional) does not end the step running backwards or behind the start's rollback line
+  (reverse-running and roll-away protection: a proposal that would make the locomotive run
+  backwards, or let it roll back on a grade, is replaced by the holding brake).
 
 If it does, the torque passes unchanged. Otherwise the shield applies the least intervention:
 the largest motor torque that passes (bisection on the torques the smoothing allows this step);
@@ -93,8 +97,10 @@ from minerail.scenarios.obstacles import O_ACTIVE, O_POS
     SH_MIN_COS,  # cos of the steepest grade: the lightest normal load on the route
     SH_FACTOR,
     SH_MAX_STEPS,
-) = range(18)
-SH_HEADER = 18
+    SH_REVERSE_TOL,  # a step ending faster than this backwards is unsafe (inf: unchecked)
+    SH_REAR_AUTH,  # ... and so is one ending behind this position (-inf: unchecked)
+) = range(20)
+SH_HEADER = 20
 TABLE_POINTS = 64
 # tables after the header, TABLE_POINTS each, at speeds i * SH_TABLE_DV
 TB_FORCE = 0  # braking creep force per axle the braking curves count on (assumed friction)
@@ -142,6 +148,10 @@ class ShieldParams:
                                       "(destination + dest_tolerance_m - margin_m)")
     hold_speed_mps: float = param(0.02, 0.0, 1.0, "below it the emergency action holds with "
                                   "the brake")
+    protect_reverse: bool = param(True, doc="no reverse running or rolling away: a step that "
+                                  "would end running backwards, or behind the start's rollback "
+                                  "line, is unsafe")
+    reverse_tolerance_mps: float = param(0.01, 0.0, 1.0, "backward speed a step may end with")
 
 
 def shield_arrays(cfg, mu0: float | None = None, params: ShieldParams | dict | None = None,
@@ -166,8 +176,14 @@ def shield_arrays(cfg, mu0: float | None = None, params: ShieldParams | dict | N
     sa[SH_TMAX] = m.torque_max_nm
     sa[SH_BRAKE] = v.hydraulic_brake_max_nm if params.use_brake else 0.0
     dest = m.destination(cfg.track)
-    sa[SH_DEST_AUTH] = (dest + m.dest_tolerance_m - params.margin_m
-                        if params.protect_destination else math.inf)
+    # end of authority: the arrival zone's end, and the overrun line (the buffer stop) of the
+    # mine reading if it comes first
+    end = dest + m.dest_tolerance_m
+    if m.reading != "paper-literal":
+        end = min(end, dest + m.overrun_m)
+    sa[SH_DEST_AUTH] = end - params.margin_m if params.protect_destination else math.inf
+    sa[SH_REVERSE_TOL] = params.reverse_tolerance_mps if params.protect_reverse else math.inf
+    sa[SH_REAR_AUTH] = m.rollback_m if params.protect_reverse else -math.inf
     sa[SH_LIMITS] = 1.0 if params.protect_limits else 0.0
     sa[SH_LIMIT_MARGIN] = params.limit_margin_mps
     sa[SH_N_SUB] = cfg.integrator.substeps
@@ -384,6 +400,11 @@ def _safe(sa, p, adh, track, loco, scratch, applied, brake, auth):
     if not adhering(sa, p, scratch):
         return False  # the braking curves assume rolling wheels: no spin, no slide
     x1 = scratch[S_X]
+    v1 = scratch[S_V]
+    if v1 < -sa[SH_REVERSE_TOL] or x1 < sa[SH_REAR_AUTH]:
+        return False  # reverse running, rolling away, or behind the start
+    if v1 < -1e-6 and v1 < loco[S_V] - 1e-9 and math.isfinite(sa[SH_REVERSE_TOL]):
+        return False  # gathering speed backwards, however little
     limits = sa[SH_LIMITS] > 0.0
     if limits and scratch[S_V] > track[section_index(track, x1, 0), T_LIMIT] + 1e-12:
         return False
@@ -413,7 +434,7 @@ def shield_step(loco, obs, track, p, adh, sa, torque, brake):
         return torque, brake, 0
     # a safe reference: the motor's share of the emergency brake (adhesion-limited braking)
     _, ref, _, _ = braking_action(sa, p, track, section_index(track, x, 0), v, prev)
-    if ref != hi and _safe(sa, p, adh, track, loco, scratch, ref, brake, auth):
+    if v > 0.0 and ref != hi and _safe(sa, p, adh, track, loco, scratch, ref, brake, auth):
         # the safe torques between ref and the proposal form an interval that contains ref:
         # find the safe torque nearest to the proposal
         lo = ref
@@ -436,7 +457,7 @@ def shield_step(loco, obs, track, p, adh, sa, torque, brake):
         scratch[:] = loco
         if not continuation_ok(sa, p, adh, track, scratch, prev, p_obs, False):
             flag |= FLAG_COLLISION_UNAVOIDABLE
-    if v <= sa[SH_HOLD_SPEED]:
+    if v <= sa[SH_HOLD_SPEED]:  # standing, creeping, or running backwards: hold with the brake
         return 0.0, max(sa[SH_BRAKE], brake), flag
     cmd, _, b, _ = braking_action(sa, p, track, section_index(track, x, 0), v, prev)
     return cmd, max(b, brake), flag
