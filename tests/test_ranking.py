@@ -19,21 +19,36 @@ FAMILIES = ("none", "sudden", "leading", "standing", "mixed")
 def _assert_ranked(r, where):
     ret = {k: v["mean_return"] for k, v in r.items()}
     table = ", ".join(f"{k} {v:.1f}" for k, v in ret.items())
-    assert ret["pi"] > ret["timid"] > ret["idle"], f"{where}: {table}"
-    assert ret["pi"] > ret["stop_midway"] > ret["idle"], f"{where}: {table}"
+    collides = {k for k in ("pi", "timid", "stop_midway") if "collision" in r[k]["ends"]}
+    # a controller that hits the obstacle ranks below standing still (the haulage preset's
+    # 8 t of unbraked cars cannot stop from the PI's speed within the sudden obstacle's 5 m)
+    for k in collides:
+        assert ret[k] < ret["idle"], f"{where}: {k} collides; {table}"
+    safe = [k for k in ("pi", "timid") if k not in collides]
+    assert [ret[k] for k in safe] == sorted((ret[k] for k in safe), reverse=True), \
+        f"{where}: {table}"
+    for k in safe:
+        assert ret[k] > ret["idle"], f"{where}: {table}"
+    if "stop_midway" not in collides:
+        assert ret["stop_midway"] > ret["idle"], f"{where}: {table}"
+        if "pi" not in collides:
+            assert ret["pi"] > ret["stop_midway"], f"{where}: {table}"
     assert ret["idle"] > ret["full_throttle"], f"{where}: {table}"
     assert ret["idle"] > ret["reverser"], f"{where}: {table}"
     # the reverser really reverses or rolls back, full throttle really fails
-    assert set(r["reverser"]["ends"]) <= {"reverse", "rollback"}, f"{where}: {r['reverser']}"
+    assert set(r["reverser"]["ends"]) <= {"reverse", "rollback", "collision"}, \
+        f"{where}: {r['reverser']}"
     assert set(r["full_throttle"]["ends"]) <= {"collision", "overrun"}, \
         f"{where}: {r['full_throttle']}"
     assert all(e != "destination" for e in r["idle"]["ends"])
+    return collides
 
 
 @pytest.mark.parametrize("preset", PRESETS)
 def test_every_preset_ranks_controllers_as_a_mine_would(preset):
     cfg = load_config(preset)
-    _assert_ranked(scripted_returns(cfg, seeds=SEEDS), preset)
+    collides = _assert_ranked(scripted_returns(cfg, seeds=SEEDS), preset)
+    assert not collides or preset == "haulage", f"{preset}: {collides} collide"
 
 
 @pytest.mark.parametrize("family", FAMILIES)

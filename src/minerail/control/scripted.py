@@ -10,8 +10,10 @@ reading only the environment's ``info``, so it runs in any observation mode:
 - ``idle``: no torque at all;
 - ``full_throttle``: the highest torque of the action range, always;
 - ``reverser``: the PI controller for ``reverse_after_s`` (10 s), then the lowest torque of
-  the action range for good: on a vehicle whose motor reverses at standstill it brakes, stops
-  and runs backwards (on a vehicle that cannot it stops and stands).
+  the action range for good: it brakes electrically to a stop, and at standstill the driver
+  throws the reverser (:func:`~minerail.physics.dynamics.set_reverser`, which the realistic
+  vehicle accepts only at standstill), so the same command now drives it backwards; the ideal
+  reversible motor of ``paper-ideal`` runs backwards without the reverser.
 
 The ranking a mine wants, and the test of the reward (tests/test_ranking.py): pi > timid >
 idle, and idle above full_throttle and reverser; stop_midway lies between pi and idle.
@@ -62,6 +64,12 @@ class Reverser:
         self.pi = PIController(cfg, mu0)
         self.after = float(reverse_after_s)
         self.tmin = float(cfg.mdp.torque_min_nm)
+        self.loco = None
+
+    def bind(self, env) -> None:
+        """The locomotive whose reverser this driver throws (``env`` a MineLocoEnv, possibly
+        wrapped)."""
+        self.loco = env.unwrapped.sim.loco
 
     def reset(self, info: Mapping[str, Any] | None = None) -> None:
         self.pi.reset(info)
@@ -69,6 +77,10 @@ class Reverser:
     def act(self, obs, info: Mapping[str, Any]) -> tuple[float, float]:
         if float(info["time_s"]) < self.after:
             return self.pi.act(obs, info)
+        if self.loco is not None:
+            from minerail.physics.dynamics import set_reverser
+
+            set_reverser(self.loco.state, self.loco.p, -1.0)  # refused unless standing
         return self.tmin, 0.0
 
 
@@ -110,6 +122,8 @@ def scripted_returns(cfg, names=SCRIPTED, seeds=(0, 1, 2), scenario: str | None 
     try:
         for name in names:
             policy = make_scripted(name, cfg, mu0)
+            if hasattr(policy, "bind"):
+                policy.bind(env)
             returns, ends = [], []
             for s in seeds:
                 options = {"scenario": scenario} if scenario is not None else None
