@@ -116,9 +116,19 @@ def test_running_backwards_closes_on_nothing_ahead():
     assert classify(20.0, 0.0, 6.0) == "obstacle_stop"
     # forward, the braking distance counts: 2 m/s needs 2.5 m at 0.8 m/s^2
     assert classify(20.0, 2.0, 9.4) == "l_within_obstacle"
-    # the destination 2 m ahead is not near for a locomotive running away from it
-    assert classify(148.0, -2.0) == "below_spd_l_no_obstacle"
+    # near the destination, running away from it is a reason to drive (forward), not to brake
+    assert classify(148.0, -2.0) == "near_to_the_end_drive"
     assert classify(148.0, -2.0, cls=LIT) == "near_to_the_end_drive"
+
+
+def test_the_end_zone_is_fixed_and_braking_follows_a_curve():
+    # the zone: 2.83^2 / 1.6 + 0.5 = 5.5 m before the destination, whatever the speed
+    assert classify(144.4, 0.2) == "below_spd_l_no_obstacle"
+    assert classify(144.6, 0.2) == "near_to_the_end_drive"
+    assert classify(144.6, 0.2, cls=LIT) == "below_spd_l_no_obstacle"  # literal: from v
+    # inside, the braking curve to a stop 0.25 m before it: at 2 m to go sqrt(1.6 * 1.75)
+    assert classify(148.0, 1.6) == "near_to_the_end_drive"
+    assert classify(148.0, 1.7) == "near_to_the_end_brake"
 
 
 def test_creeping_into_the_arrival_zone_brakes():

@@ -15,10 +15,13 @@ Priority order (the first rule that matches wins):
 1. ``to_the_end``: |x - destination| <= dest_tolerance_m and |v| <= arrive_speed_mps.
 2. ``obstacle_stop``: an obstacle is near and |v| <= obstacle_stop_speed_mps.
 3. ``c_within_obstacle`` / ``l_within_obstacle``: an obstacle is near, on a curve / straight.
-4. ``near_to_the_end_brake`` / ``near_to_the_end_drive``: the destination is within the braking
-   distance plus end_margin_m (or behind us); *brake* when v > end_creep_speed_mps or closer
-   than half the arrival tolerance to the destination (``mine``; ``paper-literal``: past the
-   destination by more than the tolerance), *drive* otherwise.
+4. ``near_to_the_end_brake`` / ``near_to_the_end_drive``: ``mine``: the destination is within
+   the braking distance from the section's limit plus end_margin_m (a zone fixed in position,
+   or behind us); *brake* when closer than half the arrival tolerance, or faster than the
+   braking curve sqrt(2 plan_decel (to_go - tol / 2)) (at least end_creep_speed_mps), *drive*
+   otherwise. ``paper-literal``: within the braking distance from the current speed plus
+   end_margin_m; *brake* when v > end_creep_speed_mps or past the destination by more than the
+   tolerance.
 5. ``begin``: x < begin_zone_m.
 6. on a curve: ``over/max/below_spd_c_no_obstacle`` against the curve's limit.
 7. on straight with a section of lower limit ahead within the braking distance to that limit
@@ -139,11 +142,21 @@ def classify(x, v, gap, track, sec, c):
             return OBSTACLE_STOP
         return C_WITHIN_OBSTACLE if curve else L_WITHIN_OBSTACLE
     to_go = dest - x
-    if to_go <= d_stop + c[C_END_MARGIN]:
-        # mine reading: brake also once within half the arrival tolerance before the
-        # destination (a creeping locomotive must stop in the zone, not run through it)
-        stop_at = -c[C_DEST_TOL] if c[C_LITERAL] > 0.0 else 0.5 * c[C_DEST_TOL]
-        if v > c[C_END_CREEP_SPEED] or to_go < stop_at:
+    if c[C_LITERAL] > 0.0:
+        if to_go <= d_stop + c[C_END_MARGIN]:
+            if v > c[C_END_CREEP_SPEED] or to_go < -c[C_DEST_TOL]:
+                return NEAR_END_BRAKE
+            return NEAR_END_DRIVE
+    elif to_go <= braking_distance(track[sec, T_LIMIT], 0.0, decel) + c[C_END_MARGIN]:
+        # mine reading: the end zone is fixed (the braking distance from the section's limit),
+        # so braking inside it does not leave it; inside, brake above the braking curve to a
+        # stop half the arrival tolerance before the destination (at least the creep speed),
+        # drive below it, and brake once closer than that
+        stop_at = 0.5 * c[C_DEST_TOL]
+        if to_go <= stop_at:
+            return NEAR_END_BRAKE
+        curve = math.sqrt(2.0 * decel * (to_go - stop_at))
+        if v > max(curve, c[C_END_CREEP_SPEED]):
             return NEAR_END_BRAKE
         return NEAR_END_DRIVE
     if x < c[C_BEGIN_ZONE]:

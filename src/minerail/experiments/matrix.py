@@ -6,6 +6,9 @@
   :func:`minerail.experiments.train.train_run` on the ``--config`` scenario, or loaded from
   ``--qtable-ieg`` / ``--qtable-linear``), greedily;
 - the same two Q-tables behind the safety shield (:mod:`minerail.control.shield`);
+- the oracle table (``q_oracle``, :mod:`minerail.experiments.oracle`): the best one torque per
+  state a cross-entropy search finds on the ``--config`` scenario, the reference for what the
+  paper's 16-state space allows (searched here, or loaded from ``--qtable-oracle``);
 - the PI and car-following controllers and the minimum-time profile, replayed open loop and
   tracked (:mod:`minerail.control.baselines`);
 - Stable-Baselines3 agents given with ``--sb3 DIR`` (:mod:`minerail.agents.sb3`),
@@ -54,7 +57,7 @@ from minerail.physics.dynamics import S_T, S_V, S_X
 
 FAMILIES = ("none", "sudden", "leading", "standing")
 MU0_DEFAULT = (0.1, 0.2, 0.3, 0.4)
-Q_CONTROLLERS = ("q_ieg", "q_linear", "q_ieg+shield", "q_linear+shield")
+Q_CONTROLLERS = ("q_ieg", "q_linear", "q_ieg+shield", "q_linear+shield", "q_oracle")
 CLASSICAL = ("pi", "car_following", "min_time_open_loop", "min_time_tracking")
 DEFAULT_CONTROLLERS = (*Q_CONTROLLERS, *CLASSICAL)
 VIOLATION_TOL_M = 1e-6  # a gap this close to s_safe counts as kept (floating-point round-off)
@@ -68,6 +71,9 @@ SUMMARY_COLUMNS = (
     ("unavoidable", "of which unavoidable",
      "the obstacle appeared inside the distance needed to keep s_safe (shielded rows)"),
     ("collisions", "collisions", "episodes that hit the obstacle"),
+    ("reversing", "reverse > 0.5 m", "episodes that travelled more than 0.5 m backwards"),
+    ("max_reverse_mps", "largest reverse m/s", "largest reverse speed of any episode"),
+    ("overruns", "overruns", "episodes that ran past the arrival zone"),
     ("overspeed_s", "overspeed s", "mean time above the speed limit"),
     ("energy_kj", "energy kJ", "mean motor (traction) energy"),
     ("max_jerk", "largest jerk m/s^3", "mean of each episode's largest jerk"),
@@ -133,7 +139,7 @@ def run_cell(raw_config: dict, controller: str, mu0: float, family: str, scenari
     shield_on = controller.endswith("+shield")
     base = controller.removesuffix("+shield")
     m = cfg.mdp
-    if base in ("q_ieg", "q_linear"):
+    if base in ("q_ieg", "q_linear", "q_oracle"):
         if qtable is None:
             raise ConfigError(f"controller {controller!r} needs a Q-table.")
         mode = MODE_QTABLE
@@ -237,6 +243,9 @@ def summarise(frame):
             "unavoidable": int((g["violation"] & g["shield_unavoidable"]).sum()) if shielded
             else -1,
             "collisions": int(g["collision"].sum()),
+            "reversing": int((g["reverse_distance_m"] > 0.5).sum()),
+            "max_reverse_mps": float(g["max_reverse_speed_mps"].max()),
+            "overruns": int((g["overrun_m"] > 0.0).sum()),
             "overspeed_s": g["time_over_limit_s"].mean(),
             "energy_kj": g["traction_energy_j"].mean() / 1000.0,
             "max_jerk": g["max_jerk_mps3"].mean(),
@@ -253,7 +262,8 @@ def summarise(frame):
     out["_f"] = out["family"].map({f: i for i, f in enumerate(FAMILIES)})
     out = out.sort_values(["_c", "mu0_cell", "_f"]).drop(columns=["_c", "_f"])
     out = out.rename(columns={"mu0_cell": "mu0"})
-    for col in ("episodes", "violations", "unavoidable", "collisions", "late_unrecoverable"):
+    for col in ("episodes", "violations", "unavoidable", "collisions", "late_unrecoverable",
+                "reversing", "overruns"):
         out[col] = out[col].astype(int)
     return out.reset_index(drop=True)
 
@@ -266,7 +276,9 @@ def markdown_table(summary) -> str:
                  _fmt(r["trip_ratio"], ".3f"), f"{r['reached_pct']:.0f}",
                  str(int(r["violations"])),
                  str(int(r["unavoidable"])) if r["unavoidable"] >= 0 else "-",
-                 str(int(r["collisions"])), _fmt(r["overspeed_s"], ".2f"),
+                 str(int(r["collisions"])), str(int(r["reversing"])),
+                 _fmt(r["max_reverse_mps"], ".2f"), str(int(r["overruns"])),
+                 _fmt(r["overspeed_s"], ".2f"),
                  _fmt(r["energy_kj"], ".1f"), _fmt(r["max_jerk"], ".0f"),
                  _fmt(r["interventions"], ".0f")]
         lines.append("| " + " | ".join(cells) + " |")
@@ -341,6 +353,9 @@ def add_arguments(group) -> None:
                        help="Q-table of the IEG agent (default: train one)")
     group.add_argument("--qtable-linear", default=None, metavar="FILE",
                        help="Q-table of the linear-schedule agent (default: train one)")
+    group.add_argument("--qtable-oracle", default=None, metavar="FILE",
+                       help="the oracle table (default: search one, minerail.experiments."
+                       "oracle)")
     group.add_argument("--train-episodes", type=int, default=500, metavar="N",
                        help="episodes when the Q-learning agents are trained here (default 500)")
     group.add_argument("--train-shielded", action="store_true",
@@ -394,7 +409,7 @@ def _resolve_args(args) -> dict[str, Any]:
         if not (Path(d) / "manifest.json").exists():
             raise ConfigError(f"--sb3 {d!r} is not a run folder of 'minerail train --algo' "
                               "(no manifest.json).")
-    for name in ("qtable_ieg", "qtable_linear"):
+    for name in ("qtable_ieg", "qtable_linear", "qtable_oracle"):
         path = getattr(args, name, None)
         if path is not None and not Path(path).exists():
             raise ConfigError(f"--{name.replace('_', '-')} {path!r} does not exist.")
@@ -405,13 +420,16 @@ def _resolve_args(args) -> dict[str, Any]:
             "out": Path(getattr(args, "out", None) or "runs/matrix"),
             "quiet": bool(getattr(args, "quiet", False)),
             "qtables": {"ieg": getattr(args, "qtable_ieg", None),
-                        "linear": getattr(args, "qtable_linear", None)}}
+                        "linear": getattr(args, "qtable_linear", None),
+                        "oracle": getattr(args, "qtable_oracle", None)}}
 
 
 def _table_key(controller: str, train_shielded: bool) -> str:
     """Which Q-table a Q-learning row uses: 'ieg', 'linear', or (trained behind the shield)
     'ieg+shield', 'linear+shield'."""
     schedule = controller.removesuffix("+shield").removeprefix("q_")
+    if schedule == "oracle":
+        return schedule
     if controller.endswith("+shield") and train_shielded:
         return f"{schedule}+shield"
     return schedule
@@ -443,7 +461,15 @@ def _qtables(opts, log) -> dict[str, np.ndarray]:
         schedule = key.removesuffix("+shield")
         shielded = key.endswith("+shield")
         path = None if shielded else opts["qtables"][schedule]
-        if path is None:
+        if path is None and schedule == "oracle":
+            from minerail.experiments.oracle import save_oracle, search_oracle
+
+            log(f"searching the oracle table on config {opts['cfg'].name!r}")
+            res = search_oracle(opts["cfg"], seed=opts["seed"], log=None if opts["quiet"]
+                                else log)
+            path = save_oracle(opts["out"] / "oracle" / "q_table.npz", res, opts["cfg"])
+            opts["qtables"][key] = str(path)
+        elif path is None:
             from minerail.experiments.train import train_run
 
             tag = f"{schedule}{'-shield' if shielded else ''}-seed{opts['seed']}"
