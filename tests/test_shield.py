@@ -37,9 +37,9 @@ from minerail.control.task import (
 from minerail.errors import ConfigError
 
 
-def _hilly():
+def _hilly(base="paper-ideal"):
     """Grades of +-30 per mille, a tight curve at 1 m/s and a lower limit at the end."""
-    raw = load_raw("paper-ideal")
+    raw = load_raw(base)
     raw["track"] = {"name": "hilly", "sections": [
         {"length_m": 30.0, "speed_limit_mps": 2.83, "grade_permille": -30.0},
         {"length_m": 20.0, "radius_m": 50.0, "speed_limit_mps": 1.0, "grade_permille": -30.0},
@@ -49,9 +49,11 @@ def _hilly():
     return from_mapping(raw)
 
 
-# the shield's braking curves still assume the ideal torque source (motor braking down to
-# standstill, an instantaneous brake): tested under it until they use the envelope
-CONFIGS = {"paper": load_config("paper-ideal"), "hilly": _hilly()}
+# the ideal reversible torque source (paper-ideal) and the realistic vehicle's envelope (the
+# braking curves count on a power-limited electric brake that fades at standstill and a
+# hydraulic brake that builds up)
+CONFIGS = {"paper": load_config("paper-ideal"), "hilly": _hilly(),
+           "realistic": load_config("paper"), "realistic-hilly": _hilly("paper")}
 
 
 class _Adversary:

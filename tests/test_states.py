@@ -32,8 +32,8 @@ SITUATIONS = [
     (70.0, 1.6, INF, "over_spd_c_no_obstacle", "curve, v > 1.42"),
     (70.0, 0.8, INF, "below_spd_c_no_obstacle", "curve, v < 1.27"),
     (20.0, 1.0, 6.0, "l_within_obstacle", "straight, 6 m < 5 + 0.625 + 2 m"),
-    (148.0, 2.0, INF, "near_to_the_end_brake", "2 m to go <= 2.5 m braking + 0.5 m, fast"),
-    (149.6, 0.2, INF, "near_to_the_end_drive", "0.4 m to go, creeping (0.2 < 0.3 m/s)"),
+    (148.0, 2.0, INF, "near_to_the_end_brake", "2 m to go, above sqrt(1.6 * 1.5) = 1.55 m/s"),
+    (149.4, 0.2, INF, "near_to_the_end_drive", "0.6 m to go, creeping (0.2 < 0.3 m/s)"),
     (49.5, 1.35, INF, "max_spd_l_to_c", "0.5 m before the curve, at the curve's max"),
     (47.0, 2.5, INF, "over_spd_l_to_c", "3 m before the curve <= 2.65 + 1 m braking to 1.42"),
     (49.5, 1.0, INF, "below_spd_l_to_c", "0.5 m before the curve, below its limit"),
@@ -116,9 +116,9 @@ def test_running_backwards_closes_on_nothing_ahead():
     assert classify(20.0, 0.0, 6.0) == "obstacle_stop"
     # forward, the braking distance counts: 2 m/s needs 2.5 m at 0.8 m/s^2
     assert classify(20.0, 2.0, 9.4) == "l_within_obstacle"
-    # near the destination, running away from it is a reason to drive (forward), not to brake
+    # near the destination, running away from it is a reason to speed up (forward)
     assert classify(148.0, -2.0) == "near_to_the_end_drive"
-    assert classify(148.0, -2.0, cls=LIT) == "near_to_the_end_drive"
+    assert classify(147.0, -2.0, cls=LIT) == "near_to_the_end_drive"
 
 
 def test_the_end_zone_is_fixed_and_braking_follows_a_curve():
@@ -126,16 +126,21 @@ def test_the_end_zone_is_fixed_and_braking_follows_a_curve():
     assert classify(144.4, 0.2) == "below_spd_l_no_obstacle"
     assert classify(144.6, 0.2) == "near_to_the_end_drive"
     assert classify(144.6, 0.2, cls=LIT) == "below_spd_l_no_obstacle"  # literal: from v
-    # inside, the braking curve to a stop 0.25 m before it: at 2 m to go sqrt(1.6 * 1.75)
-    assert classify(148.0, 1.6) == "near_to_the_end_drive"
-    assert classify(148.0, 1.7) == "near_to_the_end_brake"
+    # inside, the braking curve to the arrival zone's edge: at 2 m to go sqrt(1.6 * 1.5)
+    assert classify(148.0, 1.5) == "near_to_the_end_drive"
+    assert classify(148.0, 1.6) == "near_to_the_end_brake"
+    assert classify(149.1, 0.2) == "near_to_the_end_drive"  # below the creep speed
+    assert classify(149.6, 0.1) == "near_to_the_end_brake"  # inside the arrival zone
+    # the literal reading: a zone from the braking distance at the current speed
+    assert classify(148.0, 2.0, cls=LIT) == "near_to_the_end_brake"
+    assert classify(149.6, 0.2, cls=LIT) == "near_to_the_end_drive"
 
 
 def test_creeping_into_the_arrival_zone_brakes():
     # within half the tolerance (0.25 m) before the destination: brake to stop in the zone
     assert classify(149.8, 0.2) == "near_to_the_end_brake"
     assert classify(149.8, 0.2, cls=LIT) == "near_to_the_end_drive"
-    assert classify(149.6, 0.2) == "near_to_the_end_drive"
+    assert classify(149.4, 0.2) == "near_to_the_end_drive"
     assert classify(150.4, 0.2, cls=LIT) == "near_to_the_end_drive"  # literal: creep on
 
 

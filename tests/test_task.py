@@ -140,7 +140,6 @@ def test_rollback_reverse_and_overrun_are_at_least_as_bad_as_a_collision():
     for cfg in (CFG, load_config("wet"), load_config("mixed")):
         r = cfg.reward
         assert min(r.rollback, r.reverse_end, r.overrun) >= r.collision
-        assert r.arrival >= r.collision
 
 
 def test_progress_time_and_reverse_terms():

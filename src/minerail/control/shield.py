@@ -55,6 +55,7 @@ from minerail.control.smoothing import smooth
 from minerail.control.task import K_SMOOTH_ON, K_SMOOTH_THR
 from minerail.physics.dynamics import (
     N_STATE,
+    S_BRAKE_APPLIED,
     S_TORQUE,
     S_V,
     S_W1,
@@ -64,8 +65,12 @@ from minerail.physics.dynamics import (
     section_index,
     track_forces,
 )
+from minerail.physics.envelope import electric_brake_limit, traction_limit
 from minerail.physics.params import (
+    P_BRAKE_BUILD,
+    P_BRAKE_MAX,
     P_CONTACT,
+    P_IDEAL,
     P_INERTIA,
     P_MASS,
     P_RADIUS,
@@ -277,9 +282,18 @@ def adhering(sa, p, state):
 
 
 @nb.njit(cache=True)
-def braking_action(sa, p, track, sec, v, motor_prev):
-    """The emergency brake for one step at speed ``v``: (motor command, motor torque applied
-    after smoothing, hydraulic brake, deceleration the braking curve counts on)."""
+def braking_action(sa, p, track, sec, v, motor_prev, b_prev, h):
+    """The emergency brake for ``h`` seconds at speed ``v`` with the motor at ``motor_prev`` and
+    the hydraulic brake applying ``b_prev``: (motor command, motor torque applied after
+    smoothing, hydraulic brake command, deceleration the braking curve counts on, hydraulic
+    brake applied at the end).
+
+    The vehicle's envelope (:mod:`minerail.physics.envelope`) bounds what the motor does: its
+    electric braking to ``electric_brake_limit`` (power-limited, fading at standstill), its
+    motoring (while the torque still ramps down) to ``traction_limit``; the hydraulic brake
+    tops the motor up to the adhesion the curves count on, and builds up at its rate (the
+    deceleration counts on the brake applied at the start of the interval; the last value is
+    the brake applied at its end)."""
     r = p[P_RADIUS]
     mass = p[P_MASS]
     m_eff = mass + 2.0 * p[P_INERTIA] / (r * r)
@@ -289,16 +303,27 @@ def braking_action(sa, p, track, sec, v, motor_prev):
     tau_need = r * fc + p[P_INERTIA] * d_adh / r  # braking torque per axle the adhesion allows
     cmd = max(sa[SH_TMIN], -tau_need)
     motor = smooth(motor_prev, cmd, sa[SH_THR])
-    brake = min(max(tau_need + motor, 0.0), sa[SH_BRAKE])
-    net = brake - motor
-    d = min((2.0 * net / r + res + grade) / m_eff, d_adh)
-    return cmd, motor, brake, d
+    w = v / r
+    if motor < 0.0:
+        e = min(-motor, electric_brake_limit(p, w, sa[SH_DT]))
+    else:
+        e = -min(motor, traction_limit(p, w, v, 1.0))
+    b_cmd = min(max(tau_need - e, 0.0), sa[SH_BRAKE])
+    b_now = b_cmd
+    b_end = b_cmd
+    build = p[P_BRAKE_BUILD]
+    if p[P_IDEAL] == 0.0 and build > 0.0:
+        b_now = min(b_cmd, max(b_prev, 0.0))
+        b_end = min(b_cmd, max(b_prev, 0.0) + p[P_BRAKE_MAX] * h / build)
+    d = min((2.0 * (b_now + e) / r + res + grade) / m_eff, d_adh)
+    return cmd, motor, b_cmd, d, b_end
 
 
 @nb.njit(cache=True)
-def emergency_stop_ok(sa, p, track, x, v, motor_prev, x_auth, check_limits):
-    """Does the emergency brake, begun now at (x, v) with the motor at ``motor_prev``, stop at
-    or before ``x_auth`` (and, with ``check_limits``, reach every lower limit ahead in time)?
+def emergency_stop_ok(sa, p, track, x, v, motor_prev, b_prev, x_auth, check_limits):
+    """Does the emergency brake, begun now at (x, v) with the motor at ``motor_prev`` and the
+    hydraulic brake applying ``b_prev``, stop at or before ``x_auth`` (and, with
+    ``check_limits``, reach every lower limit ahead in time)?
 
     Control steps while the motor ramps toward its braking command; once it has settled, the
     deceleration depends on the speed alone and the curve continues in steps of
@@ -311,19 +336,21 @@ def emergency_stop_ok(sa, p, track, x, v, motor_prev, x_auth, check_limits):
     sec = section_index(track, x, 0)
     nxt = sec + 1
     motor = motor_prev
+    b_app = b_prev
     lm = sa[SH_LIMIT_MARGIN]
     settled = False
     for _ in range(int(sa[SH_MAX_STEPS])):
         if settled:
             h = COARSE * dt
-            cmd, _, _, d = braking_action(sa, p, track, sec, v, motor)
+            cmd, _, _, d, b_end = braking_action(sa, p, track, sec, v, motor, b_app, h)
             motor = cmd
             v_end = max(v - d * h, 0.0)
-            _, _, _, d_end = braking_action(sa, p, track, sec, v_end, cmd)
+            _, _, _, d_end, _ = braking_action(sa, p, track, sec, v_end, cmd, b_app, h)
             d = min(d, d_end)
+            b_app = b_end
         else:
             h = dt
-            cmd, motor, _, d = braking_action(sa, p, track, sec, v, motor)
+            cmd, motor, _, d, b_app = braking_action(sa, p, track, sec, v, motor, b_app, h)
             settled = abs(motor - cmd) <= 1e-9
         if d > 0.0 and v - d * h <= 0.0:
             x_new = x + v * v / (2.0 * d)
@@ -379,7 +406,8 @@ def continuation_ok(sa, p, adh, track, state, motor, auth, limits):
         if k >= EXACT_MIN and state[S_W1] * r <= v and state[S_W1 + 1] * r <= v:
             break
         sec = section_index(track, state[S_X], 0)
-        _, motor, b, _ = braking_action(sa, p, track, sec, v, motor)
+        _, motor, b, _, _ = braking_action(sa, p, track, sec, v, motor, state[S_BRAKE_APPLIED],
+                                          sa[SH_DT])
         if not advance(state, p, adh, track, motor, b, n_sub, dtp):
             return False
         x = state[S_X]
@@ -387,7 +415,8 @@ def continuation_ok(sa, p, adh, track, state, motor, auth, limits):
             return False
         if limits and state[S_V] > track[section_index(track, x, 0), T_LIMIT] + 1e-12:
             return False
-    return emergency_stop_ok(sa, p, track, state[S_X], state[S_V], motor, auth, limits)
+    return emergency_stop_ok(sa, p, track, state[S_X], state[S_V], motor,
+                             state[S_BRAKE_APPLIED], auth, limits)
 
 
 @nb.njit(cache=True)
@@ -433,7 +462,8 @@ def shield_step(loco, obs, track, p, adh, sa, torque, brake):
     if _safe(sa, p, adh, track, loco, scratch, hi, brake, auth):
         return torque, brake, 0
     # a safe reference: the motor's share of the emergency brake (adhesion-limited braking)
-    _, ref, _, _ = braking_action(sa, p, track, section_index(track, x, 0), v, prev)
+    _, ref, _, _, _ = braking_action(sa, p, track, section_index(track, x, 0), v, prev,
+                                     loco[S_BRAKE_APPLIED], sa[SH_DT])
     if v > 0.0 and ref != hi and _safe(sa, p, adh, track, loco, scratch, ref, brake, auth):
         # the safe torques between ref and the proposal form an interval that contains ref:
         # find the safe torque nearest to the proposal
@@ -459,7 +489,8 @@ def shield_step(loco, obs, track, p, adh, sa, torque, brake):
             flag |= FLAG_COLLISION_UNAVOIDABLE
     if v <= sa[SH_HOLD_SPEED]:  # standing, creeping, or running backwards: hold with the brake
         return 0.0, max(sa[SH_BRAKE], brake), flag
-    cmd, _, b, _ = braking_action(sa, p, track, section_index(track, x, 0), v, prev)
+    cmd, _, b, _, _ = braking_action(sa, p, track, section_index(track, x, 0), v, prev,
+                                     loco[S_BRAKE_APPLIED], sa[SH_DT])
     return cmd, max(b, brake), flag
 
 

@@ -17,11 +17,12 @@ Priority order (the first rule that matches wins):
 3. ``c_within_obstacle`` / ``l_within_obstacle``: an obstacle is near, on a curve / straight.
 4. ``near_to_the_end_brake`` / ``near_to_the_end_drive``: ``mine``: the destination is within
    the braking distance from the section's limit plus end_margin_m (a zone fixed in position,
-   or behind us); *brake* when closer than half the arrival tolerance, or faster than the
-   braking curve sqrt(2 plan_decel (to_go - tol / 2)) (at least end_creep_speed_mps), *drive*
-   otherwise. ``paper-literal``: within the braking distance from the current speed plus
-   end_margin_m; *brake* when v > end_creep_speed_mps or past the destination by more than the
-   tolerance.
+   or behind us); *brake* inside the arrival zone (to go <= dest_tolerance_m, so that every
+   arrival follows braking) or above the braking curve to its edge,
+   sqrt(2 plan_decel (to_go - dest_tolerance_m)) (at least end_creep_speed_mps), *drive*
+   otherwise. ``paper-literal``: within the braking distance from
+   the current speed plus end_margin_m; *brake* when v > end_creep_speed_mps or past the
+   destination by more than the tolerance, *drive* otherwise.
 5. ``begin``: x < begin_zone_m.
 6. on a curve: ``over/max/below_spd_c_no_obstacle`` against the curve's limit.
 7. on straight with a section of lower limit ahead within the braking distance to that limit
@@ -148,15 +149,15 @@ def classify(x, v, gap, track, sec, c):
                 return NEAR_END_BRAKE
             return NEAR_END_DRIVE
     elif to_go <= braking_distance(track[sec, T_LIMIT], 0.0, decel) + c[C_END_MARGIN]:
-        # mine reading: the end zone is fixed (the braking distance from the section's limit),
-        # so braking inside it does not leave it; inside, brake above the braking curve to a
-        # stop half the arrival tolerance before the destination (at least the creep speed),
-        # drive below it, and brake once closer than that
-        stop_at = 0.5 * c[C_DEST_TOL]
-        if to_go <= stop_at:
+        # mine reading: the end zone is fixed (the braking distance from the section's limit
+        # plus end_margin_m), so braking inside it does not leave it; inside, brake within the
+        # arrival zone (every arrival then follows braking) or above the braking curve to its
+        # edge, sqrt(2 plan_decel (to_go - dest_tolerance_m)) (at least the creep speed), drive
+        # below it
+        tol = c[C_DEST_TOL]
+        if to_go <= tol:
             return NEAR_END_BRAKE
-        curve = math.sqrt(2.0 * decel * (to_go - stop_at))
-        if v > max(curve, c[C_END_CREEP_SPEED]):
+        if v > max(math.sqrt(2.0 * decel * (to_go - tol)), c[C_END_CREEP_SPEED]):
             return NEAR_END_BRAKE
         return NEAR_END_DRIVE
     if x < c[C_BEGIN_ZONE]:

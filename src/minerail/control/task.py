@@ -140,14 +140,14 @@ class RewardParams:
     overspeed_c: float = param(1.0, 0.0, 1e6, "penalty per m/s over the limit, per step")
     gap_c: float = param(2.0, 0.0, 1e6, "penalty per m closed on the obstacle inside s_safe "
                          "(paper-literal: per m inside s_safe per step, 1)")
-    arrival: float = param(200.0, 0.0, 1e6, "bonus on reaching the destination "
+    arrival: float = param(50.0, 0.0, 1e6, "bonus on reaching the destination "
                            "(paper-literal: 10)")
-    collision: float = param(200.0, 0.0, 1e6, "penalty on hitting the obstacle "
+    collision: float = param(100.0, 0.0, 1e6, "penalty on hitting the obstacle "
                              "(paper-literal: 100)")
-    rollback: float = param(200.0, 0.0, 1e6, "penalty on rolling back behind the start "
+    rollback: float = param(100.0, 0.0, 1e6, "penalty on rolling back behind the start "
                             "(paper-literal: 10)")
-    overrun: float = param(200.0, 0.0, 1e6, "penalty on running past the destination")
-    reverse_end: float = param(200.0, 0.0, 1e6, "penalty on the 'reverse' end")
+    overrun: float = param(100.0, 0.0, 1e6, "penalty on running past the destination")
+    reverse_end: float = param(100.0, 0.0, 1e6, "penalty on the 'reverse' end")
     progress_c: float = param(1.0, 0.0, 1e6, "reward per metre gained toward the destination")
     time_c: float = param(0.5, 0.0, 1e6, "penalty per second of the episode")
     reverse_c: float = param(1.0, 0.0, 1e6, "penalty per m/s of reverse speed, per step")
