@@ -72,20 +72,24 @@ def speed_taper(p, speed_along_mps, direction):
     return f
 
 
+@nb.njit(inline="always", **CORE)
+def _motor_limit(p, aw):
+    """min(T_max, P / |omega|) at |omega| = ``aw`` (T_max at standstill)."""
+    tmax = p[P_TORQUE_MAX]
+    if aw * tmax > p[P_POWER]:
+        return p[P_POWER] / aw
+    return tmax
+
+
 @nb.njit(**CORE)
 def traction_limit(p, omega_radps, speed_mps, direction):
     """Largest motoring torque per axle (N m, >= 0) of the realistic vehicle with the wheels at
     ``omega_radps`` (the faster axle), the vehicle at ``speed_mps`` and the reverser at
     ``direction`` (+1 / -1): min(T_max, P / |omega|) times the speed cut-off. The ideal
     vehicle: T_max."""
-    tmax = p[P_TORQUE_MAX]
     if p[P_IDEAL] != 0.0:
-        return tmax
-    aw = abs(omega_radps)
-    t = tmax
-    if aw * tmax > p[P_POWER]:
-        t = p[P_POWER] / aw
-    return t * speed_taper(p, speed_mps * direction, direction)
+        return p[P_TORQUE_MAX]
+    return _motor_limit(p, abs(omega_radps)) * speed_taper(p, speed_mps * direction, direction)
 
 
 @nb.njit(**CORE)
@@ -94,13 +98,10 @@ def electric_brake_limit(p, omega_radps, dt_control_s):
     the motor's envelope min(T_max, P / |omega|), faded linearly to zero below the fade speed,
     and at most the torque that stops the axle's share of the vehicle within ``dt_control_s``
     (so it never reverses it). The ideal vehicle: T_max."""
-    tmax = p[P_TORQUE_MAX]
     if p[P_IDEAL] != 0.0:
-        return tmax
+        return p[P_TORQUE_MAX]
     aw = abs(omega_radps)
-    t = tmax
-    if aw * tmax > p[P_POWER]:
-        t = p[P_POWER] / aw
+    t = _motor_limit(p, aw)
     r = p[P_RADIUS]
     wheel_speed = aw * r
     fade = p[P_FADE]
@@ -169,15 +170,58 @@ def at_standstill(p, speed_mps, omega1, omega2):
 
 
 def envelope_curve(p, speeds_mps, direction: float = 1.0):
-    """(motoring torque limit, electric brake limit) per axle at each rolling speed, for plots
-    and tables (control step 0.01 s)."""
+    """(motoring torque limit, electric brake limit) per axle at each rolling speed (a
+    magnitude, moving in the reverser's ``direction``), for plots and tables (control step
+    0.01 s)."""
     import numpy as np
 
     r = p[P_RADIUS]
-    tr = np.array([traction_limit(p, v / r, v, direction) for v in speeds_mps])
+    tr = np.array([traction_limit(p, v / r, direction * v, direction) for v in speeds_mps])
     br = np.array([electric_brake_limit(p, v / r, 0.01) for v in speeds_mps])
     return tr, br
 
 
 __all__ = ["traction_limit", "electric_brake_limit", "motor_torque", "hydraulic_brake",
            "speed_taper", "direction_of", "at_standstill", "envelope_curve"]
+
+
+def envelope_figure(vehicle=None):
+    """Torque per axle and tractive force (both axles) against rolling speed: the motoring
+    envelope forward and in reverse, the electric brake's, and paper Table 1's points (maximum
+    tractive force, hourly rating, maximum speed)."""
+    import numpy as np
+
+    from minerail.analysis.traces import _plt
+    from minerail.physics.params import VehicleParams
+
+    v = vehicle or VehicleParams()
+    p = v.to_array()
+    r = v.wheel_radius_m
+    plt = _plt()
+    speeds = np.linspace(0.0, 3.2, 641)
+    fwd, brk = envelope_curve(p, speeds, 1.0)
+    rev, _ = envelope_curve(p, speeds, -1.0)
+    fig, (ax_t, ax_f) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, k, unit in ((ax_t, 1.0, "torque per axle (N m)"),
+                        (ax_f, 2.0 / r / 1000.0, "tractive force, both axles (kN)")):
+        ax.plot(speeds, k * fwd, lw=1.8, label="motoring, forward")
+        ax.plot(speeds, k * rev, lw=1.2, ls="--", label="motoring, reverse (shunting)")
+        ax.plot(speeds, k * brk, lw=1.2, ls=":", color="k", label="electric brake (fades at 0)")
+        ax.set_xlabel("rolling speed (m/s)")
+        ax.set_ylabel(unit)
+        ax.grid(alpha=0.3)
+    vh = 6.5 / 3.6
+    pts = [(0.0, 4.65, "max. tractive force 4.65 kN"), (vh, 3.2, "hourly 3.2 kN at 6.5 km/h"),
+           (10.2 / 3.6, 0.0, "max. speed 10.2 km/h")]
+    for x, f, text in pts:
+        ax_f.plot([x], [f], "o", color="tab:red", ms=6)
+        ax_f.annotate(text, (x, f), textcoords="offset points", xytext=(6, 6), fontsize=8,
+                      color="tab:red")
+        ax_t.plot([x], [f * 1000.0 * r / 2.0], "o", color="tab:red", ms=6)
+    ax_t.legend(fontsize=8, loc="center right")
+    ax_t.set_title("|T| <= min(T_max, P / |omega|), speed cut-off", fontsize=9)
+    ax_f.set_title("paper Table 1 points in red", fontsize=9)
+    fig.suptitle(f"CTY1.5/6 traction envelope: T_max {v.motor_torque_max_nm:g} N m, "
+                 f"P {v.motor_power_w:.0f} W per axle", fontsize=10)
+    fig.tight_layout()
+    return fig

@@ -46,8 +46,9 @@ GRAVITY_MPS2 = 9.80665
     P_VREV,
     P_FADE,
     P_BRAKE_BUILD,
-) = range(26)
-N_PARAMS = 26
+    P_CHAIN,
+) = range(27)
+N_PARAMS = 27
 # P_MASS is the mass the body equation accelerates (locomotive and cars), P_ADH_MASS the
 # locomotive's own (its weight is the normal load on the driven axles and the load transfer).
 
@@ -122,6 +123,10 @@ class VehicleParams:
     brake_build_up_s: float = param(
         0.5, 0.0, 10.0, "time for the hydraulic brake to build up from 0 to full (assumption)"
     )
+    chain_coupled: bool = param(
+        False, doc="axles coupled by the drive chain (one rotation for both wheelsets; "
+        "spin-critical option, docs/model.md)"
+    )
 
     def check_against(self, cfg) -> None:
         if self.speed_taper_mps >= self.max_speed_mps or (
@@ -172,6 +177,7 @@ class VehicleParams:
         p[P_VREV] = self.reverse_speed_mps
         p[P_FADE] = self.electric_brake_fade_mps
         p[P_BRAKE_BUILD] = self.brake_build_up_s
+        p[P_CHAIN] = 1.0 if self.chain_coupled else 0.0
         if consist is not None and consist.cars > 0:
             cars = consist.total_mass_kg
             m = self.mass_kg + cars
@@ -220,7 +226,8 @@ class ConsistParams:
 
 @dataclass(frozen=True)
 class AdhesionParams:
-    """Polach's creep-force model. Coefficients left at ``nan`` follow SPEC 3.2's fits in mu0."""
+    """Polach's creep-force model. Coefficients left at ``nan`` follow the linear fits in mu0
+    of docs/model.md section 2."""
 
     mu0: float = param(0.4, 0.01, 1.0, "static friction coefficient (paper: 0.2 wet, 0.4 dry)")
     a_ratio: float = param(math.nan, 0.0, 1.0, "A: ratio mu_inf/mu0 (nan = fit: 0.4)")
@@ -241,7 +248,7 @@ def polach_coefficients(
     k_a: float = math.nan,
     k_s: float = math.nan,
 ) -> np.ndarray:
-    """Packed (mu0, A, B, kA, kS). NaN entries take the linear fits in mu0 of SPEC 3.2, which
+    """Packed (mu0, A, B, kA, kS). NaN entries take the linear fits in mu0 (docs/model.md), which
     reproduce Polach's (2005) published dry (mu0 0.55) and wet (mu0 0.30) sets."""
     if not (0.0 < mu0 <= 1.0):
         raise ConfigError(f"mu0 = {mu0!r} is out of range; allowed (0, 1].")
