@@ -16,7 +16,7 @@ The default reading, ``"mine"`` (docs/mdp.md, "Two readings"):
                off earns nothing; standing still inside s_safe costs nothing more).
 ``terminal``   +arrival at the destination; -collision, -rollback (behind the start),
                -overrun (past the destination or at the buffer stop), -reverse (reverse travel
-               beyond its limit).
+               beyond its limit), each failure also -time_c x the run time it leaves unused.
 ``progress``   +progress_c per metre gained toward the destination (negative when moving
                away from it, either way).
 ``time``       -time_c per second: an idle locomotive pays for the time it stands.
@@ -110,11 +110,13 @@ def speed_term(state, v_record, v_current, c, modes, literal, hold_dv):
 
 @nb.njit(cache=True, inline="always")
 def reward_terms(state, x_prev, x, v_record, v_current, limit, gap_prev, gap, dt, end_code, rc,
-                 modes, out):
+                 modes, out, remaining_s=0.0):
     """Fill ``out`` (``R_*``) with the reward terms of a step from (``x_prev``, ``v_record``)
     to (``x``, ``v_current``) lasting ``dt``, and return their sum. ``gap_prev`` and ``gap``
     are the obstacle gaps before and after (inf: none); ``end_code`` is the episode end this
-    step caused (see :mod:`minerail.control.task`)."""
+    step caused (see :mod:`minerail.control.task`); a failure also pays the ``time`` term's
+    rate for ``remaining_s``, the run time it leaves unused (so that failing early never saves
+    the time an idle locomotive pays)."""
     literal = rc[RC_LITERAL] > 0.0
     out[R_SPEED] = speed_term(state, v_record, v_current, rc[RC_SPEED], modes, literal,
                               rc[RC_HOLD_ACCEL] * dt)
@@ -139,6 +141,8 @@ def reward_terms(state, x_prev, x, v_record, v_current, limit, gap_prev, gap, dt
         term = -rc[RC_OVERRUN]
     elif end_code == _REVERSE:
         term = -rc[RC_REVERSE_END]
+    if term < 0.0:
+        term -= rc[RC_TIME] * remaining_s
     out[R_TERMINAL] = term
     dest = rc[RC_DEST]
     out[R_PROGRESS] = rc[RC_PROGRESS] * (abs(dest - x_prev) - abs(dest - x))

@@ -42,8 +42,8 @@ READINGS = ("mine", "paper-literal")
 
 # packed task settings
 (K_SMOOTH_ON, K_SMOOTH_THR, K_TMIN, K_TMAX, K_ROLLBACK, K_REWARD_FREE, K_OVERRUN_X,
- K_REVERSE_END) = range(8)
-N_TASK = 8
+ K_REVERSE_END, K_RUN_TIME) = range(9)
+N_TASK = 9
 
 # per-episode accumulators
 (
@@ -149,7 +149,9 @@ class RewardParams:
     overrun: float = param(100.0, 0.0, 1e6, "penalty on running past the destination")
     reverse_end: float = param(100.0, 0.0, 1e6, "penalty on the 'reverse' end")
     progress_c: float = param(1.0, 0.0, 1e6, "reward per metre gained toward the destination")
-    time_c: float = param(0.5, 0.0, 1e6, "penalty per second of the episode")
+    time_c: float = param(0.5, 0.0, 1e6, "penalty per second of the episode; a failure "
+                         "(collision, rollback, overrun, reverse) also pays it for the run "
+                         "time it leaves unused")
     reverse_c: float = param(1.0, 0.0, 1e6, "penalty per m/s of reverse speed, per step")
     hold_accel_mps2: float = param(0.2, 0.0, 100.0, "'hold' states: the speed term is "
                                    "positive below this |acceleration| (mine reading)")
@@ -212,6 +214,7 @@ class TaskArrays:
         # the literal reading has neither end (the paper lists none)
         k[K_OVERRUN_X] = math.inf if literal else dest + m.overrun_m
         k[K_REVERSE_END] = math.inf if literal else m.reverse_end_m
+        k[K_RUN_TIME] = m.run_time_s
         return cls(c, rc, k, rw.SPEED_MODE.copy(), dest)
 
 
@@ -294,7 +297,7 @@ def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
         r = 0.0
     else:
         r = rw.reward_terms(state, x_prev, x, v_record, v, limit, ep[EP_LAST_GAP], gap, ctrl_dt,
-                            end, rc, modes, terms)
+                            end, rc, modes, terms, max(kp[K_RUN_TIME] - t, 0.0))
     if math.isfinite(gap):
         ep[EP_MET_OBSTACLE] = 1.0
         if gap < ep[EP_MIN_GAP]:
