@@ -326,32 +326,38 @@ def test_what_the_shield_lets_pass_can_still_stop_by_an_independent_computation(
     assert stop <= x + gap - m.s_safe_m + 1e-3, (stop, x + gap - m.s_safe_m, flag)
 
 
+def _drive(cfg, policy, steps, shielded):
+    """An episode of ``policy(k)`` (torque at step k) on a clear track, optionally behind the
+    shield. Returns (sim, shield, end code)."""
+    sim = TaskSim(cfg, mu0=0.4)
+    sim.reset(np.random.default_rng(0), "none")
+    shield = Shield(sim)
+    shield.reset()
+    end = 0
+    for k in range(steps):
+        torque, brake = policy(k), 0.0
+        if shielded:
+            torque, brake, _ = shield.filter(torque)
+        _, _, end, _ = sim.step(torque, brake)
+        if end:
+            break
+    return sim, shield, end
+
+
 def test_reverse_running_is_prevented():
     """A policy that brakes to a stop and keeps commanding the lowest torque (which drives the
     ideal reversible motor backwards) runs no more than a hair backwards behind the shield;
     without the shield it ends 'reverse' or 'rollback'."""
     from minerail.control.task import EP_REV_DIST
 
-    cfg = CONFIGS["paper"]
-    for shielded in (True, False):
-        sim = TaskSim(cfg, mu0=0.4)
-        sim.reset(np.random.default_rng(0), "none")
-        shield = Shield(sim)
-        shield.reset()
-        end = 0
-        for k in range(3000):
-            torque = 300.0 if k < 300 else -300.0
-            brake = 0.0
-            if shielded:
-                torque, brake, _ = shield.filter(torque)
-            _, _, end, _ = sim.step(torque, brake)
-            if end:
-                break
-        if shielded:
-            assert end == 0 and sim.ep[EP_REV_DIST] < 0.01
-            assert shield.summary()["shield_interventions"] > 0
-        else:
-            assert sim.end_name(end) in ("reverse", "rollback")
+    def policy(k):
+        return 300.0 if k < 300 else -300.0
+
+    sim, shield, end = _drive(CONFIGS["paper"], policy, 3000, True)
+    assert end == 0 and sim.ep[EP_REV_DIST] < 0.01
+    assert shield.summary()["shield_interventions"] > 0
+    sim, _, end = _drive(CONFIGS["paper"], policy, 3000, False)
+    assert sim.end_name(end) in ("reverse", "rollback")
 
 
 def test_rolling_away_on_a_grade_is_prevented():
@@ -362,23 +368,14 @@ def test_rolling_away_on_a_grade_is_prevented():
     raw["track"] = {"name": "climb", "sections": [
         {"length_m": 150.0, "speed_limit_mps": 2.83, "grade_permille": 30.0}]}
     cfg = from_mapping(raw)
-    for shielded in (True, False):
-        sim = TaskSim(cfg, mu0=0.4)
-        sim.reset(np.random.default_rng(0), "none")
-        shield = Shield(sim)
-        shield.reset()
-        for k in range(2000):
-            torque = 300.0 if k < 100 else 0.0
-            brake = 0.0
-            if shielded:
-                torque, brake, _ = shield.filter(torque)
-            _, _, end, _ = sim.step(torque, brake)
-            if end:
-                break
-        if shielded:
-            assert sim.ep[EP_REV_DIST] < 0.05
-        else:
-            assert sim.end_name(end) in ("reverse", "rollback")
+
+    def policy(k):
+        return 300.0 if k < 100 else 0.0
+
+    sim, _, _ = _drive(cfg, policy, 2000, True)
+    assert sim.ep[EP_REV_DIST] < 0.05
+    sim, _, end = _drive(cfg, policy, 2000, False)
+    assert sim.end_name(end) in ("reverse", "rollback")
 
 
 def test_the_end_of_authority_is_the_overrun_line():
