@@ -261,7 +261,11 @@ def test_end_rollback():
         if term:
             break
     assert info["end_reason"] == "rollback" and info["position_m"] < -0.05
-    assert info["terms"]["terminal"] == -load_config("clear").reward.rollback
+    cfg = load_config("clear")
+    # the penalty, and the time cost of the run time the failure leaves unused
+    unused = cfg.mdp.run_time_s - info["time_s"]
+    assert info["terms"]["terminal"] == pytest.approx(
+        -cfg.reward.rollback - cfg.reward.time_c * unused)
 
 
 def test_end_collision():
@@ -275,7 +279,10 @@ def test_end_collision():
             break
     assert info["end_reason"] == "collision" and info["gap_m"] <= 0.0
     assert info["min_gap_m"] <= 0.0
-    assert info["terms"]["terminal"] == -load_config("standing").reward.collision
+    cfg = load_config("standing")
+    unused = cfg.mdp.run_time_s - info["time_s"]
+    assert info["terms"]["terminal"] == pytest.approx(
+        -cfg.reward.collision - cfg.reward.time_c * unused)
 
 
 class FailingBackend:
