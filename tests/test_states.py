@@ -1,5 +1,6 @@
-"""The 16-state classifier (SPEC 4.1): every state from a hand-made situation, the priority
-order, configurable thresholds, and a few states reached through the environment."""
+"""The 16-state classifier (paper Table 3, docs/mdp.md): every state from a hand-made
+situation, the priority order, configurable thresholds, and a few states reached through the
+environment."""
 
 import math
 
@@ -31,8 +32,8 @@ SITUATIONS = [
     (70.0, 1.6, INF, "over_spd_c_no_obstacle", "curve, v > 1.42"),
     (70.0, 0.8, INF, "below_spd_c_no_obstacle", "curve, v < 1.27"),
     (20.0, 1.0, 6.0, "l_within_obstacle", "straight, 6 m < 5 + 0.625 + 2 m"),
-    (148.0, 2.0, INF, "near_to_the_end_brake", "2 m to go <= 2.5 m braking + 0.5 m, fast"),
-    (149.6, 0.2, INF, "near_to_the_end_drive", "0.4 m to go, creeping (0.2 < 0.3 m/s)"),
+    (148.0, 2.0, INF, "near_to_the_end_brake", "2 m to go, above sqrt(1.6 * 1.5) = 1.55 m/s"),
+    (149.4, 0.2, INF, "near_to_the_end_drive", "0.6 m to go, creeping (0.2 < 0.3 m/s)"),
     (49.5, 1.35, INF, "max_spd_l_to_c", "0.5 m before the curve, at the curve's max"),
     (47.0, 2.5, INF, "over_spd_l_to_c", "3 m before the curve <= 2.65 + 1 m braking to 1.42"),
     (49.5, 1.0, INF, "below_spd_l_to_c", "0.5 m before the curve, below its limit"),
@@ -67,7 +68,7 @@ def test_second_straight_has_no_lower_limit_ahead():
         (0.2, 0.3, INF, "begin", "begin beats the speed classes"),
         (49.5, 1.0, 6.0, "l_within_obstacle", "an obstacle beats the curve ahead"),
         (70.0, 0.0, 3.0, "obstacle_stop", "stopped at an obstacle on a curve"),
-        (150.4, 0.2, INF, "near_to_the_end_drive", "just past, within tolerance, creeping"),
+        (150.4, 0.2, INF, "near_to_the_end_brake", "just past, within tolerance: stop here"),
         (151.0, 0.0, INF, "near_to_the_end_brake", "beyond the tolerance past the destination"),
         (20.0, 1.0, 20.0, "below_spd_l_no_obstacle", "an obstacle far ahead is not near"),
     ],
@@ -100,6 +101,47 @@ def test_thresholds_are_configurable():
 def test_classify_handles_reverse_and_nonfinite_gap():
     assert classify(20.0, -1.0) == "below_spd_l_no_obstacle"
     assert classify(20.0, 0.0, -0.5) == "obstacle_stop"  # touching: still near
+
+
+LIT = TaskArrays.from_config(load_config("paper-literal")).classifier
+
+
+def test_running_backwards_closes_on_nothing_ahead():
+    # 48 m behind an obstacle at -12 m/s: the literal reading's braking distance from |v|
+    # (90 m) made it "near"; running backwards closes on no obstacle ahead
+    assert classify(20.0, -12.0, 48.0) == "below_spd_l_no_obstacle"
+    assert classify(20.0, -12.0, 48.0, cls=LIT) == "l_within_obstacle"
+    # still near when really close, whatever the direction, and stopping there is a stop
+    assert classify(20.0, -1.0, 6.0) == "l_within_obstacle"
+    assert classify(20.0, 0.0, 6.0) == "obstacle_stop"
+    # forward, the braking distance counts: 2 m/s needs 2.5 m at 0.8 m/s^2
+    assert classify(20.0, 2.0, 9.4) == "l_within_obstacle"
+    # near the destination, running away from it is a reason to speed up (forward)
+    assert classify(148.0, -2.0) == "near_to_the_end_drive"
+    assert classify(147.0, -2.0, cls=LIT) == "near_to_the_end_drive"
+
+
+def test_the_end_zone_is_fixed_and_braking_follows_a_curve():
+    # the zone: 2.83^2 / 1.6 + 0.5 = 5.5 m before the destination, whatever the speed
+    assert classify(144.4, 0.2) == "below_spd_l_no_obstacle"
+    assert classify(144.6, 0.2) == "near_to_the_end_drive"
+    assert classify(144.6, 0.2, cls=LIT) == "below_spd_l_no_obstacle"  # literal: from v
+    # inside, the braking curve to the arrival zone's edge: at 2 m to go sqrt(1.6 * 1.5)
+    assert classify(148.0, 1.5) == "near_to_the_end_drive"
+    assert classify(148.0, 1.6) == "near_to_the_end_brake"
+    assert classify(149.1, 0.2) == "near_to_the_end_drive"  # below the creep speed
+    assert classify(149.6, 0.1) == "near_to_the_end_brake"  # inside the arrival zone
+    # the literal reading: a zone from the braking distance at the current speed
+    assert classify(148.0, 2.0, cls=LIT) == "near_to_the_end_brake"
+    assert classify(149.6, 0.2, cls=LIT) == "near_to_the_end_drive"
+
+
+def test_creeping_into_the_arrival_zone_brakes():
+    # within half the tolerance (0.25 m) before the destination: brake to stop in the zone
+    assert classify(149.8, 0.2) == "near_to_the_end_brake"
+    assert classify(149.8, 0.2, cls=LIT) == "near_to_the_end_drive"
+    assert classify(149.4, 0.2) == "near_to_the_end_drive"
+    assert classify(150.4, 0.2, cls=LIT) == "near_to_the_end_drive"  # literal: creep on
 
 
 def test_lower_limit_ahead():
