@@ -14,14 +14,14 @@ def test_step_before_reset_raises():
 
 
 def test_step_after_termination_raises_and_reset_reopens():
-    env = MineLocoEnv("paper")
+    env = MineLocoEnv("paper-ideal")  # the ideal reversible motor: -300 N m drives backwards
     env.reset(seed=0, options={"scenario": "none"})
     terminated = False
     for _ in range(20000):  # full reverse torque from standstill rolls back within seconds
         _, _, terminated, truncated, info = env.step(0)
         if terminated:
             break
-    assert terminated and info["end_reason"] == "rollback"
+    assert terminated and info["end_reason"] in ("rollback", "reverse")
     with pytest.raises(RuntimeError, match="after the episode ended"):
         env.step(0)
     env.reset(seed=1)
