@@ -2,8 +2,9 @@
 
 A trace is the array of recorded states of :meth:`minerail.physics.stepper.Locomotive.run`:
 one row per recorded control step, columns ``STATE_FIELDS``. Each row is the state at its
-``time_s``; ``torque_nm`` and ``brake_nm`` are the commands applied during the control step that
-ended there (zero in the first row, the initial state).
+``time_s``; ``torque_nm`` and ``brake_nm`` are the commands of the control step that ended there,
+``motor_torque_nm`` and ``brake_applied_nm`` what the traction envelope and the brake build-up
+applied of them (docs/model.md section 3); all four are zero in the first row, the initial state.
 """
 
 from __future__ import annotations
@@ -103,8 +104,9 @@ def _plt():
 
 
 def trace_figure(frame: pd.DataFrame, title: str = ""):
-    """Speed (body and wheels, with the section's limit), torque commands, and creep against
-    time: the figure of ``minerail simulate --plot``."""
+    """Speed (body and wheels, with the section's limit), the torques the envelope and the
+    brake applied (dotted: the commands, where they differ), and creep against time: the
+    figure of ``minerail simulate --plot``."""
     plt = _plt()
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True,
                              gridspec_kw={"height_ratios": [3, 1.2, 1.2]})
@@ -133,10 +135,18 @@ def trace_figure(frame: pd.DataFrame, title: str = ""):
     if title:
         ax.set_title(title)
     ax = axes[1]
-    ax.step(t, frame["torque_nm"], where="pre", color="tab:green", lw=1.0, label="motor torque")
-    if (frame["brake_nm"] != 0).any():
-        ax.step(t, -frame["brake_nm"], where="pre", color="tab:purple", lw=1.0,
-                label="hydraulic brake (shown negative)")
+    applied = frame["motor_torque_nm"] if "motor_torque_nm" in frame else frame["torque_nm"]
+    ax.step(t, applied, where="pre", color="tab:green", lw=1.2, label="motor torque applied")
+    if not np.array_equal(applied.to_numpy(), frame["torque_nm"].to_numpy()):
+        ax.step(t, frame["torque_nm"], where="pre", color="tab:green", lw=0.8, ls=":",
+                label="commanded")
+    brake = frame["brake_applied_nm"] if "brake_applied_nm" in frame else frame["brake_nm"]
+    if (brake != 0).any() or (frame["brake_nm"] != 0).any():
+        ax.step(t, -brake, where="pre", color="tab:purple", lw=1.2,
+                label="hydraulic brake applied (shown negative)")
+        if not np.array_equal(brake.to_numpy(), frame["brake_nm"].to_numpy()):
+            ax.step(t, -frame["brake_nm"], where="pre", color="tab:purple", lw=0.8, ls=":",
+                    label="brake commanded")
     ax.set_ylabel("torque per\naxle (N m)")
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)

@@ -68,7 +68,8 @@ def register(sub) -> None:
     p.add_argument("--every", type=int, default=1, metavar="N",
                    help="record every N-th control step in --out and --plot (default 1)")
     p.add_argument("--plot", default=None, metavar="FILE.png",
-                   help="speed, torque and creep against time as a PNG")
+                   help="speed, the applied motor torque (and the command where the envelope "
+                   "cut it) and creep against time as a PNG")
     p.add_argument("--json", action="store_true", help="print the summary as JSON to stdout")
     add_quiet(p)
     p.set_defaults(func=_run)
