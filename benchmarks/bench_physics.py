@@ -34,7 +34,9 @@ N_SUB = 10
 DT = 0.001
 
 
-@nb.njit(cache=True)
+# not cached: numba's cache would keep the compiled core inside these drivers after the core
+# changed (it checks only this file), and the table would time the old core
+@nb.njit
 def _drive(state, p, adh, track, torques, brakes, n_sub, dt):
     ok = True
     for k in range(torques.shape[0]):
@@ -42,7 +44,7 @@ def _drive(state, p, adh, track, torques, brakes, n_sub, dt):
     return ok
 
 
-@nb.njit(cache=True)
+@nb.njit
 def _drive_batch(states, p, adh, track, torques, brakes, n_sub, dt, ok):
     for k in range(torques.shape[0]):
         dyn.advance_batch(states, p, adh, track, torques[k], brakes[k], n_sub, dt, ok)

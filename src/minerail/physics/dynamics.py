@@ -36,7 +36,7 @@ import numba as nb
 import numpy as np
 
 from minerail.physics.adhesion import FASTMATH, JIT, polach
-from minerail.physics.envelope import at_standstill, hydraulic_brake, motor_torque
+from minerail.physics.envelope import _at_standstill, _hydraulic_brake, _motor_torque
 from minerail.physics.params import (
     A_A,
     A_B,
@@ -161,18 +161,19 @@ def _flush(x):
     return 0.0 if abs(x) < TINY else x
 
 
-@nb.njit(**CORE)
+@nb.njit(inline="always", **CORE)
 def form_commands(state, p, torque_nm, brake_nm, dt_control_s):
     """The torques of one control step from the commands and the state at its start: the motor
     torque through the traction envelope and the hydraulic brake through its build-up
     (:mod:`minerail.physics.envelope`). Records commands and applied torques in the state and
     returns (motor torque per axle, hydraulic brake per axle). The ideal vehicle: the commands
-    clipped to +-T_max and [0, B_max]; a NaN brake makes the torque NaN."""
+    clipped to +-T_max and [0, B_max]; a NaN brake makes the torque NaN. Inlined, with the
+    envelope's bodies, into :func:`advance` and the batched kernel."""
     state[S_TORQUE] = torque_nm
     state[S_BRAKE] = brake_nm
-    tq = motor_torque(p, torque_nm, state[S_W1], state[S_W2], state[S_V], state[S_REVERSER],
+    tq = _motor_torque(p, torque_nm, state[S_W1], state[S_W2], state[S_V], state[S_REVERSER],
                       dt_control_s)
-    b = hydraulic_brake(p, brake_nm, state[S_BRAKE_APPLIED], dt_control_s)
+    b = _hydraulic_brake(p, brake_nm, state[S_BRAKE_APPLIED], dt_control_s)
     if b != b:
         tq = b
         b = 0.0
@@ -191,7 +192,7 @@ def set_reverser(state, p, direction):
     if d == now:
         state[S_REVERSER] = d
         return True
-    if at_standstill(p, state[S_V], state[S_W1], state[S_W2]):
+    if _at_standstill(p, state[S_V], state[S_W1], state[S_W2]):
         state[S_REVERSER] = d
         return True
     return False
@@ -552,7 +553,7 @@ def _vehicle(p, dt):
             p[P_SPIN_VEL], min(1.0, dt / ACCEL_FILTER_S), 1.0 / dt)
 
 
-@nb.njit(**CORE)
+@nb.njit(_nrt=False, **CORE)
 def _integrate(state, p, adh, track, tq, bcmd, n_sub, dt):
     """``n_sub`` substeps of ``dt`` at the constant motor torque ``tq`` and hydraulic brake
     ``bcmd`` per axle (as :func:`form_commands` formed them), with the state held in locals.
@@ -732,7 +733,10 @@ def is_finite_state(state):
     return True
 
 
-@nb.njit(**JIT)
+# advance and _integrate keep no reference counts (they allocate nothing; the caller holds the
+# arrays): each count is an atomic update, and with form_commands a call of its own they cost a
+# control step some 30 ns, 5 % of the single-vehicle speed (docs/model.md, speed).
+@nb.njit(_nrt=False, **CORE)
 def advance(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
     """One control step: ``n_sub`` physics substeps of ``dt`` at constant torque commands.
 

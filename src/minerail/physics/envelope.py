@@ -50,14 +50,14 @@ from minerail.physics.params import (
 CORE = dict(fastmath=FASTMATH, **JIT)
 
 
-@nb.njit(**CORE)
-def direction_of(reverser):
+@nb.njit(inline="always", **CORE)
+def _direction_of(reverser):
     """+1 (forward) unless the reverser field says reverse (< 0)."""
     return -1.0 if reverser < 0.0 else 1.0
 
 
-@nb.njit(**CORE)
-def speed_taper(p, speed_along_mps, direction):
+@nb.njit(inline="always", **CORE)
+def _speed_taper(p, speed_along_mps, direction):
     """Factor in [0, 1] of the speed cut-off at ``speed_along_mps`` (the vehicle speed in the
     driving direction): 1 below the limit minus the taper band, 0 at and above the limit."""
     vlim = p[P_VMAX] if direction > 0.0 else p[P_VREV]
@@ -81,19 +81,19 @@ def _motor_limit(p, aw):
     return tmax
 
 
-@nb.njit(**CORE)
-def traction_limit(p, omega_radps, speed_mps, direction):
+@nb.njit(inline="always", **CORE)
+def _traction_limit(p, omega_radps, speed_mps, direction):
     """Largest motoring torque per axle (N m, >= 0) of the realistic vehicle with the wheels at
     ``omega_radps`` (the faster axle), the vehicle at ``speed_mps`` and the reverser at
     ``direction`` (+1 / -1): min(T_max, P / |omega|) times the speed cut-off. The ideal
     vehicle: T_max."""
     if p[P_IDEAL] != 0.0:
         return p[P_TORQUE_MAX]
-    return _motor_limit(p, abs(omega_radps)) * speed_taper(p, speed_mps * direction, direction)
+    return _motor_limit(p, abs(omega_radps)) * _speed_taper(p, speed_mps * direction, direction)
 
 
-@nb.njit(**CORE)
-def electric_brake_limit(p, omega_radps, dt_control_s):
+@nb.njit(inline="always", **CORE)
+def _electric_brake_limit(p, omega_radps, dt_control_s):
     """Largest electric braking torque per axle (N m, >= 0) at wheel speed ``omega_radps``:
     the motor's envelope min(T_max, P / |omega|), faded linearly to zero below the fade speed,
     and at most the torque that stops the axle's share of the vehicle within ``dt_control_s``
@@ -112,8 +112,8 @@ def electric_brake_limit(p, omega_radps, dt_control_s):
     return min(t, stop)
 
 
-@nb.njit(**CORE)
-def motor_torque(p, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control_s):
+@nb.njit(inline="always", **CORE)
+def _motor_torque(p, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control_s):
     """The torque per axle the motor applies for a command ``torque_cmd`` (N m, signed along
     +x) with the wheels at ``omega1``, ``omega2`` and the vehicle at ``speed_mps`` at the start
     of the control step. A NaN command gives NaN (the step then fails visibly)."""
@@ -126,20 +126,20 @@ def motor_torque(p, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control_
             tq = -tmax
         return tq
     om = omega1 if abs(omega1) >= abs(omega2) else omega2
-    d = direction_of(reverser)
+    d = _direction_of(reverser)
     if torque_cmd * d > 0.0:  # motoring in the reverser's direction
-        lim = traction_limit(p, om, speed_mps, d)
+        lim = _traction_limit(p, om, speed_mps, d)
         mag = min(abs(torque_cmd), lim)
         return d * mag
     if torque_cmd == 0.0 or om == 0.0:
         return 0.0
-    lim = electric_brake_limit(p, om, dt_control_s)
+    lim = _electric_brake_limit(p, om, dt_control_s)
     mag = min(abs(torque_cmd), lim)
     return -mag if om > 0.0 else mag
 
 
-@nb.njit(**CORE)
-def hydraulic_brake(p, brake_cmd, applied_before, dt_control_s):
+@nb.njit(inline="always", **CORE)
+def _hydraulic_brake(p, brake_cmd, applied_before, dt_control_s):
     """The hydraulic brake torque per axle applied during the control step: the command clipped
     to [0, B_max], approached from the torque applied before at B_max / build-up time (at once
     if the build-up time is 0 or the vehicle is ideal). NaN stays NaN."""
@@ -161,12 +161,24 @@ def hydraulic_brake(p, brake_cmd, applied_before, dt_control_s):
     return b
 
 
-@nb.njit(**CORE)
-def at_standstill(p, speed_mps, omega1, omega2):
+@nb.njit(inline="always", **CORE)
+def _at_standstill(p, speed_mps, omega1, omega2):
     """True if the vehicle and both wheels stand (within the stop speed)."""
     eps = p[P_STOP_SPEED]
     r = p[P_RADIUS]
     return abs(speed_mps) <= eps and abs(omega1 * r) <= eps and abs(omega2 * r) <= eps
+
+
+# The public functions, compiled as calls; the core (``dynamics.form_commands``) inlines the
+# bodies above instead: a call passing ``p`` costs two atomic reference-count updates, more
+# than the envelope itself (same operations, same flags, so the same numbers either way).
+direction_of = nb.njit(**CORE)(_direction_of.py_func)
+speed_taper = nb.njit(**CORE)(_speed_taper.py_func)
+traction_limit = nb.njit(**CORE)(_traction_limit.py_func)
+electric_brake_limit = nb.njit(**CORE)(_electric_brake_limit.py_func)
+motor_torque = nb.njit(**CORE)(_motor_torque.py_func)
+hydraulic_brake = nb.njit(**CORE)(_hydraulic_brake.py_func)
+at_standstill = nb.njit(**CORE)(_at_standstill.py_func)
 
 
 def envelope_curve(p, speeds_mps, direction: float = 1.0):
