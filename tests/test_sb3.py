@@ -60,8 +60,10 @@ def test_tiny_training_saves_and_evaluates(algo, tmp_path):
     assert (run / "model.zip").exists() and res["files"]["model"].endswith("model.zip")
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["algo"] == algo and manifest["timesteps"] == 300
-    model, _ = deep.load_agent(run)
-    assert type(model).__name__ == algo.upper()
+    policy, _ = deep.load_agent(run)
+    assert type(policy).__name__ == {"dqn": "DQNPolicy", "ppo": "ActorCriticPolicy",
+                                     "sac": "SACPolicy"}[algo]
+    assert manifest["files"]["policy_sha256"]
     rngs = [np.random.default_rng(s) for s in (5, 6)]
     rows = deep.evaluate_batch(run, cfg, rngs, "standing", 0.3)
     assert len(rows) == 2
@@ -85,8 +87,45 @@ def test_same_seed_same_weights(tmp_path):
                        eval_episodes=1)
     ma, _ = deep.load_agent(tmp_path / "a")
     mb, _ = deep.load_agent(tmp_path / "b")
-    for pa, pb in zip(ma.policy.parameters(), mb.policy.parameters(), strict=True):
+    for pa, pb in zip(ma.parameters(), mb.parameters(), strict=True):
         assert torch.equal(pa, pb)
+
+
+@pytest.mark.slow
+def test_loading_is_weights_only_and_refuses_foreign_folders(tmp_path, monkeypatch):
+    import torch
+    from stable_baselines3 import PPO
+
+    cfg = load_config("paper")
+    run = tmp_path / "run"
+    deep.train_sb3(cfg, "ppo", seed=2, out_dir=run, timesteps=256, quiet=True,
+                   eval_episodes=1, hyper={"policy_kwargs": {"net_arch": [16, 16]}})
+    sb3_model = PPO.load(run / "model.zip", device="cpu")  # the reference: SB3's own loader
+    (run / "model.zip").unlink()  # never needed to load a run
+    calls = []
+    real = torch.load
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs.get("weights_only"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", spy)
+    policy, manifest = deep.load_agent(run)
+    assert calls == [True]
+    obs = np.random.default_rng(0).uniform(-1, 1, (8, 10)).astype(np.float32)
+    assert np.array_equal(policy.predict(obs, deterministic=True)[0],
+                          sb3_model.predict(obs, deterministic=True)[0])
+    # tampered weights, an unfinished run or someone else's folder are refused
+    (run / "policy.pt").write_bytes((run / "policy.pt").read_bytes() + b"x")
+    with pytest.raises(ConfigError, match="SHA-256"):
+        deep.load_agent(run)
+    manifest["complete"] = False
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ConfigError, match="did not finish"):
+        deep.load_agent(run)
+    (run / "manifest.json").write_text(json.dumps({"kind": "other"}))
+    with pytest.raises(ConfigError, match="does not describe"):
+        deep.load_agent(run)
 
 
 @pytest.mark.slow
@@ -94,7 +133,7 @@ def test_cli_dispatch(tmp_path):
     out = tmp_path / "ppo"
     assert cli(["train", "--algo", "ppo", "--timesteps", "128", "--out", str(out),
                 "--quiet"]) == 0
-    assert (out / "model.zip").exists()
+    assert (out / "policy.pt").exists()
     assert cli(["train", "--algo", "ppo", "--timesteps", "128", "--out", str(out),
                 "--quiet"]) == 2  # refuses to overwrite a run
 

@@ -10,14 +10,18 @@ and with an action repeat (default 10: one decision per 0.1 s; the physics and t
 step every 10 ms, and the rewards of the repeated steps are summed). The repeat shortens the
 horizon from 15 000 to 1 500 decisions, which is what makes a 150 s episode learnable at all.
 
-Models are saved in SB3's own format (``model.zip``) beside a ``manifest.json`` that records how
-the environment was wrapped; :func:`load_agent` rebuilds the same wrappers. Evaluation uses the
+A run folder holds the policy network's weights (``policy.pt``, tensors only), a
+``manifest.json`` (JSON: algorithm, hyperparameters, config, how the environment was wrapped,
+the weights' SHA-256) and SB3's own ``model.zip`` (for resuming with SB3; it holds pickled
+objects and is never read here). :func:`load_agent` rebuilds the policy from the manifest and
+loads the weights with ``torch.load(weights_only=True)``. Evaluation uses the
 task's per-episode metrics (:func:`minerail.analysis.metrics.episode_metrics`), the same as every
 other controller's.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
@@ -32,10 +36,9 @@ from minerail.errors import ConfigError
 
 ALGOS = ("dqn", "ppo", "sac")
 DQN_GRID_NM = 10.0
-DEFAULT_TIMESTEPS = 1_000_000  # environment steps (10 ms control steps)
-DEFAULT_ACTION_REPEAT = 10
 EVAL_EPISODES = 5
 MODEL_FILE = "model.zip"
+POLICY_FILE = "policy.pt"
 MANIFEST = "manifest.json"
 METRICS = "metrics.parquet"
 
@@ -93,8 +96,7 @@ class ActionRepeat(gym.Wrapper):
         return obs, total, terminated, truncated, info
 
 
-def make_env(cfg, algo: str, mu0: float | None = None,
-             action_repeat: int = DEFAULT_ACTION_REPEAT):
+def make_env(cfg, algo: str, mu0: float | None = None, action_repeat: int | None = None):
     """The training and evaluation environment of ``algo`` (time limit from the config)."""
     import minerail.envs as menvs
 
@@ -103,7 +105,8 @@ def make_env(cfg, algo: str, mu0: float | None = None,
                           f"{', '.join(ALGOS)}.")
     action = DQN_GRID_NM if algo == "dqn" else "continuous"
     env = menvs.make(cfg, observation="continuous", action=action, mu0=mu0)
-    return ScaledObservation(ActionRepeat(env, action_repeat))
+    repeat = default_action_repeat(algo) if action_repeat is None else action_repeat
+    return ScaledObservation(ActionRepeat(env, repeat))
 
 
 def hyperparameters(algo: str) -> dict[str, Any]:
@@ -119,14 +122,29 @@ def hyperparameters(algo: str) -> dict[str, Any]:
             "batch_size": 256, "gamma": 0.99, "tau": 0.005}
 
 
+def default_action_repeat(algo: str) -> int:
+    """Control steps each decision is held for."""
+    return 20
+
+
+def default_timesteps(algo: str) -> int:
+    """The environment-step budget of ``minerail train --algo`` without ``--timesteps``."""
+    return {"ppo": 24_000_000, "sac": 3_000_000, "dqn": 6_000_000}[algo]
+
+
+def default_reward_scale(algo: str) -> float:
+    """The fixed factor on the rewards the learner sees."""
+    return 0.1
+
+
 def default_envs(algo: str) -> int:
     """Lanes of the vector env an algorithm trains on (on-policy PPO wants many)."""
     return {"ppo": 16, "sac": 4, "dqn": 8}[algo]
 
 
 def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = None,
-                 action_repeat: int = DEFAULT_ACTION_REPEAT, shield: bool = False,
-                 max_episode_steps: int | None = None):
+                 action_repeat: int | None = None, shield: bool = False,
+                 max_episode_steps: int | None = None, reward_scale: float = 1.0):
     """The training env of ``algo``: ``n_envs`` lanes of the native vector env
     (:class:`~minerail.envs.sb3_vec.MineLocoSB3VecEnv`, one process), with the same action
     grid, action repeat and observation scaling as :func:`make_env`, behind the shield if
@@ -137,10 +155,12 @@ def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = 
         raise ConfigError(f"--algo {algo!r} is not allowed here; choose one of "
                           f"{', '.join(ALGOS)}.")
     n = default_envs(algo) if n_envs is None else n_envs
+    repeat = default_action_repeat(algo) if action_repeat is None else action_repeat
     action = DQN_GRID_NM if algo == "dqn" else "continuous"
     return MineLocoSB3VecEnv(n, cfg, observation="continuous", action=action, mu0=mu0,
-                             action_repeat=action_repeat, scale_observation=True,
-                             shield=shield, max_episode_steps=max_episode_steps)
+                             action_repeat=repeat, scale_observation=True,
+                             shield=shield, max_episode_steps=max_episode_steps,
+                             reward_scale=reward_scale)
 
 
 CURVE = "learning_curve.parquet"
@@ -163,10 +183,12 @@ def _curve_point(model, cfg, manifest, rngs, env_steps: int, wall_s: float) -> d
 
 def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
               timesteps: int | None = None, quiet: bool = False,
-              action_repeat: int = DEFAULT_ACTION_REPEAT,
+              action_repeat: int | None = None,
               eval_episodes: int = EVAL_EPISODES, shield: bool = False,
               n_envs: int | None = None, curve_points: int = 10,
-              curve_scenarios: int = CURVE_SCENARIOS) -> dict[str, Any]:
+              curve_scenarios: int = CURVE_SCENARIOS,
+              hyper: dict[str, Any] | None = None,
+              reward_scale: float | None = None) -> dict[str, Any]:
     """Train ``algo`` on ``cfg``'s task for ``timesteps`` environment steps (10 ms control
     steps, summed over the lanes; each decision of the agent is ``action_repeat`` of them) on
     the native vector env, behind the shield if ``shield``; write ``model.zip``,
@@ -179,7 +201,9 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
     from minerail.experiments.runio import environment_record, write_json, write_parquet
 
     cls = algo_class(algo)
-    steps = DEFAULT_TIMESTEPS if timesteps is None else int(timesteps)
+    steps = default_timesteps(algo) if timesteps is None else int(timesteps)
+    if action_repeat is None:
+        action_repeat = default_action_repeat(algo)
     if steps < 1:
         raise ConfigError(f"--timesteps = {steps} must be at least 1.")
     if curve_points < 0 or curve_scenarios < 1:
@@ -189,15 +213,18 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
         raise ConfigError(f"--out {str(out)!r} already holds a run; choose another --out.")
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # one core per run: runs are parallel, not threads
-    venv = make_vec_env(cfg, algo, n_envs, action_repeat=action_repeat, shield=shield)
+    scale = default_reward_scale(algo) if reward_scale is None else float(reward_scale)
+    venv = make_vec_env(cfg, algo, n_envs, action_repeat=action_repeat, shield=shield,
+                        reward_scale=scale)
     venv.seed(int(seed))
     venv.action_space.seed(int(seed))
-    hyper = hyperparameters(algo)
+    hyper = {**hyperparameters(algo), **(hyper or {})}
     model = cls("MlpPolicy", venv, seed=int(seed), device="cpu", verbose=0, **hyper)
     manifest = {
         "kind": "minerail-sb3", "complete": False, "algo": algo, "seed": int(seed),
         "timesteps": steps, "timesteps_unit": "environment steps (10 ms control steps)",
         "action_repeat": int(action_repeat), "n_envs": venv.num_envs, "shield": bool(shield),
+        "reward_scale": scale,
         "action": "grid" if algo == "dqn" else "continuous",
         "dqn_grid_nm": DQN_GRID_NM if algo == "dqn" else None,
         "observation": "continuous, scaled to [-1, 1] from the feature bounds",
@@ -211,22 +238,33 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
     every = steps / curve_points if curve_points else math.inf
     t0 = time.perf_counter()
 
+    ends: dict[str, int] = {}  # training episodes' ends since the last curve point
+
     def point() -> None:
         rngs = [np.random.default_rng(s) for s in curve_seeds]
         curve.append(_curve_point(model, cfg, manifest, rngs, venv.venv.env_steps,
                                   time.perf_counter() - t0))
+        done = sum(ends.values())
+        curve[-1]["train_episodes"] = done
+        curve[-1]["train_arrival_rate"] = ends.get("destination", 0) / done if done else math.nan
+        curve[-1]["train_ends"] = json.dumps(dict(sorted(ends.items())))
+        ends.clear()
         if not quiet:
             c = curve[-1]
             print(f"{algo}: {c['env_steps']:,} env steps, {c['wall_s']:.0f} s: greedy arrival "
                   f"{c['arrival_rate']:.0%}, collisions {c['collision_rate']:.0%}, return "
-                  f"{c['mean_return']:.1f}", file=sys.stderr)
+                  f"{c['mean_return']:.1f}; training episodes {c['train_ends']}",
+                  file=sys.stderr)
 
-    callback = _budget_callback(venv.venv, steps, every, point)
+    callback = _budget_callback(venv.venv, steps, every, point, ends)
     model.learn(total_timesteps=steps, progress_bar=False, callback=callback)
     if curve_points and (not curve or curve[-1]["env_steps"] != venv.venv.env_steps):
         point()
     train_s = time.perf_counter() - t0
-    model.save(out / MODEL_FILE)
+    model.save(out / MODEL_FILE)  # SB3's format, to resume with SB3; never loaded here
+    save_policy(model, out / POLICY_FILE)
+    manifest["files"]["policy"] = POLICY_FILE
+    manifest["files"]["policy_sha256"] = _file_sha256(out / POLICY_FILE)
     import pandas as pd
 
     from minerail.analysis.metrics import CODES
@@ -263,9 +301,10 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
                       "learning_curve": str(out / CURVE), "manifest": str(out / MANIFEST)}}
 
 
-def _budget_callback(venv, budget: int, every: float, point):
+def _budget_callback(venv, budget: int, every: float, point, ends: dict[str, int]):
     """An SB3 callback that stops training once the vector env has taken ``budget`` control
-    steps and calls ``point()`` each time another ``every`` of them have passed."""
+    steps, calls ``point()`` each time another ``every`` of them have passed and counts the
+    training episodes' end reasons into ``ends``."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Budget(BaseCallback):
@@ -274,6 +313,9 @@ def _budget_callback(venv, budget: int, every: float, point):
             self.next_point = every
 
         def _on_step(self) -> bool:
+            for info in self.locals.get("infos", ()):
+                if "end_reason" in info:
+                    ends[info["end_reason"]] = ends.get(info["end_reason"], 0) + 1
             if venv.env_steps >= self.next_point and venv.env_steps < budget:
                 point()
                 while self.next_point <= venv.env_steps:
@@ -304,20 +346,78 @@ def curve_figure(frame, path: str | Path, title: str) -> None:
     plt.close(fig)
 
 
+def _policy_spaces(cfg, algo: str):
+    """(observation space, action space) of the policy of ``algo`` on ``cfg``'s task."""
+    from minerail.envs.vector import MineLocoVectorEnv
+
+    action = DQN_GRID_NM if algo == "dqn" else "continuous"
+    venv = MineLocoVectorEnv(1, cfg, observation="continuous", action=action,
+                             scale_observation=True)
+    spaces = venv.single_observation_space, venv.single_action_space
+    venv.close()
+    return spaces
+
+
+def _file_sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def save_policy(model, path: str | Path) -> None:
+    """The policy network's weights alone (a ``state_dict`` of tensors, ``torch.save``)."""
+    import torch
+
+    torch.save({k: v.detach().cpu() for k, v in model.policy.state_dict().items()}, path)
+
+
 def load_agent(run_dir: str | Path):
-    """(model, manifest) of a run folder written by :func:`train_sb3`."""
+    """(policy, manifest) of a run folder written by :func:`train_sb3`, loaded without
+    unpickling anything: the manifest is JSON, the policy network is rebuilt from the
+    manifest's algorithm, config and ``policy_kwargs`` and filled with the weights of
+    ``policy.pt`` read by ``torch.load(weights_only=True)`` (tensors only), after its SHA-256
+    matched the manifest's. SB3's own ``model.zip`` (which holds pickled objects) is never
+    read here. The policy's ``predict(obs, deterministic=True)`` is SB3's."""
     import json
+
+    import torch
+
+    from minerail.config import from_mapping
 
     run = Path(run_dir)
     mpath = run / MANIFEST
     if not mpath.exists():
         raise ConfigError(f"{str(run)!r} has no {MANIFEST}; it is not a deep RL run folder.")
-    manifest = json.loads(mpath.read_text())
-    if manifest.get("kind") != "minerail-sb3":
-        raise ConfigError(f"{str(mpath)!r} does not describe a Stable-Baselines3 run.")
-    cls = algo_class(manifest["algo"])
-    model = cls.load(run / MODEL_FILE, device="cpu")
-    return model, manifest
+    try:
+        manifest = json.loads(mpath.read_text())
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{str(mpath)!r} is not valid JSON ({exc}).") from None
+    if not isinstance(manifest, dict) or manifest.get("kind") != "minerail-sb3":
+        raise ConfigError(f"{str(mpath)!r} does not describe a Stable-Baselines3 run of "
+                          "'minerail train --algo'.")
+    if not manifest.get("complete"):
+        raise ConfigError(f"{str(run)!r}: the run did not finish (manifest 'complete' is "
+                          "false).")
+    wpath = run / POLICY_FILE
+    digest = manifest.get("files", {}).get("policy_sha256")
+    if not wpath.exists() or not digest:
+        raise ConfigError(f"{str(run)!r} has no {POLICY_FILE} recorded in its manifest; "
+                          "only run folders written by 'minerail train --algo' load.")
+    if _file_sha256(wpath) != digest:
+        raise ConfigError(f"{str(wpath)!r} does not match the SHA-256 in its manifest.")
+    algo = manifest.get("algo")
+    cls = algo_class(algo)
+    kwargs = dict(manifest.get("hyperparameters", {}).get("policy_kwargs") or {})
+    allowed = {"net_arch", "log_std_init"}
+    if not set(kwargs) <= allowed:
+        raise ConfigError(f"manifest policy_kwargs {sorted(set(kwargs) - allowed)} are not "
+                          f"supported; allowed: {sorted(allowed)}.")
+    obs_space, act_space = _policy_spaces(from_mapping(manifest["config"]), algo)
+    policy = cls.policy_aliases["MlpPolicy"](obs_space, act_space, lambda _: 0.0, **kwargs)
+    state = torch.load(wpath, map_location="cpu", weights_only=True)
+    policy.load_state_dict(state)
+    policy.set_training_mode(False)
+    return policy, manifest
 
 
 def evaluate_batch(run_dir: str | Path, cfg, rngs: Sequence[np.random.Generator],

@@ -34,12 +34,18 @@ except ModuleNotFoundError as exc:  # the optional extra
 
 class MineLocoSB3VecEnv(VecEnv):
     """``num_envs`` lanes of the native vector env as an SB3 ``VecEnv``; the keyword arguments
-    are :class:`MineLocoVectorEnv`'s (``autoreset_mode`` is fixed to same-step, SB3's)."""
+    are :class:`MineLocoVectorEnv`'s (``autoreset_mode`` is fixed to same-step, SB3's).
+    ``reward_scale`` multiplies every reward the learner sees (a fixed factor, so a saved
+    model needs no running statistics; episode metrics are not affected)."""
 
-    def __init__(self, num_envs: int, config: Any = "paper", **kwargs: Any):
+    def __init__(self, num_envs: int, config: Any = "paper", reward_scale: float = 1.0,
+                 **kwargs: Any):
         if "autoreset_mode" in kwargs:
             raise ConfigError("autoreset_mode: SB3 resets a lane in the step that ended it; "
                               "the adapter sets it.")
+        if not (np.isfinite(reward_scale) and reward_scale > 0.0):
+            raise ConfigError(f"reward_scale = {reward_scale!r} must be a positive number.")
+        self.reward_scale = float(reward_scale)
         self.venv = MineLocoVectorEnv(num_envs, config, autoreset_mode="same_step", **kwargs)
         self.render_mode = None
         super().__init__(self.venv.num_envs, self.venv.single_observation_space,
@@ -84,7 +90,7 @@ class MineLocoSB3VecEnv(VecEnv):
                 infos[k] = {"terminal_observation": final[k],
                             "TimeLimit.truncated": bool(truncated[k] and not terminated[k]),
                             "end_reason": END_LABELS[int(codes[k])]}
-        return obs, rewards.astype(np.float32), dones, infos
+        return obs, (rewards * self.reward_scale).astype(np.float32), dones, infos
 
     def close(self) -> None:
         self.venv.close()
