@@ -146,3 +146,37 @@ def test_bad_input(tmp_path):
         deep.train_sb3(cfg, "ppo", out_dir=tmp_path / "x", timesteps=0)
     with pytest.raises(ConfigError, match="not a deep RL run"):
         deep.load_agent(tmp_path)
+
+
+def test_near_features_and_reward_scale_in_the_adapter():
+    from minerail.envs.sb3_vec import NEAR_FEATURE_NAMES, MineLocoSB3VecEnv, near_features
+    from minerail.envs.vector import MineLocoVectorEnv
+
+    kw = dict(observation="continuous", action="continuous", action_repeat=5,
+              scale_observation=True)
+    plain = MineLocoVectorEnv(3, "paper", autoreset_mode="same_step", **kw)
+    near = MineLocoSB3VecEnv(3, "paper", reward_scale=0.1, near=True, **kw)
+    assert near.observation_space.shape == (10 + len(NEAR_FEATURE_NAMES),)
+    o_plain, _ = plain.reset(seed=7)
+    near.seed(7)
+    o_near = near.reset()
+    a = np.full((3, 1), 0.8)
+    for _ in range(40):
+        o_plain, r_plain, *_ = plain.step(a)
+        near.step_async(a)
+        o_near, r_near, _, _ = near.step_wait()
+    assert np.array_equal(o_near[:, :10], o_plain)
+    assert np.allclose(r_near, 0.1 * r_plain, rtol=1e-6)
+    assert np.array_equal(o_near, near_features(o_plain, plain._scale_lo, plain._scale, 5.0))
+    assert near.observation_space.contains(o_near[0])
+    # the features in SI: 40 x 5 steps of 10 ms from rest at +240 Nm
+    lo, scale = plain._scale_lo, plain._scale
+    si = (o_plain.astype(np.float64) + 1.0) / scale + lo
+    d, v = si[:, 8], si[:, 1]
+    assert np.allclose(o_near[:, 10], np.tanh(d / 5.0), atol=1e-6)
+    assert np.allclose(o_near[:, 12], np.clip(v**2 / (2 * d), 0, 3) / 1.5 - 1.0, atol=1e-6)
+    with pytest.raises(ConfigError, match="reward_scale"):
+        MineLocoSB3VecEnv(1, "paper", reward_scale=0.0, **kw)
+    with pytest.raises(ConfigError, match="near features"):
+        MineLocoSB3VecEnv(1, "paper", near=True, observation="continuous",
+                          action="continuous")

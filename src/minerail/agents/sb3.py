@@ -144,7 +144,8 @@ def default_envs(algo: str) -> int:
 
 def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = None,
                  action_repeat: int | None = None, shield: bool = False,
-                 max_episode_steps: int | None = None, reward_scale: float = 1.0):
+                 max_episode_steps: int | None = None, reward_scale: float = 1.0,
+                 near: bool = True):
     """The training env of ``algo``: ``n_envs`` lanes of the native vector env
     (:class:`~minerail.envs.sb3_vec.MineLocoSB3VecEnv`, one process), with the same action
     grid, action repeat and observation scaling as :func:`make_env`, behind the shield if
@@ -160,7 +161,7 @@ def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = 
     return MineLocoSB3VecEnv(n, cfg, observation="continuous", action=action, mu0=mu0,
                              action_repeat=repeat, scale_observation=True,
                              shield=shield, max_episode_steps=max_episode_steps,
-                             reward_scale=reward_scale)
+                             reward_scale=reward_scale, near=near)
 
 
 CURVE = "learning_curve.parquet"
@@ -188,7 +189,7 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
               n_envs: int | None = None, curve_points: int = 10,
               curve_scenarios: int = CURVE_SCENARIOS,
               hyper: dict[str, Any] | None = None,
-              reward_scale: float | None = None) -> dict[str, Any]:
+              reward_scale: float | None = None, near: bool = True) -> dict[str, Any]:
     """Train ``algo`` on ``cfg``'s task for ``timesteps`` environment steps (10 ms control
     steps, summed over the lanes; each decision of the agent is ``action_repeat`` of them) on
     the native vector env, behind the shield if ``shield``; write ``model.zip``,
@@ -215,7 +216,7 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
     torch.set_num_threads(1)  # one core per run: runs are parallel, not threads
     scale = default_reward_scale(algo) if reward_scale is None else float(reward_scale)
     venv = make_vec_env(cfg, algo, n_envs, action_repeat=action_repeat, shield=shield,
-                        reward_scale=scale)
+                        reward_scale=scale, near=near)
     venv.seed(int(seed))
     venv.action_space.seed(int(seed))
     hyper = {**hyperparameters(algo), **(hyper or {})}
@@ -228,6 +229,7 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
         "action": "grid" if algo == "dqn" else "continuous",
         "dqn_grid_nm": DQN_GRID_NM if algo == "dqn" else None,
         "observation": "continuous, scaled to [-1, 1] from the feature bounds",
+        "near_features": bool(near),
         "hyperparameters": hyper, "config": cfg.to_dict(), "config_hash": cfg.hash(),
         "files": {"model": MODEL_FILE, "metrics": METRICS, "learning_curve": CURVE},
         "created_unix": time.time(), **environment_record(),
@@ -346,14 +348,19 @@ def curve_figure(frame, path: str | Path, title: str) -> None:
     plt.close(fig)
 
 
-def _policy_spaces(cfg, algo: str):
+def _policy_spaces(cfg, algo: str, near: bool):
     """(observation space, action space) of the policy of ``algo`` on ``cfg``'s task."""
     from minerail.envs.vector import MineLocoVectorEnv
 
     action = DQN_GRID_NM if algo == "dqn" else "continuous"
     venv = MineLocoVectorEnv(1, cfg, observation="continuous", action=action,
                              scale_observation=True)
-    spaces = venv.single_observation_space, venv.single_action_space
+    obs_space = venv.single_observation_space
+    if near:
+        from minerail.envs.sb3_vec import near_space
+
+        obs_space = near_space(obs_space)
+    spaces = obs_space, venv.single_action_space
     venv.close()
     return spaces
 
@@ -412,7 +419,8 @@ def load_agent(run_dir: str | Path):
     if not set(kwargs) <= allowed:
         raise ConfigError(f"manifest policy_kwargs {sorted(set(kwargs) - allowed)} are not "
                           f"supported; allowed: {sorted(allowed)}.")
-    obs_space, act_space = _policy_spaces(from_mapping(manifest["config"]), algo)
+    obs_space, act_space = _policy_spaces(from_mapping(manifest["config"]), algo,
+                                          bool(manifest.get("near_features", False)))
     policy = cls.policy_aliases["MlpPolicy"](obs_space, act_space, lambda _: 0.0, **kwargs)
     state = torch.load(wpath, map_location="cpu", weights_only=True)
     policy.load_state_dict(state)
@@ -456,7 +464,16 @@ def evaluate_model(model, manifest: dict[str, Any], cfg, rngs: Sequence[np.rando
     for env, rng in zip(venv.envs, rngs, strict=True):
         env.np_random = rng
     options = {k: v for k, v in (("scenario", scenario), ("mu0", mu0)) if v is not None}
+    near = bool(manifest.get("near_features", False))
+    if near:
+        from minerail.envs.sb3_vec import near_features
+
+    def observe(o):
+        return (near_features(o, venv._scale_lo, venv._scale, cfg.mdp.s_safe_m) if near
+                else o)
+
     obs, _ = venv.reset(options=options or None)
+    obs = observe(obs)
     rows: list[tuple[dict[str, Any], dict[str, Any] | None] | None] = [None] * n
     zeros = np.zeros(N_TERMS)
     while any(r is None for r in rows):
@@ -464,6 +481,7 @@ def evaluate_model(model, manifest: dict[str, Any], cfg, rngs: Sequence[np.rando
         a = (np.asarray(actions).reshape(n).astype(np.int64) if algo == "dqn"
              else np.asarray(actions, dtype=np.float64).reshape(n, 1))
         obs, _, terminated, truncated, info = venv.step(a)
+        obs = observe(obs)
         for k in np.flatnonzero(terminated | truncated).tolist():
             if rows[k] is None:
                 summary = venv.shield_summary(k) if shield else None

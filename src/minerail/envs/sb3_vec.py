@@ -32,6 +32,52 @@ except ModuleNotFoundError as exc:  # the optional extra
                       f"'minerail[deep]' (missing: {exc.name}).") from None
 
 
+NEAR_FEATURE_NAMES = ("dest_5m", "dest_25m", "brake_need", "gap_excess_5m", "next_limit_5m",
+                      "speed_over_next_limit")
+
+
+def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray,
+                  s_safe_m: float) -> np.ndarray:
+    """``obs`` (the continuous observation scaled to [-1, 1], one row per lane) with six
+    columns appended that resolve what matters near a stop, all in [-1, 1]: the distance to
+    the destination as tanh(d / 5 m) and tanh(d / 25 m), the deceleration needed to stop
+    there, v^2 / (2 d), over 1.5 m/s^2 (clipped, mapped from [0, 3] m/s^2), the gap beyond
+    s_safe as tanh((gap - s_safe) / 5 m) (1 with no obstacle), the distance to the next limit
+    as tanh(d / 5 m) and the speed over it as tanh((v - v_next) / 0.5 m/s).
+
+    The fixed affine scaling maps 5 m of a 600 m distance range onto 0.017 of the input,
+    which a small network cannot resolve: a stop within 0.5 m of the destination is what the
+    task asks. Computed from the observation alone, so evaluation applies the same map."""
+    from minerail.envs.features import (
+        F_DEST_DIST,
+        F_GAP,
+        F_NEXT_DIST,
+        F_NEXT_LIMIT,
+        F_OBS_PRESENT,
+        F_SPEED,
+    )
+
+    o = np.asarray(obs, dtype=np.float64)
+    si = (o + 1.0) / np.where(scale > 0.0, scale, 1.0) + lo
+    d = si[:, F_DEST_DIST]
+    v = si[:, F_SPEED]
+    need = np.where(d > 0.0, np.maximum(v, 0.0) ** 2 / (2.0 * np.maximum(d, 0.05)), 3.0)
+    gap = np.where(si[:, F_OBS_PRESENT] > 0.5, np.tanh((si[:, F_GAP] - s_safe_m) / 5.0), 1.0)
+    extra = np.stack([np.tanh(d / 5.0), np.tanh(d / 25.0),
+                      np.clip(need, 0.0, 3.0) / 1.5 - 1.0, gap,
+                      np.tanh(si[:, F_NEXT_DIST] / 5.0),
+                      np.tanh((v - si[:, F_NEXT_LIMIT]) / 0.5)], axis=1)
+    return np.concatenate([o, extra], axis=1).astype(np.float32)
+
+
+def near_space(space):
+    """The observation space of :func:`near_features` on a scaled observation ``space``."""
+    import gymnasium as gym
+
+    n = space.shape[0] + len(NEAR_FEATURE_NAMES)
+    return gym.spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
+
+
 class MineLocoSB3VecEnv(VecEnv):
     """``num_envs`` lanes of the native vector env as an SB3 ``VecEnv``; the keyword arguments
     are :class:`MineLocoVectorEnv`'s (``autoreset_mode`` is fixed to same-step, SB3's).
@@ -39,7 +85,7 @@ class MineLocoSB3VecEnv(VecEnv):
     model needs no running statistics; episode metrics are not affected)."""
 
     def __init__(self, num_envs: int, config: Any = "paper", reward_scale: float = 1.0,
-                 **kwargs: Any):
+                 near: bool = False, **kwargs: Any):
         if "autoreset_mode" in kwargs:
             raise ConfigError("autoreset_mode: SB3 resets a lane in the step that ended it; "
                               "the adapter sets it.")
@@ -48,10 +94,22 @@ class MineLocoSB3VecEnv(VecEnv):
         self.reward_scale = float(reward_scale)
         self.venv = MineLocoVectorEnv(num_envs, config, autoreset_mode="same_step", **kwargs)
         self.render_mode = None
-        super().__init__(self.venv.num_envs, self.venv.single_observation_space,
-                         self.venv.single_action_space)
+        obs_space = self.venv.single_observation_space
+        self.near = bool(near)
+        if self.near:
+            if self.venv._scale is None:
+                raise ConfigError("near features need observation='continuous' and "
+                                  "scale_observation=True.")
+            obs_space = near_space(obs_space)
+        super().__init__(self.venv.num_envs, obs_space, self.venv.single_action_space)
         self._actions: np.ndarray | None = None
         self._discrete = self.venv._discrete_action
+
+    def _obs(self, obs: np.ndarray) -> np.ndarray:
+        if not self.near:
+            return obs
+        return near_features(obs, self.venv._scale_lo, self.venv._scale,
+                             self.venv.cfg.mdp.s_safe_m)
 
     # --- the VecEnv interface ----------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -60,7 +118,7 @@ class MineLocoSB3VecEnv(VecEnv):
         obs, _ = self.venv.reset(seed=seed)
         self._reset_seeds()
         self._reset_options()
-        return obs
+        return self._obs(obs)
 
     def seed(self, seed: int | None = None) -> Sequence[None | int]:
         if seed is None:
@@ -87,10 +145,10 @@ class MineLocoSB3VecEnv(VecEnv):
             final = info["final_obs"]
             codes = info["end_reason"]
             for k in np.flatnonzero(dones).tolist():
-                infos[k] = {"terminal_observation": final[k],
+                infos[k] = {"terminal_observation": self._obs(final[k][None])[0],
                             "TimeLimit.truncated": bool(truncated[k] and not terminated[k]),
                             "end_reason": END_LABELS[int(codes[k])]}
-        return obs, (rewards * self.reward_scale).astype(np.float32), dones, infos
+        return self._obs(obs), (rewards * self.reward_scale).astype(np.float32), dones, infos
 
     def close(self) -> None:
         self.venv.close()
