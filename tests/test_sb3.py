@@ -112,7 +112,7 @@ def test_loading_is_weights_only_and_refuses_foreign_folders(tmp_path, monkeypat
     monkeypatch.setattr(torch, "load", spy)
     policy, manifest = deep.load_agent(run)
     assert calls == [True]
-    obs = np.random.default_rng(0).uniform(-1, 1, (8, 10)).astype(np.float32)
+    obs = np.random.default_rng(0).uniform(-1, 1, (8, 16)).astype(np.float32)
     assert np.array_equal(policy.predict(obs, deterministic=True)[0],
                           sb3_model.predict(obs, deterministic=True)[0])
     # tampered weights, an unfinished run or someone else's folder are refused
