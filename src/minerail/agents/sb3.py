@@ -110,36 +110,68 @@ def make_env(cfg, algo: str, mu0: float | None = None, action_repeat: int | None
 
 
 def hyperparameters(algo: str) -> dict[str, Any]:
-    """SB3 settings used here (SB3's defaults where not listed)."""
+    """SB3 settings used here (SB3's defaults where not listed), tuned for PPO on ``paper``
+    (sudden obstacle, mu0 0.4; the runs are in docs/learning.md, "Deep RL"):
+
+    - ``gamma`` 0.995: with the action repeat of 20 a decision lasts 0.2 s, so the
+      discount's horizon 1 / (1 - gamma) = 200 decisions is 40 s, which spans a braking
+      manoeuvre and the wait behind a sudden obstacle; 0.99 and 0.995 behaved alike without
+      the shield (both overran the destination), behind it 0.995 arrives.
+    - networks: SB3's defaults (64 x 64 for PPO, 256 x 256 for SAC and DQN); 16 inputs, and
+      the runs' limit was never the network's size.
+    - SAC and DQN share the discount, reward scale, repeat and features; they were not
+      tuned (see the docs).
+    """
     if algo == "dqn":
-        return {"learning_rate": 5e-4, "buffer_size": 100_000, "learning_starts": 1000,
-                "batch_size": 64, "gamma": 0.99, "train_freq": 4, "target_update_interval": 1000,
-                "exploration_fraction": 0.3, "exploration_final_eps": 0.02}
+        # one gradient step per 4 vector steps (8 lanes: 32 decisions); epsilon falls over the
+        # first 30 % of the budget, the 61-action grid needs the exploration
+        return {"learning_rate": 5e-4, "buffer_size": 300_000, "learning_starts": 2000,
+                "batch_size": 256, "gamma": 0.995, "train_freq": 4,
+                "target_update_interval": 2000, "exploration_fraction": 0.3,
+                "exploration_final_eps": 0.02}
     if algo == "ppo":
-        return {"learning_rate": 3e-4, "n_steps": 1024, "batch_size": 64, "gamma": 0.99,
-                "gae_lambda": 0.95, "ent_coef": 0.0}
-    return {"learning_rate": 3e-4, "buffer_size": 100_000, "learning_starts": 1000,
-            "batch_size": 256, "gamma": 0.99, "tau": 0.005}
+        # 16 lanes x 256 decisions = 4096 decisions (82 k env steps) per update, ten epochs of
+        # 256-sample minibatches (an update every ~2 s of wall time); ent_coef 0.001: a
+        # little entropy; with 0 (and repeat 10) the greedy policy braked to a standstill at
+        # the curve and stayed there, with 0.01 (and gamma 0.999) its return stayed flat
+        return {"learning_rate": 3e-4, "n_steps": 256, "batch_size": 256, "n_epochs": 10,
+                "gamma": 0.995, "gae_lambda": 0.95, "ent_coef": 0.001}
+    # one gradient step per vector step (8 lanes: 8 decisions = 160 env steps)
+    return {"learning_rate": 3e-4, "buffer_size": 300_000, "learning_starts": 2000,
+            "batch_size": 256, "gamma": 0.995, "tau": 0.005, "train_freq": 1,
+            "gradient_steps": 1}
 
 
 def default_action_repeat(algo: str) -> int:
-    """Control steps each decision is held for."""
+    """Control steps each decision is held for: 20 (0.2 s). A 75 to 110 s trip is then 375
+    to 550 decisions; with 10 PPO's greedy policy stopped at the curve after 3 M steps, with
+    20 it drove the whole route within 4 M; behind the shield it stops within the 0.5 m
+    arrival zone at that resolution."""
     return 20
 
 
 def default_timesteps(algo: str) -> int:
-    """The environment-step budget of ``minerail train --algo`` without ``--timesteps``."""
-    return {"ppo": 24_000_000, "sac": 3_000_000, "dqn": 6_000_000}[algo]
+    """The environment-step budget (10 ms control steps, summed over the lanes) of
+    ``minerail train --algo`` without ``--timesteps``. PPO: 20 M, about 14 minutes behind the
+    shield at the 24 k env steps/s measured on this project's loaded 2-core machine (its
+    training episodes arrived 96 % of the time after 2 M and 100 % from 4 M;
+    docs/learning.md, "Deep RL"). SAC and DQN: 6 M, about 9 minutes at SAC's unshielded
+    11 k env steps/s; neither was seen to learn the task in the time there was to tune."""
+    return {"ppo": 20_000_000, "sac": 6_000_000, "dqn": 6_000_000}[algo]
 
 
 def default_reward_scale(algo: str) -> float:
-    """The fixed factor on the rewards the learner sees."""
+    """The fixed factor on the rewards the learner sees: 0.1 brings a decision's reward
+    (~0.2 to 0.5 while driving) and the terminal ones (+50, -100 and more) to where SB3's
+    default learning rates and value losses work. A fixed factor, not VecNormalize's running
+    statistics, so that the saved policy is complete; evaluation reports unscaled returns."""
     return 0.1
 
 
 def default_envs(algo: str) -> int:
-    """Lanes of the vector env an algorithm trains on (on-policy PPO wants many)."""
-    return {"ppo": 16, "sac": 4, "dqn": 8}[algo]
+    """Lanes of the vector env an algorithm trains on: PPO 16 (on-policy, it wants many
+    episodes per update), SAC and DQN 8 (one gradient step per vector step)."""
+    return {"ppo": 16, "sac": 8, "dqn": 8}[algo]
 
 
 def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = None,
@@ -170,8 +202,10 @@ CURVE_SCENARIOS = 10
 
 
 def _curve_point(model, cfg, manifest, rngs, env_steps: int, wall_s: float) -> dict[str, Any]:
-    """Greedy outcomes of ``model`` on the fixed curve scenarios (one per generator)."""
-    rows = [r for r, _ in evaluate_model(model, manifest, cfg, rngs)]
+    """Greedy outcomes of ``model`` on the fixed curve scenarios (one per generator), behind
+    the shield if it was trained behind it (the controller it learned to be)."""
+    rows = [r for r, _ in evaluate_model(model, manifest, cfg, rngs,
+                                         shield=bool(manifest["shield"]))]
     arrived = [r for r in rows if r["destination_reached"]]
     return {"env_steps": int(env_steps), "wall_s": float(wall_s),
             "arrival_rate": len(arrived) / len(rows),
@@ -430,11 +464,14 @@ def load_agent(run_dir: str | Path):
 
 def evaluate_batch(run_dir: str | Path, cfg, rngs: Sequence[np.random.Generator],
                    scenario: str | None = None, mu0: float | None = None,
-                   shield: bool = False) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
+                   shield: bool | None = None
+                   ) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
     """Greedy episodes of a saved agent, one per generator in ``rngs`` (each draws its
-    scenario), behind the shield if ``shield``. Returns (metrics row, shield summary or None)
-    per episode."""
+    scenario), behind the shield if ``shield`` (None: if the agent was trained behind it).
+    Returns (metrics row, shield summary or None) per episode."""
     model, manifest = load_agent(run_dir)
+    if shield is None:
+        shield = bool(manifest.get("shield", False))
     return evaluate_model(model, manifest, cfg, rngs, scenario, mu0, shield)
 
 

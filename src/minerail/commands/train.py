@@ -30,7 +30,8 @@ def register(sub) -> None:
                    help="qlearning (the paper's) or a Stable-Baselines3 agent (extra 'deep')")
     p.add_argument("--timesteps", type=int, default=None,
                    help="deep RL only: environment steps (10 ms control steps, summed over "
-                        "the vector env's lanes) to train (default 1000000)")
+                        "the vector env's lanes) to train (default per algorithm: "
+                        "minerail.agents.sb3.default_timesteps)")
     p.add_argument("--shield", action="store_true",
                    help="train behind the safety shield (minerail.control.shield)")
     p.add_argument("--path", choices=("auto", "fused", "gym"), default=None,

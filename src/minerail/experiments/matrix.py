@@ -218,7 +218,8 @@ def run_sb3_cell(raw_config: dict, model_dir: str, mu0: float, family: str, scen
     rngs = [scenario_rng(seed, family, i) for i in range(scenarios)]
     results = evaluate_batch(model_dir, cfg, rngs, family, mu0)
     rows = []
-    name = f"sb3_{json.loads((Path(model_dir) / 'manifest.json').read_text())['algo']}"
+    run = json.loads((Path(model_dir) / "manifest.json").read_text())
+    name = f"sb3_{run['algo']}" + ("+shield" if run.get("shield") else "")  # behind its shield
     for i, (row, shield) in enumerate(results):
         rows.append(_finish_row(row, name, mu0, family, i, t_min_s, cfg.mdp.s_safe_m, shield,
                                 KINDS))
