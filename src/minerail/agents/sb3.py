@@ -155,8 +155,9 @@ def default_timesteps(algo: str) -> int:
     ``minerail train --algo`` without ``--timesteps``. PPO: 20 M, about 14 minutes behind the
     shield at the 24 k env steps/s measured on this project's loaded 2-core machine (its
     training episodes arrived 96 % of the time after 2 M and 100 % from 4 M;
-    docs/learning.md, "Deep RL"). SAC and DQN: 6 M, about 9 minutes at SAC's unshielded
-    11 k env steps/s; neither was seen to learn the task in the time there was to tune."""
+    docs/learning.md, "Deep RL"). SAC: 6 M, about 9 minutes at its unshielded 11 k env
+    steps/s. DQN: 6 M, about a minute at its 110 k env steps/s; 12 M made it worse (its greedy
+    return fell from 35 at 3 M to -2406). Neither was seen to learn the task untuned."""
     return {"ppo": 20_000_000, "sac": 6_000_000, "dqn": 6_000_000}[algo]
 
 
