@@ -60,8 +60,10 @@ def test_tiny_training_saves_and_evaluates(algo, tmp_path):
     assert (run / "model.zip").exists() and res["files"]["model"].endswith("model.zip")
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["algo"] == algo and manifest["timesteps"] == 300
-    model, _ = deep.load_agent(run)
-    assert type(model).__name__ == algo.upper()
+    policy, _ = deep.load_agent(run)
+    assert type(policy).__name__ == {"dqn": "DQNPolicy", "ppo": "ActorCriticPolicy",
+                                     "sac": "SACPolicy"}[algo]
+    assert manifest["files"]["policy_sha256"]
     rngs = [np.random.default_rng(s) for s in (5, 6)]
     rows = deep.evaluate_batch(run, cfg, rngs, "standing", 0.3)
     assert len(rows) == 2
@@ -85,8 +87,45 @@ def test_same_seed_same_weights(tmp_path):
                        eval_episodes=1)
     ma, _ = deep.load_agent(tmp_path / "a")
     mb, _ = deep.load_agent(tmp_path / "b")
-    for pa, pb in zip(ma.policy.parameters(), mb.policy.parameters(), strict=True):
+    for pa, pb in zip(ma.parameters(), mb.parameters(), strict=True):
         assert torch.equal(pa, pb)
+
+
+@pytest.mark.slow
+def test_loading_is_weights_only_and_refuses_foreign_folders(tmp_path, monkeypatch):
+    import torch
+    from stable_baselines3 import PPO
+
+    cfg = load_config("paper")
+    run = tmp_path / "run"
+    deep.train_sb3(cfg, "ppo", seed=2, out_dir=run, timesteps=256, quiet=True,
+                   eval_episodes=1, hyper={"policy_kwargs": {"net_arch": [16, 16]}})
+    sb3_model = PPO.load(run / "model.zip", device="cpu")  # the reference: SB3's own loader
+    (run / "model.zip").unlink()  # never needed to load a run
+    calls = []
+    real = torch.load
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs.get("weights_only"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", spy)
+    policy, manifest = deep.load_agent(run)
+    assert calls == [True]
+    obs = np.random.default_rng(0).uniform(-1, 1, (8, 16)).astype(np.float32)
+    assert np.array_equal(policy.predict(obs, deterministic=True)[0],
+                          sb3_model.predict(obs, deterministic=True)[0])
+    # tampered weights, an unfinished run or someone else's folder are refused
+    (run / "policy.pt").write_bytes((run / "policy.pt").read_bytes() + b"x")
+    with pytest.raises(ConfigError, match="SHA-256"):
+        deep.load_agent(run)
+    manifest["complete"] = False
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ConfigError, match="did not finish"):
+        deep.load_agent(run)
+    (run / "manifest.json").write_text(json.dumps({"kind": "other"}))
+    with pytest.raises(ConfigError, match="does not describe"):
+        deep.load_agent(run)
 
 
 @pytest.mark.slow
@@ -94,7 +133,7 @@ def test_cli_dispatch(tmp_path):
     out = tmp_path / "ppo"
     assert cli(["train", "--algo", "ppo", "--timesteps", "128", "--out", str(out),
                 "--quiet"]) == 0
-    assert (out / "model.zip").exists()
+    assert (out / "policy.pt").exists()
     assert cli(["train", "--algo", "ppo", "--timesteps", "128", "--out", str(out),
                 "--quiet"]) == 2  # refuses to overwrite a run
 
@@ -109,6 +148,40 @@ def test_bad_input(tmp_path):
         deep.load_agent(tmp_path)
 
 
+def test_near_features_and_reward_scale_in_the_adapter():
+    from minerail.envs.sb3_vec import NEAR_FEATURE_NAMES, MineLocoSB3VecEnv, near_features
+    from minerail.envs.vector import MineLocoVectorEnv
+
+    kw = dict(observation="continuous", action="continuous", action_repeat=5,
+              scale_observation=True)
+    plain = MineLocoVectorEnv(3, "paper", autoreset_mode="same_step", **kw)
+    near = MineLocoSB3VecEnv(3, "paper", reward_scale=0.1, near=True, **kw)
+    assert near.observation_space.shape == (10 + len(NEAR_FEATURE_NAMES),)
+    o_plain, _ = plain.reset(seed=7)
+    near.seed(7)
+    o_near = near.reset()
+    a = np.full((3, 1), 0.8)
+    for _ in range(40):
+        o_plain, r_plain, *_ = plain.step(a)
+        near.step_async(a)
+        o_near, r_near, _, _ = near.step_wait()
+    assert np.array_equal(o_near[:, :10], o_plain)
+    assert np.allclose(r_near, 0.1 * r_plain, rtol=1e-6)
+    assert np.array_equal(o_near, near_features(o_plain, plain._scale_lo, plain._scale, 5.0))
+    assert near.observation_space.contains(o_near[0])
+    # the features in SI: 40 x 5 steps of 10 ms from rest at +240 Nm
+    lo, scale = plain._scale_lo, plain._scale
+    si = (o_plain.astype(np.float64) + 1.0) / scale + lo
+    d, v = si[:, 8], si[:, 1]
+    assert np.allclose(o_near[:, 10], np.tanh(d / 5.0), atol=1e-6)
+    assert np.allclose(o_near[:, 12], np.clip(v**2 / (2 * d), 0, 3) / 1.5 - 1.0, atol=1e-6)
+    with pytest.raises(ConfigError, match="reward_scale"):
+        MineLocoSB3VecEnv(1, "paper", reward_scale=0.0, **kw)
+    with pytest.raises(ConfigError, match="near features"):
+        MineLocoSB3VecEnv(1, "paper", near=True, observation="continuous",
+                          action="continuous")
+
+
 class _Payload:
     """Unpickling this touches a marker file: stands in for a crafted model's code."""
 
@@ -121,89 +194,34 @@ class _Payload:
         return (pathlib.Path.touch, (pathlib.Path(self.marker),))
 
 
-def _rewrite_zip(src, dst, member, data: bytes):
-    import zipfile
-
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for info in zin.infolist():
-            zout.writestr(info, data if info.filename == member else zin.read(info.filename))
-
-
-@pytest.fixture(scope="module")
-def ppo_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sb3") / "ppo"
-    deep.train_sb3(load_config("paper"), "ppo", seed=2, out_dir=out, timesteps=128, quiet=True,
-                   eval_episodes=1)
-    return out
-
-
-def test_weights_only_load_equals_sb3s_own_load_of_our_file(ppo_run):
-    import torch
-    from stable_baselines3 import PPO
-
-    manifest = json.loads((ppo_run / "manifest.json").read_text())
-    assert set(manifest["file_records"]) == {"model.zip"}
-    ours, _ = deep.load_agent(ppo_run)
-    theirs = PPO.load(ppo_run / "model.zip", device="cpu")
-    for k, v in theirs.policy.state_dict().items():
-        assert torch.equal(v, ours.policy.state_dict()[k]), k
-    obs = np.zeros((3, *ours.observation_space.shape), dtype=np.float32)
-    assert np.array_equal(ours.predict(obs, deterministic=True)[0],
-                          theirs.predict(obs, deterministic=True)[0])
-
-
-def test_a_crafted_model_zip_never_runs_its_code(ppo_run, tmp_path):
-    import base64
+@pytest.mark.slow
+def test_crafted_files_never_run_their_code(tmp_path):
+    import hashlib
     import pickle
     import shutil
 
-    from stable_baselines3 import PPO
-
+    run = tmp_path / "run"
+    deep.train_sb3(load_config("paper"), "ppo", seed=2, out_dir=run, timesteps=128, quiet=True,
+                   eval_episodes=1, hyper={"policy_kwargs": {"net_arch": [8]}})
     marker = tmp_path / "payload-ran"
     crafted = tmp_path / "crafted"
-    shutil.copytree(ppo_run, crafted)
-    zpath = crafted / "model.zip"
-    import zipfile
-
-    with zipfile.ZipFile(ppo_run / "model.zip") as zf:
-        data = json.loads(zf.read("data"))
-    data["policy_class"] = {":type:": "<class 'type'>",
-                            ":serialized:": base64.b64encode(pickle.dumps(_Payload(marker)))
-                            .decode()}
-    _rewrite_zip(ppo_run / "model.zip", zpath, "data", json.dumps(data).encode())
-    # the vector is real: SB3's own load runs the payload
-    try:
-        PPO.load(zpath, device="cpu")
-    except Exception:  # noqa: BLE001 - it may fail after running the payload
-        pass
-    assert marker.exists()
-    marker.unlink()
-    # minerail refuses it by hash ...
-    with pytest.raises(ConfigError, match="SHA-256"):
-        deep.load_agent(crafted)
-    # ... and, in a folder whose manifest does not vouch for it, loads the weights alone
-    manifest = json.loads((crafted / "manifest.json").read_text())
-    manifest.pop("file_records")
-    (crafted / "manifest.json").write_text(json.dumps(manifest))
-    model, _ = deep.load_agent(crafted)
+    shutil.copytree(run, crafted)
+    # a model.zip full of code is never opened: the run still loads from its weights
+    (crafted / "model.zip").write_bytes(pickle.dumps(_Payload(marker)))
+    deep.load_agent(crafted)
     assert not marker.exists()
-    # a policy.pth that is a pickle with code is refused, its code not run
-    _rewrite_zip(ppo_run / "model.zip", zpath, "policy.pth", pickle.dumps(_Payload(marker)))
-    with pytest.raises(ConfigError, match="policy.pth"):
+    # a policy.pt that is a pickle with code, even with a matching hash, is refused unrun
+    payload = pickle.dumps(_Payload(marker))
+    (crafted / "policy.pt").write_bytes(payload)
+    manifest = json.loads((crafted / "manifest.json").read_text())
+    manifest["files"]["policy_sha256"] = hashlib.sha256(payload).hexdigest()
+    (crafted / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ConfigError, match="policy"):
         deep.load_agent(crafted)
     assert not marker.exists()
     code = cli(["evaluate", "--matrix", "--sb3", str(crafted), "--out", str(tmp_path / "m")])
     assert code == 2 and not marker.exists()
-
-
-def test_a_damaged_sb3_manifest_is_one_clear_error(ppo_run, tmp_path):
-    import shutil
-
-    crafted = tmp_path / "bad"
-    shutil.copytree(ppo_run, crafted)
-    (crafted / "manifest.json").write_text('{"kind": "minerail-sb3", "algo": "evil"}')
-    with pytest.raises(ConfigError, match="Stable-Baselines3 run"):
-        deep.load_agent(crafted)
+    # a damaged manifest is one clear error
     (crafted / "manifest.json").write_text("[1, 2")
     with pytest.raises(ConfigError, match="damaged"):
         deep.load_agent(crafted)

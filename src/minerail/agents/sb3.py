@@ -10,18 +10,18 @@ and with an action repeat (default 10: one decision per 0.1 s; the physics and t
 step every 10 ms, and the rewards of the repeated steps are summed). The repeat shortens the
 horizon from 15 000 to 1 500 decisions, which is what makes a 150 s episode learnable at all.
 
-Models are saved in SB3's own format (``model.zip``) beside a ``manifest.json`` that records how
-the environment was wrapped and the SHA-256 of the zip. :func:`load_agent` never hands a zip
-to SB3's ``load`` (whose ``data`` member may carry cloudpickled code): it builds a fresh model
-of the recorded algorithm and loads only the network weights, ``policy.pth``, with
-``torch.load(weights_only=True)`` (tensors only, no code), refusing a zip whose hash does not
-match the manifest, whose weights do not fit the network, or that is oversized. Evaluation uses the
+A run folder holds the policy network's weights (``policy.pt``, tensors only), a
+``manifest.json`` (JSON: algorithm, hyperparameters, config, how the environment was wrapped,
+the weights' SHA-256) and SB3's own ``model.zip`` (for resuming with SB3; it holds pickled
+objects and is never read here). :func:`load_agent` rebuilds the policy from the manifest and
+loads the weights with ``torch.load(weights_only=True)``. Evaluation uses the
 task's per-episode metrics (:func:`minerail.analysis.metrics.episode_metrics`), the same as every
 other controller's.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
@@ -36,12 +36,9 @@ from minerail.errors import ConfigError
 
 ALGOS = ("dqn", "ppo", "sac")
 DQN_GRID_NM = 10.0
-DEFAULT_TIMESTEPS = 1_000_000  # environment steps (10 ms control steps)
-DEFAULT_ACTION_REPEAT = 10
 EVAL_EPISODES = 5
 MODEL_FILE = "model.zip"
-POLICY_MEMBER = "policy.pth"
-MAX_MODEL_BYTES = 512 * 2**20
+POLICY_FILE = "policy.pt"
 MANIFEST = "manifest.json"
 METRICS = "metrics.parquet"
 
@@ -99,8 +96,7 @@ class ActionRepeat(gym.Wrapper):
         return obs, total, terminated, truncated, info
 
 
-def make_env(cfg, algo: str, mu0: float | None = None,
-             action_repeat: int = DEFAULT_ACTION_REPEAT):
+def make_env(cfg, algo: str, mu0: float | None = None, action_repeat: int | None = None):
     """The training and evaluation environment of ``algo`` (time limit from the config)."""
     import minerail.envs as menvs
 
@@ -109,30 +105,80 @@ def make_env(cfg, algo: str, mu0: float | None = None,
                           f"{', '.join(ALGOS)}.")
     action = DQN_GRID_NM if algo == "dqn" else "continuous"
     env = menvs.make(cfg, observation="continuous", action=action, mu0=mu0)
-    return ScaledObservation(ActionRepeat(env, action_repeat))
+    repeat = default_action_repeat(algo) if action_repeat is None else action_repeat
+    return ScaledObservation(ActionRepeat(env, repeat))
 
 
 def hyperparameters(algo: str) -> dict[str, Any]:
-    """SB3 settings used here (SB3's defaults where not listed)."""
+    """SB3 settings used here (SB3's defaults where not listed), tuned for PPO on ``paper``
+    (sudden obstacle, mu0 0.4; the runs are in docs/learning.md, "Deep RL"):
+
+    - ``gamma`` 0.995: with the action repeat of 20 a decision lasts 0.2 s, so the
+      discount's horizon 1 / (1 - gamma) = 200 decisions is 40 s, which spans a braking
+      manoeuvre and the wait behind a sudden obstacle; 0.99 and 0.995 behaved alike without
+      the shield (both overran the destination), behind it 0.995 arrives.
+    - networks: SB3's defaults (64 x 64 for PPO, 256 x 256 for SAC and DQN); 16 inputs, and
+      the runs' limit was never the network's size.
+    - SAC and DQN share the discount, reward scale, repeat and features; they were not
+      tuned (see the docs).
+    """
     if algo == "dqn":
-        return {"learning_rate": 5e-4, "buffer_size": 100_000, "learning_starts": 1000,
-                "batch_size": 64, "gamma": 0.99, "train_freq": 4, "target_update_interval": 1000,
-                "exploration_fraction": 0.3, "exploration_final_eps": 0.02}
+        # one gradient step per 4 vector steps (8 lanes: 32 decisions); epsilon falls over the
+        # first 30 % of the budget, the 61-action grid needs the exploration
+        return {"learning_rate": 5e-4, "buffer_size": 300_000, "learning_starts": 2000,
+                "batch_size": 256, "gamma": 0.995, "train_freq": 4,
+                "target_update_interval": 2000, "exploration_fraction": 0.3,
+                "exploration_final_eps": 0.02}
     if algo == "ppo":
-        return {"learning_rate": 3e-4, "n_steps": 1024, "batch_size": 64, "gamma": 0.99,
-                "gae_lambda": 0.95, "ent_coef": 0.0}
-    return {"learning_rate": 3e-4, "buffer_size": 100_000, "learning_starts": 1000,
-            "batch_size": 256, "gamma": 0.99, "tau": 0.005}
+        # 16 lanes x 256 decisions = 4096 decisions (82 k env steps) per update, ten epochs of
+        # 256-sample minibatches (an update every ~2 s of wall time); ent_coef 0.001: a
+        # little entropy; with 0 (and repeat 10) the greedy policy braked to a standstill at
+        # the curve and stayed there, with 0.01 (and gamma 0.999) its return stayed flat
+        return {"learning_rate": 3e-4, "n_steps": 256, "batch_size": 256, "n_epochs": 10,
+                "gamma": 0.995, "gae_lambda": 0.95, "ent_coef": 0.001}
+    # one gradient step per vector step (8 lanes: 8 decisions = 160 env steps)
+    return {"learning_rate": 3e-4, "buffer_size": 300_000, "learning_starts": 2000,
+            "batch_size": 256, "gamma": 0.995, "tau": 0.005, "train_freq": 1,
+            "gradient_steps": 1}
+
+
+def default_action_repeat(algo: str) -> int:
+    """Control steps each decision is held for: 20 (0.2 s). A 75 to 110 s trip is then 375
+    to 550 decisions; with 10 PPO's greedy policy stopped at the curve after 3 M steps, with
+    20 it drove the whole route within 4 M; behind the shield it stops within the 0.5 m
+    arrival zone at that resolution."""
+    return 20
+
+
+def default_timesteps(algo: str) -> int:
+    """The environment-step budget (10 ms control steps, summed over the lanes) of
+    ``minerail train --algo`` without ``--timesteps``. PPO: 20 M, about 14 minutes behind the
+    shield at the 24 k env steps/s measured on this project's loaded 2-core machine (its
+    training episodes arrived 96 % of the time after 2 M and 100 % from 4 M;
+    docs/learning.md, "Deep RL"). SAC: 6 M, about 9 minutes at its unshielded 11 k env
+    steps/s. DQN: 6 M, about a minute at its 110 k env steps/s; 12 M made it worse (its greedy
+    return fell from 35 at 3 M to -2406). Neither was seen to learn the task untuned."""
+    return {"ppo": 20_000_000, "sac": 6_000_000, "dqn": 6_000_000}[algo]
+
+
+def default_reward_scale(algo: str) -> float:
+    """The fixed factor on the rewards the learner sees: 0.1 brings a decision's reward
+    (~0.2 to 0.5 while driving) and the terminal ones (+50, -100 and more) to where SB3's
+    default learning rates and value losses work. A fixed factor, not VecNormalize's running
+    statistics, so that the saved policy is complete; evaluation reports unscaled returns."""
+    return 0.1
 
 
 def default_envs(algo: str) -> int:
-    """Lanes of the vector env an algorithm trains on (on-policy PPO wants many)."""
-    return {"ppo": 16, "sac": 4, "dqn": 8}[algo]
+    """Lanes of the vector env an algorithm trains on: PPO 16 (on-policy, it wants many
+    episodes per update), SAC and DQN 8 (one gradient step per vector step)."""
+    return {"ppo": 16, "sac": 8, "dqn": 8}[algo]
 
 
 def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = None,
-                 action_repeat: int = DEFAULT_ACTION_REPEAT, shield: bool = False,
-                 max_episode_steps: int | None = None):
+                 action_repeat: int | None = None, shield: bool = False,
+                 max_episode_steps: int | None = None, reward_scale: float = 1.0,
+                 near: bool = True):
     """The training env of ``algo``: ``n_envs`` lanes of the native vector env
     (:class:`~minerail.envs.sb3_vec.MineLocoSB3VecEnv`, one process), with the same action
     grid, action repeat and observation scaling as :func:`make_env`, behind the shield if
@@ -143,10 +189,12 @@ def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = 
         raise ConfigError(f"--algo {algo!r} is not allowed here; choose one of "
                           f"{', '.join(ALGOS)}.")
     n = default_envs(algo) if n_envs is None else n_envs
+    repeat = default_action_repeat(algo) if action_repeat is None else action_repeat
     action = DQN_GRID_NM if algo == "dqn" else "continuous"
     return MineLocoSB3VecEnv(n, cfg, observation="continuous", action=action, mu0=mu0,
-                             action_repeat=action_repeat, scale_observation=True,
-                             shield=shield, max_episode_steps=max_episode_steps)
+                             action_repeat=repeat, scale_observation=True,
+                             shield=shield, max_episode_steps=max_episode_steps,
+                             reward_scale=reward_scale, near=near)
 
 
 CURVE = "learning_curve.parquet"
@@ -155,8 +203,10 @@ CURVE_SCENARIOS = 10
 
 
 def _curve_point(model, cfg, manifest, rngs, env_steps: int, wall_s: float) -> dict[str, Any]:
-    """Greedy outcomes of ``model`` on the fixed curve scenarios (one per generator)."""
-    rows = [r for r, _ in evaluate_model(model, manifest, cfg, rngs)]
+    """Greedy outcomes of ``model`` on the fixed curve scenarios (one per generator), behind
+    the shield if it was trained behind it (the controller it learned to be)."""
+    rows = [r for r, _ in evaluate_model(model, manifest, cfg, rngs,
+                                         shield=bool(manifest["shield"]))]
     arrived = [r for r in rows if r["destination_reached"]]
     return {"env_steps": int(env_steps), "wall_s": float(wall_s),
             "arrival_rate": len(arrived) / len(rows),
@@ -169,10 +219,12 @@ def _curve_point(model, cfg, manifest, rngs, env_steps: int, wall_s: float) -> d
 
 def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
               timesteps: int | None = None, quiet: bool = False,
-              action_repeat: int = DEFAULT_ACTION_REPEAT,
+              action_repeat: int | None = None,
               eval_episodes: int = EVAL_EPISODES, shield: bool = False,
               n_envs: int | None = None, curve_points: int = 10,
-              curve_scenarios: int = CURVE_SCENARIOS) -> dict[str, Any]:
+              curve_scenarios: int = CURVE_SCENARIOS,
+              hyper: dict[str, Any] | None = None,
+              reward_scale: float | None = None, near: bool = True) -> dict[str, Any]:
     """Train ``algo`` on ``cfg``'s task for ``timesteps`` environment steps (10 ms control
     steps, summed over the lanes; each decision of the agent is ``action_repeat`` of them) on
     the native vector env, behind the shield if ``shield``; write ``model.zip``,
@@ -185,7 +237,9 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
     from minerail.experiments.runio import environment_record, write_json, write_parquet
 
     cls = algo_class(algo)
-    steps = DEFAULT_TIMESTEPS if timesteps is None else int(timesteps)
+    steps = default_timesteps(algo) if timesteps is None else int(timesteps)
+    if action_repeat is None:
+        action_repeat = default_action_repeat(algo)
     if steps < 1:
         raise ConfigError(f"--timesteps = {steps} must be at least 1.")
     if curve_points < 0 or curve_scenarios < 1:
@@ -195,18 +249,22 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
         raise ConfigError(f"--out {str(out)!r} already holds a run; choose another --out.")
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # one core per run: runs are parallel, not threads
-    venv = make_vec_env(cfg, algo, n_envs, action_repeat=action_repeat, shield=shield)
+    scale = default_reward_scale(algo) if reward_scale is None else float(reward_scale)
+    venv = make_vec_env(cfg, algo, n_envs, action_repeat=action_repeat, shield=shield,
+                        reward_scale=scale, near=near)
     venv.seed(int(seed))
     venv.action_space.seed(int(seed))
-    hyper = hyperparameters(algo)
+    hyper = {**hyperparameters(algo), **(hyper or {})}
     model = cls("MlpPolicy", venv, seed=int(seed), device="cpu", verbose=0, **hyper)
     manifest = {
         "kind": "minerail-sb3", "complete": False, "algo": algo, "seed": int(seed),
         "timesteps": steps, "timesteps_unit": "environment steps (10 ms control steps)",
         "action_repeat": int(action_repeat), "n_envs": venv.num_envs, "shield": bool(shield),
+        "reward_scale": scale,
         "action": "grid" if algo == "dqn" else "continuous",
         "dqn_grid_nm": DQN_GRID_NM if algo == "dqn" else None,
         "observation": "continuous, scaled to [-1, 1] from the feature bounds",
+        "near_features": bool(near),
         "hyperparameters": hyper, "config": cfg.to_dict(), "config_hash": cfg.hash(),
         "files": {"model": MODEL_FILE, "metrics": METRICS, "learning_curve": CURVE},
         "created_unix": time.time(), **environment_record(),
@@ -217,25 +275,33 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
     every = steps / curve_points if curve_points else math.inf
     t0 = time.perf_counter()
 
+    ends: dict[str, int] = {}  # training episodes' ends since the last curve point
+
     def point() -> None:
         rngs = [np.random.default_rng(s) for s in curve_seeds]
         curve.append(_curve_point(model, cfg, manifest, rngs, venv.venv.env_steps,
                                   time.perf_counter() - t0))
+        done = sum(ends.values())
+        curve[-1]["train_episodes"] = done
+        curve[-1]["train_arrival_rate"] = ends.get("destination", 0) / done if done else math.nan
+        curve[-1]["train_ends"] = json.dumps(dict(sorted(ends.items())))
+        ends.clear()
         if not quiet:
             c = curve[-1]
             print(f"{algo}: {c['env_steps']:,} env steps, {c['wall_s']:.0f} s: greedy arrival "
                   f"{c['arrival_rate']:.0%}, collisions {c['collision_rate']:.0%}, return "
-                  f"{c['mean_return']:.1f}", file=sys.stderr)
+                  f"{c['mean_return']:.1f}; training episodes {c['train_ends']}",
+                  file=sys.stderr)
 
-    callback = _budget_callback(venv.venv, steps, every, point)
+    callback = _budget_callback(venv.venv, steps, every, point, ends)
     model.learn(total_timesteps=steps, progress_bar=False, callback=callback)
     if curve_points and (not curve or curve[-1]["env_steps"] != venv.venv.env_steps):
         point()
     train_s = time.perf_counter() - t0
-    model.save(out / MODEL_FILE)
-    from minerail.experiments.runio import file_record
-
-    manifest["file_records"] = {MODEL_FILE: file_record(out / MODEL_FILE)}  # load_agent checks it
+    model.save(out / MODEL_FILE)  # SB3's format, to resume with SB3; never loaded here
+    save_policy(model, out / POLICY_FILE)
+    manifest["files"]["policy"] = POLICY_FILE
+    manifest["files"]["policy_sha256"] = _file_sha256(out / POLICY_FILE)
     import pandas as pd
 
     from minerail.analysis.metrics import CODES
@@ -272,9 +338,10 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
                       "learning_curve": str(out / CURVE), "manifest": str(out / MANIFEST)}}
 
 
-def _budget_callback(venv, budget: int, every: float, point):
+def _budget_callback(venv, budget: int, every: float, point, ends: dict[str, int]):
     """An SB3 callback that stops training once the vector env has taken ``budget`` control
-    steps and calls ``point()`` each time another ``every`` of them have passed."""
+    steps, calls ``point()`` each time another ``every`` of them have passed and counts the
+    training episodes' end reasons into ``ends``."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Budget(BaseCallback):
@@ -283,6 +350,9 @@ def _budget_callback(venv, budget: int, every: float, point):
             self.next_point = every
 
         def _on_step(self) -> bool:
+            for info in self.locals.get("infos", ()):
+                if "end_reason" in info:
+                    ends[info["end_reason"]] = ends.get(info["end_reason"], 0) + 1
             if venv.env_steps >= self.next_point and venv.env_steps < budget:
                 point()
                 while self.next_point <= venv.env_steps:
@@ -313,100 +383,97 @@ def curve_figure(frame, path: str | Path, title: str) -> None:
     plt.close(fig)
 
 
-def read_manifest(run_dir: str | Path) -> dict[str, Any]:
-    """The checked manifest of a run folder written by :func:`train_sb3`."""
-    from minerail.experiments.runio import read_manifest as read
+def _policy_spaces(cfg, algo: str, near: bool):
+    """(observation space, action space) of the policy of ``algo`` on ``cfg``'s task."""
+    from minerail.envs.vector import MineLocoVectorEnv
 
-    run = Path(run_dir)
-    manifest = read(run)
-    if manifest is None:
-        raise ConfigError(f"{str(run)!r} has no {MANIFEST}; it is not a deep RL run folder.")
-    if manifest.get("kind") != "minerail-sb3" or manifest.get("algo") not in ALGOS:
-        raise ConfigError(f"{str(run / MANIFEST)!r} does not describe a Stable-Baselines3 run "
-                          f"(kind minerail-sb3, algo one of {', '.join(ALGOS)}).")
-    repeat = manifest.get("action_repeat")
-    if isinstance(repeat, bool) or not isinstance(repeat, int) or not 1 <= repeat <= 1000:
-        raise ConfigError(f"{str(run / MANIFEST)!r}: action_repeat = {repeat!r}; allowed a whole "
-                          "number in [1, 1000].")
-    return manifest
+    action = DQN_GRID_NM if algo == "dqn" else "continuous"
+    venv = MineLocoVectorEnv(1, cfg, observation="continuous", action=action,
+                             scale_observation=True)
+    obs_space = venv.single_observation_space
+    if near:
+        from minerail.envs.sb3_vec import near_space
+
+        obs_space = near_space(obs_space)
+    spaces = obs_space, venv.single_action_space
+    venv.close()
+    return spaces
 
 
-def load_weights(path: str | Path, expected_sha256: str | None = None) -> dict[str, Any]:
-    """The policy's tensors from an SB3 ``model.zip``, read by ``torch.load(weights_only=True)``
-    from its ``policy.pth`` member alone (no other member is read, nothing is unpickled)."""
+def _file_sha256(path: Path) -> str:
     import hashlib
-    import io
-    import zipfile
 
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def save_policy(model, path: str | Path) -> None:
+    """The policy network's weights alone (a ``state_dict`` of tensors, ``torch.save``)."""
     import torch
 
-    path = Path(path)
-    if path.is_symlink() or not path.is_file():
-        raise ConfigError(f"model {str(path)!r} is missing or not a regular file.")
-    if path.stat().st_size > MAX_MODEL_BYTES:
-        raise ConfigError(f"model {str(path)!r} is larger than {MAX_MODEL_BYTES >> 20} MiB.")
-    blob = path.read_bytes()
-    if expected_sha256 is not None and hashlib.sha256(blob).hexdigest() != expected_sha256:
-        raise ConfigError(f"model {str(path)!r} does not match the SHA-256 in its {MANIFEST}; "
-                          "it was changed after training. Refusing to load it.")
-    try:
-        with zipfile.ZipFile(io.BytesIO(blob)) as zf:
-            info = zf.getinfo(POLICY_MEMBER)
-            if info.file_size > MAX_MODEL_BYTES:
-                raise ValueError(f"{POLICY_MEMBER} unpacks to over {MAX_MODEL_BYTES >> 20} MiB")
-            weights = zf.read(POLICY_MEMBER)
-        state = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
-    except (zipfile.BadZipFile, KeyError, ValueError, RuntimeError, EOFError,
-            OSError) as exc:
-        # torch refuses anything but tensors and plain containers (an UnpicklingError)
-        raise ConfigError(f"model {str(path)!r} is not a Stable-Baselines3 model whose "
-                          f"{POLICY_MEMBER} holds only weights ({type(exc).__name__}: "
-                          f"{str(exc).splitlines()[0] if str(exc) else ''}).") from None
-    except Exception as exc:  # pickle.UnpicklingError and the like: not weights only
-        raise ConfigError(f"model {str(path)!r}: {POLICY_MEMBER} holds more than weights "
-                          f"({type(exc).__name__}); refusing to load it.") from None
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor)
-                                              for v in state.values()):
-        raise ConfigError(f"model {str(path)!r}: {POLICY_MEMBER} is not a table of tensors.")
-    return state
+    torch.save({k: v.detach().cpu() for k, v in model.policy.state_dict().items()}, path)
 
 
-def load_agent(run_dir: str | Path, cfg=None):
-    """(model, manifest) of a run folder written by :func:`train_sb3`: a fresh model of the
-    recorded algorithm on ``cfg``'s task (default: the paper preset) with the saved weights
-    (:func:`load_weights`). SB3's own ``load`` is never called on the zip."""
+def load_agent(run_dir: str | Path):
+    """(policy, manifest) of a run folder written by :func:`train_sb3`, loaded without
+    unpickling anything: the manifest is JSON, the policy network is rebuilt from the
+    manifest's algorithm, config and ``policy_kwargs`` and filled with the weights of
+    ``policy.pt`` read by ``torch.load(weights_only=True)`` (tensors only), after its SHA-256
+    matched the manifest's. SB3's own ``model.zip`` (which holds pickled objects) is never
+    read here. The policy's ``predict(obs, deterministic=True)`` is SB3's."""
+    import torch
+
+    from minerail.config import from_mapping
+    from minerail.experiments.runio import read_manifest
+
     run = Path(run_dir)
-    manifest = read_manifest(run)
-    algo = manifest["algo"]
+    mpath = run / MANIFEST
+    if not mpath.exists():
+        raise ConfigError(f"{str(run)!r} has no {MANIFEST}; it is not a deep RL run folder.")
+    manifest = read_manifest(run)  # a damaged one is one clear error
+    if not isinstance(manifest, dict) or manifest.get("kind") != "minerail-sb3":
+        raise ConfigError(f"{str(mpath)!r} does not describe a Stable-Baselines3 run of "
+                          "'minerail train --algo'.")
+    if not manifest.get("complete"):
+        raise ConfigError(f"{str(run)!r}: the run did not finish (manifest 'complete' is "
+                          "false).")
+    wpath = run / POLICY_FILE
+    digest = manifest.get("files", {}).get("policy_sha256")
+    if not wpath.exists() or not digest:
+        raise ConfigError(f"{str(run)!r} has no {POLICY_FILE} recorded in its manifest; "
+                          "only run folders written by 'minerail train --algo' load.")
+    if _file_sha256(wpath) != digest:
+        raise ConfigError(f"{str(wpath)!r} does not match the SHA-256 in its manifest.")
+    algo = manifest.get("algo")
     cls = algo_class(algo)
-    rec = (manifest.get("file_records") or {}).get(MODEL_FILE) or {}
-    state = load_weights(run / MODEL_FILE, rec.get("sha256"))
-    if cfg is None:
-        from minerail.config import load_config
-
-        cfg = load_config("paper")
-    hyper = dict(hyperparameters(algo))
-    if "buffer_size" in hyper:
-        hyper["buffer_size"] = 1  # no replay buffer to evaluate
-        hyper["learning_starts"] = 0
-    env = make_env(cfg, algo, action_repeat=int(manifest["action_repeat"]))
+    kwargs = dict(manifest.get("hyperparameters", {}).get("policy_kwargs") or {})
+    allowed = {"net_arch", "log_std_init"}
+    if not set(kwargs) <= allowed:
+        raise ConfigError(f"manifest policy_kwargs {sorted(set(kwargs) - allowed)} are not "
+                          f"supported; allowed: {sorted(allowed)}.")
+    obs_space, act_space = _policy_spaces(from_mapping(manifest["config"]), algo,
+                                          bool(manifest.get("near_features", False)))
+    policy = cls.policy_aliases["MlpPolicy"](obs_space, act_space, lambda _: 0.0, **kwargs)
     try:
-        model = cls("MlpPolicy", env, device="cpu", verbose=0, **hyper)
-        model.policy.load_state_dict(state, strict=True)
-    except (RuntimeError, ValueError, KeyError) as exc:
-        raise ConfigError(f"model {str(run / MODEL_FILE)!r} does not fit a {algo} network on "
-                          f"this task ({str(exc).splitlines()[0]}).") from None
-    model.policy.set_training_mode(False)
-    return model, manifest
+        state = torch.load(wpath, map_location="cpu", weights_only=True)
+        policy.load_state_dict(state)
+    except Exception as exc:  # noqa: BLE001 - a foreign or crafted file: refuse it, run nothing
+        first = (str(exc).splitlines() or [type(exc).__name__])[0][:160]
+        raise ConfigError(f"{str(wpath)!r} is not a policy of this run's network "
+                          f"({first}).") from None
+    policy.set_training_mode(False)
+    return policy, manifest
 
 
 def evaluate_batch(run_dir: str | Path, cfg, rngs: Sequence[np.random.Generator],
                    scenario: str | None = None, mu0: float | None = None,
-                   shield: bool = False) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
+                   shield: bool | None = None
+                   ) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
     """Greedy episodes of a saved agent, one per generator in ``rngs`` (each draws its
-    scenario), behind the shield if ``shield``. Returns (metrics row, shield summary or None)
-    per episode."""
-    model, manifest = load_agent(run_dir, cfg)
+    scenario), behind the shield if ``shield`` (None: if the agent was trained behind it).
+    Returns (metrics row, shield summary or None) per episode."""
+    model, manifest = load_agent(run_dir)
+    if shield is None:
+        shield = bool(manifest.get("shield", False))
     return evaluate_model(model, manifest, cfg, rngs, scenario, mu0, shield)
 
 
@@ -436,7 +503,16 @@ def evaluate_model(model, manifest: dict[str, Any], cfg, rngs: Sequence[np.rando
     for env, rng in zip(venv.envs, rngs, strict=True):
         env.np_random = rng
     options = {k: v for k, v in (("scenario", scenario), ("mu0", mu0)) if v is not None}
+    near = bool(manifest.get("near_features", False))
+    if near:
+        from minerail.envs.sb3_vec import near_features
+
+    def observe(o):
+        return (near_features(o, venv._scale_lo, venv._scale, cfg.mdp.s_safe_m) if near
+                else o)
+
     obs, _ = venv.reset(options=options or None)
+    obs = observe(obs)
     rows: list[tuple[dict[str, Any], dict[str, Any] | None] | None] = [None] * n
     zeros = np.zeros(N_TERMS)
     while any(r is None for r in rows):
@@ -444,6 +520,7 @@ def evaluate_model(model, manifest: dict[str, Any], cfg, rngs: Sequence[np.rando
         a = (np.asarray(actions).reshape(n).astype(np.int64) if algo == "dqn"
              else np.asarray(actions, dtype=np.float64).reshape(n, 1))
         obs, _, terminated, truncated, info = venv.step(a)
+        obs = observe(obs)
         for k in np.flatnonzero(terminated | truncated).tolist():
             if rows[k] is None:
                 summary = venv.shield_summary(k) if shield else None
