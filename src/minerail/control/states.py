@@ -143,6 +143,11 @@ def classify(x, v, gap, track, sec, c):
             return OBSTACLE_STOP
         return C_WITHIN_OBSTACLE if curve else L_WITHIN_OBSTACLE
     to_go = dest - x
+    if c[C_LITERAL] == 0.0 and av <= c[C_ARRIVE_SPEED] and to_go > c[C_DEST_TOL]:
+        # mine reading: at rest short of the destination with the track clear is a start
+        # (the paper's 'begin'): the row every episode trains from rest, so a table that
+        # stopped short drives on instead of holding the torque that stopped it
+        return BEGIN
     if c[C_LITERAL] > 0.0:
         if to_go <= d_stop + c[C_END_MARGIN]:
             if v > c[C_END_CREEP_SPEED] or to_go < -c[C_DEST_TOL]:
