@@ -71,6 +71,11 @@ def test_second_straight_has_no_lower_limit_ahead():
         (150.4, 0.2, INF, "near_to_the_end_brake", "just past, within tolerance: stop here"),
         (151.0, 0.0, INF, "near_to_the_end_brake", "beyond the tolerance past the destination"),
         (20.0, 1.0, 20.0, "below_spd_l_no_obstacle", "an obstacle far ahead is not near"),
+        (148.0, 0.0, INF, "begin", "at rest short of the arrival zone: a start (mine)"),
+        (60.0, 0.02, INF, "begin", "at rest on the curve, track clear: a start (mine)"),
+        (60.0, 0.0, 6.0, "obstacle_stop", "at rest behind an obstacle stays obstacle_stop"),
+        (149.6, 0.0, INF, "to_the_end", "at rest inside the arrival zone is the arrival"),
+        (148.0, 0.06, INF, "near_to_the_end_drive", "moving (> 0.05 m/s) below the curve"),
     ],
 )
 def test_priority_order(x, v, gap, expected, why):
@@ -134,6 +139,20 @@ def test_the_end_zone_is_fixed_and_braking_follows_a_curve():
     # the literal reading: a zone from the braking distance at the current speed
     assert classify(148.0, 2.0, cls=LIT) == "near_to_the_end_brake"
     assert classify(149.6, 0.2, cls=LIT) == "near_to_the_end_drive"
+
+
+def test_at_rest_short_of_the_destination_is_a_start():
+    # mine reading: stopped short in the end zone or anywhere on a clear track is "begin", the
+    # row trained from rest in every episode (a stopped-short table otherwise held the braking
+    # torque its near_to_the_end_drive row had learned from arrivals)
+    for x in (20.0, 60.0, 120.0, 146.0, 149.4):
+        assert classify(x, 0.0) == "begin", x
+        assert classify(x, -0.04) == "begin", x
+    assert classify(149.4, 0.0, 3.0) == "obstacle_stop"
+    assert classify(151.0, 0.0) == "near_to_the_end_brake"  # past the zone: not a start
+    # the literal reading is unchanged
+    assert classify(148.0, 0.0, cls=LIT) == "below_spd_l_no_obstacle"
+    assert classify(20.0, 0.0, cls=LIT) == "below_spd_l_no_obstacle"
 
 
 def test_creeping_into_the_arrival_zone_brakes():

@@ -15,7 +15,13 @@ Priority order (the first rule that matches wins):
 1. ``to_the_end``: |x - destination| <= dest_tolerance_m and |v| <= arrive_speed_mps.
 2. ``obstacle_stop``: an obstacle is near and |v| <= obstacle_stop_speed_mps.
 3. ``c_within_obstacle`` / ``l_within_obstacle``: an obstacle is near, on a curve / straight.
-4. ``near_to_the_end_brake`` / ``near_to_the_end_drive``: ``mine``: the destination is within
+4. ``begin`` (``mine`` only): at rest (|v| <= arrive_speed_mps) short of the arrival zone with
+   the track clear: a start from rest, wherever it happens. Without it a table that stopped
+   short in the end zone sat in ``near_to_the_end_drive`` holding the braking torque that row
+   had learned from arrivals (its value is the arrival bonus bootstrapped onto the braking that
+   preceded the arrival zone), and the realistic motor does nothing at rest with a braking
+   command; ``begin`` is trained from rest in every episode and drives off.
+5. ``near_to_the_end_brake`` / ``near_to_the_end_drive``: ``mine``: the destination is within
    the braking distance from the section's limit plus end_margin_m (a zone fixed in position,
    or behind us); *brake* inside the arrival zone (to go <= dest_tolerance_m, so that every
    arrival follows braking) or above the braking curve to its edge,
@@ -23,11 +29,11 @@ Priority order (the first rule that matches wins):
    otherwise. ``paper-literal``: within the braking distance from
    the current speed plus end_margin_m; *brake* when v > end_creep_speed_mps or past the
    destination by more than the tolerance, *drive* otherwise.
-5. ``begin``: x < begin_zone_m.
-6. on a curve: ``over/max/below_spd_c_no_obstacle`` against the curve's limit.
-7. on straight with a section of lower limit ahead within the braking distance to that limit
+6. ``begin``: x < begin_zone_m.
+7. on a curve: ``over/max/below_spd_c_no_obstacle`` against the curve's limit.
+8. on straight with a section of lower limit ahead within the braking distance to that limit
    plus approach_margin_m: ``over/max/below_spd_l_to_c`` against the lower limit ahead.
-8. on straight: ``over/max/below_spd_l_no_obstacle`` against the section's limit.
+9. on straight: ``over/max/below_spd_l_no_obstacle`` against the section's limit.
 """
 
 from __future__ import annotations
