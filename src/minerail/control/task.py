@@ -136,18 +136,19 @@ class MDPParams:
 class RewardParams:
     """Coefficients of the named reward terms (``[reward]``), see ``control.rewards``."""
 
-    speed_c: float = param(10.0, 0.0, 1e6, "c of paper eq. 7, per m/s of speed change")
+    speed_c: float = param(40.0, 0.0, 1e6, "c of paper eq. 7, per m/s of speed change "
+                           "(paper-literal: 10)")
     overspeed_c: float = param(1.0, 0.0, 1e6, "penalty per m/s over the limit, per step")
     gap_c: float = param(2.0, 0.0, 1e6, "penalty per m closed on the obstacle inside s_safe "
                          "(paper-literal: per m inside s_safe per step, 1)")
-    arrival: float = param(50.0, 0.0, 1e6, "bonus on reaching the destination "
+    arrival: float = param(10.0, 0.0, 1e6, "bonus on reaching the destination "
                            "(paper-literal: 10)")
-    collision: float = param(100.0, 0.0, 1e6, "penalty on hitting the obstacle "
+    collision: float = param(400.0, 0.0, 1e6, "penalty on hitting the obstacle "
                              "(paper-literal: 100)")
-    rollback: float = param(100.0, 0.0, 1e6, "penalty on rolling back behind the start "
+    rollback: float = param(400.0, 0.0, 1e6, "penalty on rolling back behind the start "
                             "(paper-literal: 10)")
-    overrun: float = param(100.0, 0.0, 1e6, "penalty on running past the destination")
-    reverse_end: float = param(100.0, 0.0, 1e6, "penalty on the 'reverse' end")
+    overrun: float = param(400.0, 0.0, 1e6, "penalty on running past the destination")
+    reverse_end: float = param(400.0, 0.0, 1e6, "penalty on the 'reverse' end")
     progress_c: float = param(1.0, 0.0, 1e6, "reward per metre gained toward the destination")
     time_c: float = param(0.5, 0.0, 1e6, "penalty per second of the episode; a failure "
                          "(collision, rollback, overrun, reverse) also pays it for the run "
