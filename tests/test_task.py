@@ -78,7 +78,8 @@ def test_speed_term_sign_per_state(state):
     assert down["speed"] == pytest.approx(expected_down)
     # the literal reading: hold is -c |dv|
     if mode == rw.HOLD:
-        assert _terms(state, 1.0, 1.01, rc=TL.reward)[1]["speed"] == pytest.approx(-c * 0.01)
+        c_lit = LIT.reward.speed_c  # the paper's c, 10
+        assert _terms(state, 1.0, 1.01, rc=TL.reward)[1]["speed"] == pytest.approx(-c_lit * 0.01)
 
 
 @pytest.mark.parametrize("state", [n for n, m in zip(st.STATE_NAMES, rw.SPEED_MODE.tolist(),
@@ -91,7 +92,8 @@ def test_slowing_down_pays_only_for_a_smaller_speed(state):
     assert _terms(state, -1.0, -0.99)[1]["speed"] == pytest.approx(c * 0.01)
     assert _terms(state, 0.1, -0.05)[1]["speed"] == pytest.approx(c * 0.05)
     # the literal reading pays for any dv < 0, also for speeding up backwards
-    assert _terms(state, -1.0, -1.01, rc=TL.reward)[1]["speed"] == pytest.approx(c * 0.01)
+    assert _terms(state, -1.0, -1.01, rc=TL.reward)[1]["speed"] == pytest.approx(
+        LIT.reward.speed_c * 0.01)
 
 
 def test_speed_modes_follow_the_paper():
