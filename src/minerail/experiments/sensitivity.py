@@ -271,6 +271,9 @@ def markdown_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+OFF_SCALE = 300.0  # per cent: relative differences beyond it are drawn at the axis edge
+
+
 def forest_figure(result: dict[str, Any]):
     from minerail.analysis.figures import _plt
     from minerail.analysis.report import PAPER_REWARD_GAIN
@@ -281,6 +284,19 @@ def forest_figure(result: dict[str, Any]):
     colors = {"base": "k", "window": "#1f77b4", "seeds": "#7f7f7f", "episodes": "#2ca02c",
               "smoothing": "#9467bd", "reward": "#d62728", "action_step": "#ff7f0e"}
     ys = np.arange(len(rows))[::-1]
+    # the axis spans the paper's value and the levels' estimates up to OFF_SCALE: a window whose
+    # linear mean is near zero gives a relative difference of thousands of per cent, which
+    # would flatten every other level; such a level is drawn at the edge with its value written
+    vals = [100 * v for r in rows for v in (r["reward_rel"], r["reward_ci_low"],
+                                            r["reward_ci_high"])
+            if v is not None and abs(100 * v) <= OFF_SCALE]
+    vals += [0.0, 100 * PAPER_REWARD_GAIN]
+    span = max(vals) - min(vals)
+    x_lo, x_hi = min(vals) - 0.08 * span, max(vals) + 0.08 * span
+
+    def at(v):
+        return min(max(100 * v, x_lo), x_hi)
+
     for y, r in zip(ys, rows, strict=True):
         rel, lo, hi = r["reward_rel"], r["reward_ci_low"], r["reward_ci_high"]
         c = colors.get(r["factor"], "k")
@@ -288,9 +304,15 @@ def forest_figure(result: dict[str, Any]):
             ax.text(0, y, "n/a", va="center", fontsize=8)
             continue
         if lo is not None and hi is not None:
-            ax.hlines(y, 100 * lo, 100 * hi, color=c, lw=2)
+            ax.hlines(y, at(lo), at(hi), color=c, lw=2)
         decided = r["reward_decision"] in ("higher", "lower")
-        ax.plot(100 * rel, y, "o", color=c, ms=6, mfc=c if decided else "white")
+        ax.plot(at(rel), y, "o", color=c, ms=6, mfc=c if decided else "white")
+        if not x_lo <= 100 * rel <= x_hi:
+            left = 100 * rel < x_lo
+            ax.annotate(f"off scale: {rel:+.0%}", (at(rel), y), xytext=(5 if left else -5, 7),
+                        textcoords="offset points", ha="left" if left else "right",
+                        fontsize=7, color=c)
+    ax.set_xlim(x_lo, x_hi)
     ax.axvline(0, color="k", lw=0.8)
     ax.axvline(100 * PAPER_REWARD_GAIN, color="#d62728", lw=0.8, ls="--",
                label=f"paper: {PAPER_REWARD_GAIN:+.1%}")
