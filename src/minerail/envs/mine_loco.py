@@ -47,6 +47,23 @@ def check_mu0(mu0: Any, where: str = "mu0") -> float:
     return check_value(where, mu0, _MU0_META, float)
 
 
+def reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...] = ()
+                  ) -> tuple[Any, float | None]:
+    """(scenario, mu0) of a reset's ``options`` (either None when absent), checked; the keys in
+    ``extra`` are also allowed (and left to the caller)."""
+    if not options:
+        return None, None
+    allowed = ("scenario", "mu0", *extra)
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ConfigError(f"unknown reset option {unknown[0]!r}; allowed options are: "
+                          f"{', '.join(allowed)}.")
+    mu0 = options.get("mu0")
+    if mu0 is not None:
+        mu0 = check_mu0(mu0, "options['mu0']")
+    return options.get("scenario"), mu0
+
+
 def episode_steps(cfg: Config) -> int:
     """Control steps in the run time ``mdp.run_time_s`` (the registration's time limit)."""
     dt = cfg.integrator.dt_control_s
@@ -280,16 +297,7 @@ class MineLocoEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None):
         self._needs_reset = True  # cleared when this reset succeeds
         super().reset(seed=seed)
-        scenario, mu0 = None, None
-        if options:
-            unknown = sorted(set(options) - {"scenario", "mu0"})
-            if unknown:
-                raise ConfigError(f"unknown reset option {unknown[0]!r}; allowed options are: "
-                                  "scenario, mu0.")
-            scenario = options.get("scenario")
-            mu0 = options.get("mu0")
-            if mu0 is not None:
-                mu0 = check_mu0(mu0, "options['mu0']")
+        scenario, mu0 = reset_options(options)
         state = self.sim.reset(self.np_random, scenario, mu0)
         self._last = (state, END_NAMES[0], 0.0)
         if self.render_mode is not None:

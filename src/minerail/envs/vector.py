@@ -60,7 +60,7 @@ from minerail.control.task import (
     task_pre,
 )
 from minerail.envs.features import N_FEATURES, features
-from minerail.envs.mine_loco import MineLocoEnv, check_mu0, episode_steps, resolve_config
+from minerail.envs.mine_loco import MineLocoEnv, episode_steps, reset_options, resolve_config
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, integrate_rows, lane_scratch
 
@@ -380,16 +380,8 @@ class MineLocoVectorEnv(VectorEnv):
             seeds = list(seed)
         else:
             raise ValueError(f"seed = {seed!r} must be None, an int or a list of {n} seeds.")
-        options = dict(options or {})
-        mask = options.pop("reset_mask", None)
-        unknown = sorted(set(options) - {"scenario", "mu0"})
-        if unknown:
-            raise ConfigError(f"unknown reset option {unknown[0]!r}; allowed options are: "
-                              "scenario, mu0, reset_mask.")
-        scenario = options.get("scenario")
-        mu0 = options.get("mu0")
-        if mu0 is not None:
-            mu0 = check_mu0(mu0, "options['mu0']")
+        scenario, mu0 = reset_options(options, ("reset_mask",))
+        mask = (options or {}).get("reset_mask")
         if mask is None:
             lanes = range(n)
         else:
