@@ -95,8 +95,8 @@ def workloads(steps: int) -> dict[str, tuple[float, float, np.ndarray, np.ndarra
 
 
 def bench_single(cfg, reps: int, steps: int) -> list[tuple[str, float]]:
-    p = cfg.vehicle.to_array()
-    track = cfg.track.to_array()
+    p = cfg.vehicle.bundle()
+    track = cfg.track.bundle()
     rows = []
     for name, (mu0, v0, tq, br) in workloads(steps).items():
         args = (dyn.new_state(), p, polach_coefficients(mu0), track, tq, br, v0,
@@ -106,8 +106,8 @@ def bench_single(cfg, reps: int, steps: int) -> list[tuple[str, float]]:
 
 
 def bench_batch(cfg, reps: int, steps: int, sizes) -> list[tuple[str, int, float]]:
-    p = cfg.vehicle.to_array()
-    track = cfg.track.to_array()
+    p = cfg.vehicle.bundle()
+    track = cfg.track.bundle()
     rng = np.random.default_rng(0)
     rows = []
     for name, (_mu0, v0, tq, br) in workloads(steps).items():
@@ -115,7 +115,7 @@ def bench_batch(cfg, reps: int, steps: int, sizes) -> list[tuple[str, int, float
             continue
         for n in sizes:
             mu = rng.uniform(0.25, 0.6, n) if "spin" not in name else np.full(n, 0.2)
-            adh = np.stack([polach_coefficients(m) for m in mu])
+            adh = np.concatenate([polach_coefficients(m) for m in mu])
             scale = rng.uniform(0.8, 1.2, n)  # each vehicle its own torque
             torques = np.ascontiguousarray(tq[:, None] * scale[None, :])
             brakes = np.ascontiguousarray(np.repeat(br[:, None], n, axis=1))

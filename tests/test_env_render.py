@@ -62,7 +62,7 @@ def test_render_without_mode_warns():
 def test_centreline_curves_only_on_curves():
     from minerail.config import load_config
 
-    track = load_config("paper").track.to_array()
+    track = load_config("paper").track.bundle()
     s, x, y, k = rd.centreline(track)
     assert k > 1.0
     straight = s <= 50.0

@@ -10,7 +10,6 @@ from minerail.config import load_config
 from minerail.errors import ConfigError
 from minerail.experiments.fused import FusedTrainer, LaneTrainer
 from minerail.experiments.train import GymTrainer, train_group, train_run
-from minerail.physics.params import P_MASS
 
 FILES = ("metrics.parquet", "traces.parquet", "q_table.npz", "q_table.json")
 
@@ -66,7 +65,7 @@ def test_simulation_failure_is_rolled_back_and_recorded(kind):
     agent = _agent(tr)
     tr.run(agent, np.random.default_rng(0), 0.9)  # learn something first
     before = agent.q.copy()
-    tr.sim.loco.p[P_MASS] = np.nan  # the physics now fails at the first step
+    tr.sim.loco.p[0]["mass"] = np.nan  # the physics now fails at the first step
     end, failed, steps, _ = tr.run(agent, np.random.default_rng(1), 0.9)
     assert failed and end == 3 and steps == 1  # END_SIM_ERROR
     assert np.array_equal(agent.q, before)

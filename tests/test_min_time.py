@@ -100,11 +100,12 @@ def _polach_numpy(w, v, q, mu0, A, B, ka, ks, c, veps):
 @pytest.mark.parametrize("v", [0.05, 1.0, 2.83])
 def test_peak_creep_force_matches_a_dense_scan(mu0, v):
     cfg = load_config("paper")
-    adh = cfg.adhesion.to_array(mu0)
+    adh = cfg.adhesion.bundle(mu0)
     q = 6000.0
     c = cfg.vehicle.contact_stiffness_n
     veps = cfg.vehicle.creep_speed_floor_mps
-    coef = dict(mu0=adh[0], A=adh[1], B=adh[2], ka=adh[3], ks=adh[4], c=c, veps=veps)
+    a = adh[0]
+    coef = dict(mu0=a["mu0"], A=a["a"], B=a["b"], ka=a["ka"], ks=a["ks"], c=c, veps=veps)
     w = np.geomspace(1e-6, 10.0, 400001)
     drive = _polach_numpy(w, v, q, **coef).max()
     wb = -np.geomspace(1e-6, v, 400001)

@@ -10,15 +10,7 @@ import numpy as np
 import pytest
 
 from minerail.physics.adhesion import creep_curve, creep_force, exp_neg, fast_atan
-from minerail.physics.params import (
-    A_A,
-    A_B,
-    A_KA,
-    A_KS,
-    A_MU0,
-    AdhesionParams,
-    polach_coefficients,
-)
+from minerail.physics.params import AdhesionParams, polach_coefficients
 
 CONTACT = 1.0e6
 Q = 7355.0
@@ -27,10 +19,11 @@ Q = 7355.0
 def polach_reference(creep: float, speed: float, load: float, adh: np.ndarray,
                      contact: float = CONTACT) -> float:
     """F/Q of Polach's model, written from the paper's equations (slip velocity w = s v)."""
+    a = adh[0]
     w = abs(creep * speed)
-    mu = adh[A_MU0] * ((1 - adh[A_A]) * math.exp(-adh[A_B] * w) + adh[A_A])
+    mu = a["mu0"] * ((1 - a["a"]) * math.exp(-a["b"] * w) + a["a"])
     e = math.pi * contact * abs(creep) / (4 * load * mu)
-    ka, ks = adh[A_KA], adh[A_KS]
+    ka, ks = a["ka"], a["ks"]
     f = 2 * mu / math.pi * (ka * e / (1 + (ka * e) ** 2) + math.atan(ks * e))
     return math.copysign(f, creep)
 
@@ -38,13 +31,14 @@ def polach_reference(creep: float, speed: float, load: float, adh: np.ndarray,
 def test_published_dry_and_wet_parameter_sets_are_reproduced():
     dry = polach_coefficients(0.55)
     wet = polach_coefficients(0.30)
-    assert dry[[A_A, A_B, A_KA, A_KS]] == pytest.approx([0.40, 0.60, 1.00, 0.40])
-    assert wet[[A_A, A_B, A_KA, A_KS]] == pytest.approx([0.40, 0.20, 0.30, 0.10])
+    fields = ["a", "b", "ka", "ks"]
+    assert [dry[0][k] for k in fields] == pytest.approx([0.40, 0.60, 1.00, 0.40])
+    assert [wet[0][k] for k in fields] == pytest.approx([0.40, 0.20, 0.30, 0.10])
 
 
 def test_explicit_coefficients_override_the_fits():
-    a = AdhesionParams(mu0=0.3, a_ratio=0.5, b_spm=1.0, k_a=0.7, k_s=0.2).to_array()
-    assert a.tolist() == pytest.approx([0.3, 0.5, 1.0, 0.7, 0.2])
+    a = AdhesionParams(mu0=0.3, a_ratio=0.5, b_spm=1.0, k_a=0.7, k_s=0.2).bundle()
+    assert list(a[0].tolist()) == pytest.approx([0.3, 0.5, 1.0, 0.7, 0.2])
 
 
 @pytest.mark.parametrize("mu0", [0.05, 0.2, 0.4, 0.6])
@@ -91,7 +85,7 @@ def test_wet_rail_is_below_dry_rail_at_every_creep():
 @pytest.mark.parametrize("mu0", [0.05, 0.4])
 def test_slope_is_the_derivative_at_fixed_friction_and_denominator(mu0):
     adh = polach_coefficients(mu0).copy()
-    adh[A_B] = 0.0  # freeze mu: the slope excludes the friction fall-off by definition
+    adh[0]["b"] = 0.0  # freeze mu: the slope excludes the friction fall-off by definition
     for w in (1e-4, 3e-3, 0.05, 0.5):
         den = 2.0
         f, k = creep_force(w, den, Q, adh, CONTACT)

@@ -21,7 +21,7 @@ from minerail.physics.stepper import Locomotive
 CFG = load_config("straight")
 VEH = CFG.vehicle
 R = VEH.wheel_radius_m
-P = VEH.to_array()
+P = VEH.bundle()
 
 
 def _loco(mu0=0.4, cfg=CFG, **vehicle):

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from minerail.config import load_config
 from minerail.physics import dynamics as dyn
-from minerail.physics.params import IntegratorParams, polach_coefficients
+from minerail.physics.params import IntegratorParams, adhesion_rows, polach_coefficients
 from minerail.physics.stepper import Locomotive
 from minerail.physics.track import Section, Track
 
@@ -152,14 +152,14 @@ def test_time_advances_by_whole_control_steps():
 def test_batched_kernel_gives_the_single_vehicle_numbers_byte_for_byte(model):
     rng = np.random.default_rng(7)
     n = 150
-    track = HILLY.to_array()
-    p = MODELS[model].to_array()
+    track = HILLY.bundle()
+    p = MODELS[model].bundle()
     states = np.zeros((n, dyn.N_STATE))
-    adh = np.zeros((n, 5))
+    adh = adhesion_rows(n)
     for j in range(n):
         dyn.init_state(states[j], rng.uniform(0, 150), rng.uniform(-3, 3), VEH.wheel_radius_m,
                        track)
-        adh[j] = polach_coefficients(rng.uniform(0.05, 0.6))
+        adh[j] = polach_coefficients(rng.uniform(0.05, 0.6))[0]
     single = states.copy()
     ok = np.zeros(n, np.bool_)
     for step in range(200):
@@ -168,7 +168,7 @@ def test_batched_kernel_gives_the_single_vehicle_numbers_byte_for_byte(model):
             brakes = np.where(rng.random(n) < 0.2, rng.uniform(0, 600, n), 0.0)
         dyn.advance_batch(states, p, adh, track, torques, brakes, 10, 0.001, ok)
         for j in range(n):
-            dyn.advance(single[j], p, adh[j], track, torques[j], brakes[j], 10, 0.001)
+            dyn.advance(single[j], p, adh[j:j + 1], track, torques[j], brakes[j], 10, 0.001)
         assert ok.all()
         assert states.tobytes() == single.tobytes(), f"control step {step}"
     assert single[:, dyn.S_SPIN_TIME].max() > 0.0  # the careful pass was exercised
@@ -179,14 +179,14 @@ def test_batched_kernel_gives_the_single_vehicle_numbers_byte_for_byte(model):
 def test_batched_rows_step_only_the_given_rows_exactly(model):
     rng = np.random.default_rng(3)
     n = 70  # more than one block of lanes
-    track = HILLY.to_array()
-    p = MODELS[model].to_array()
+    track = HILLY.bundle()
+    p = MODELS[model].bundle()
     states = np.zeros((n, dyn.N_STATE))
-    adh = np.zeros((n, 5))
+    adh = adhesion_rows(n)
     for j in range(n):
         dyn.init_state(states[j], rng.uniform(0, 150), rng.uniform(0.5, 3), VEH.wheel_radius_m,
                        track)
-        adh[j] = polach_coefficients(rng.uniform(0.1, 0.5))
+        adh[j] = polach_coefficients(rng.uniform(0.1, 0.5))[0]
     single = states.copy()
     ok = np.ones(n, np.bool_)
     scratch = dyn.lane_scratch()
@@ -199,16 +199,16 @@ def test_batched_rows_step_only_the_given_rows_exactly(model):
         dyn.advance_rows(states, p, adh, track, torques, brakes, buf, rows.size, 10, 0.001, ok,
                          scratch)
         for j in rows:
-            dyn.advance(single[j], p, adh[j], track, torques[j], brakes[j], 10, 0.001)
+            dyn.advance(single[j], p, adh[j:j + 1], track, torques[j], brakes[j], 10, 0.001)
         assert states.tobytes() == single.tobytes(), f"control step {step}"
 
 
 def test_batched_rows_refuse_bad_arguments():
-    track = HILLY.to_array()
-    p = VEH.to_array()
+    track = HILLY.bundle()
+    p = VEH.bundle()
     n = 4
     states = np.zeros((n, dyn.N_STATE))
-    adh = np.tile(polach_coefficients(0.3), (n, 1))
+    adh = np.repeat(polach_coefficients(0.3), n)
     for j in range(n):
         dyn.init_state(states[j], 10.0, 1.0, VEH.wheel_radius_m, track)
     before = states.copy()

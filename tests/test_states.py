@@ -13,12 +13,12 @@ from minerail.control.task import TaskArrays
 
 INF = math.inf
 CFG = load_config("paper")  # 0-50 m straight 2.83 m/s, 50-100 m curve 1.42 m/s, 100-150 m straight
-TRACK = CFG.track.to_array()
+TRACK = CFG.track.bundle()
 CLS = TaskArrays.from_config(CFG).classifier
 
 
 def classify(x, v, gap=INF, cls=CLS, cfg=CFG):
-    return st.STATE_NAMES[st.classify(x, v, gap, cfg.track.to_array(), cfg.track.section_at(x),
+    return st.STATE_NAMES[st.classify(x, v, gap, cfg.track.bundle(), cfg.track.section_at(x),
                                       cls)]
 
 

@@ -173,7 +173,7 @@ def _post(x, v, v_rec, ok=True, step=10, obs=None, kp=None):
     ep[EP_STEP] = step
     terms = np.zeros(rw.N_TERMS)
     o = empty_obstacle() if obs is None else obs
-    s, r, end = task_post(1.0, x, v, v_rec, ok, 0.01, 50.0, CFG.track.to_array(), 0, o, ep,
+    s, r, end = task_post(1.0, x, v, v_rec, ok, 0.01, 50.0, CFG.track.bundle(), 0, o, ep,
                           TA.classifier, TA.reward, TA.task if kp is None else kp,
                           rw.SPEED_MODE, terms)
     return s, r, end, terms
@@ -210,7 +210,7 @@ def test_reverse_end_counts_the_distance_travelled_backwards():
     ep[EP_STEP] = 10
     ep[EP_PREV_X] = 20.0
     terms = np.zeros(rw.N_TERMS)
-    track = CFG.track.to_array()
+    track = CFG.track.bundle()
     o = empty_obstacle()
     x, end = 20.0, END_RUNNING
     n = 0

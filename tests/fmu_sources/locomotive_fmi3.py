@@ -33,8 +33,8 @@ class MinerailLocomotive3(Fmi3Slave):
         self._dyn = dynamics
         self._vehicle = build(VehicleParams, ph.get("vehicle"), "vehicle")
         self._adhesion = build(AdhesionParams, ph.get("adhesion"), "adhesion")
-        self._p = self._vehicle.to_array()
-        self._track = Track.from_mapping(ph["track"], "track").to_array()
+        self._p = self._vehicle.bundle()
+        self._track = Track.from_mapping(ph["track"], "track").bundle()
         self.time = 0.0
         self.tau = 0.0
         self.mu = 0.4
@@ -56,7 +56,7 @@ class MinerailLocomotive3(Fmi3Slave):
                                            getter=lambda i=index: float(self._state[i])))
 
     def _init(self):
-        self._adh = self._adhesion.to_array(float(self.mu))
+        self._adh = self._adhesion.bundle(float(self.mu))
         self._dyn.init_state(self._state, float(self.x0), float(self.v0),
                              self._vehicle.wheel_radius_m, self._track)
 

@@ -17,7 +17,6 @@ import pandas as pd
 
 from minerail.errors import ConfigError
 from minerail.physics import dynamics as dyn
-from minerail.physics.track import T_LIMIT
 
 TRACE_SUFFIXES = (".csv", ".parquet")
 _BOOL_FIELDS = ("spin", "slide")
@@ -39,7 +38,7 @@ def trace_frame(states: np.ndarray, wheel_radius_m: float,
         frame[f"wheel{i}_speed_mps"] = wheel
         frame[f"slip{i}_mps"] = wheel - frame["speed_mps"]
     if track_array is not None:
-        frame["speed_limit_mps"] = track_array[frame["section"].to_numpy(), T_LIMIT]
+        frame["speed_limit_mps"] = track_array[frame["section"].to_numpy()]["limit"]
     return frame
 
 

@@ -45,8 +45,6 @@ from minerail.control.min_time import (
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import axle_loads, section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
-from minerail.physics.params import P_CONTACT, P_DAVIS_A, P_G, P_MASS, P_RADIUS, P_VEPS
-from minerail.physics.track import T_LIMIT, T_START
 
 
 @runtime_checkable
@@ -111,14 +109,14 @@ def target_speed(cp, track, x, v, gap, gap_rate, with_obstacle):
     d = cp[CP_DECEL]
     band = cp[CP_BAND]
     sec = section_index(track, x, 0)
-    v_ref = max(track[sec, T_LIMIT] - band, 0.0)
+    v_ref = max(track[sec].limit - band, 0.0)
     a_ref = 0.0
-    lim = track[sec, T_LIMIT]
+    lim = track[sec].limit
     vp = max(v, 0.0)
     for j in range(sec + 1, track.shape[0]):
-        lj = track[j, T_LIMIT]
+        lj = track[j].limit
         if lj < lim:
-            dist = track[j, T_START] - cp[CP_APPROACH] - x
+            dist = track[j].start - cp[CP_APPROACH] - x
             target = max(lj - band, 0.0)
             vc = math.sqrt(target * target + 2.0 * d * max(dist, 0.0))
             if vc < v_ref:
@@ -144,14 +142,14 @@ def _feedforward(p, track, x, v, accel):
     """Torque per axle that gives body acceleration ``accel`` to a rolling vehicle."""
     sec = section_index(track, x, 0)
     _, grade, _, res = track_forces(p, track, sec, v)
-    return 0.5 * p[P_RADIUS] * (effective_mass(p) * accel + res + grade)
+    return 0.5 * p[0].radius * (effective_mass(p) * accel + res + grade)
 
 
 @nb.njit(cache=True, inline="always")
 def _bounds(cp, p, v):
     """(braking, traction) torque bounds per axle at speed ``v``: the action range, the
     adhesion-aware bounds and the motor's traction envelope."""
-    hi = min(cp[CP_TMAX], cp[CP_T_DRIVE], traction_limit(p, v / p[P_RADIUS], v, 1.0))
+    hi = min(cp[CP_TMAX], cp[CP_T_DRIVE], traction_limit(p, v / p[0].radius, v, 1.0))
     return max(cp[CP_TMIN], -cp[CP_T_BRAKE]), hi
 
 
@@ -160,7 +158,7 @@ def _blend(cp, p, v, u):
     """(motor torque, hydraulic brake) for a torque request ``u`` already within the bounds:
     a braking request the electric brake cannot give (it fades near standstill) is topped up
     by the hydraulic brake, if the controller may use it."""
-    e_lim = electric_brake_limit(p, v / p[P_RADIUS], cp[CP_DT])
+    e_lim = electric_brake_limit(p, v / p[0].radius, cp[CP_DT])
     if u >= -e_lim:
         return u, 0.0
     if cp[CP_HOLD_BRAKE] <= 0.0:
@@ -275,16 +273,16 @@ def adhesion_torques(p, adh, share, v_max, q_total, a_drive, a_brake):
     """Traction and braking torque per axle a wheel can transmit up to ``v_max``: ``share`` of
     the Polach peak at the lighter axle (load transfer at ``a_drive`` / ``a_brake``), the
     lowest over the speed range, plus the wheel's own inertia at that acceleration."""
-    r = p[P_RADIUS]
-    j = effective_mass(p) - p[P_MASS]  # 2 J / r^2
+    r = p[0].radius
+    j = effective_mass(p) - p[0].mass  # 2 J / r^2
     qd1, qd2 = axle_loads(p, q_total, a_drive)
     qb1, qb2 = axle_loads(p, q_total, -a_brake)
     fd = math.inf
     fb = math.inf
     for i in range(17):
-        v = max(v_max * i / 16.0, p[P_VEPS])
-        fd = min(fd, peak_creep_force(v, min(qd1, qd2), adh, p[P_CONTACT], p[P_VEPS], False))
-        fb = min(fb, peak_creep_force(v, min(qb1, qb2), adh, p[P_CONTACT], p[P_VEPS], True))
+        v = max(v_max * i / 16.0, p[0].veps)
+        fd = min(fd, peak_creep_force(v, min(qd1, qd2), adh, p[0].contact, p[0].veps, False))
+        fb = min(fb, peak_creep_force(v, min(qb1, qb2), adh, p[0].contact, p[0].veps, True))
     # torque = r F + J a / r per axle, J a / r = (j / 2) r a
     return share * r * fd + 0.5 * j * r * a_drive, share * r * fb + 0.5 * j * r * a_brake
 
@@ -313,8 +311,8 @@ class CompiledPolicy:
         self.approach = approach_m
         self.obstacle_margin = obstacle_margin_m
         self.hold_brake = hold_brake
-        self.p = cfg.vehicle.to_array(getattr(cfg, "consist", None))
-        self.track = cfg.track.to_array()
+        self.p = cfg.vehicle.bundle(getattr(cfg, "consist", None))
+        self.track = cfg.track.bundle()
         self.cs = np.zeros(N_CS)
         self.sched = np.zeros((1, 3))
         self.mu0: float | None = None
@@ -329,18 +327,18 @@ class CompiledPolicy:
         cfg, p = self.cfg, self.p
         v, m = cfg.vehicle, cfg.mdp
         self.mu0 = float(mu0)
-        adh = cfg.adhesion.to_array(self.mu0)
+        adh = cfg.adhesion.bundle(self.mu0)
         r = v.wheel_radius_m
         m_eff = effective_mass(p)  # the train's
         a_drive = 2.0 * m.torque_max_nm / r / m_eff
         a_brake = 2.0 * -m.torque_min_nm / r / m_eff
         vmax = max(s.speed_limit_mps for s in cfg.track.sections)
-        q_total = v.mass_kg * 9.80665 * float(np.min(self.track[:, 7]))
+        q_total = v.mass_kg * 9.80665 * float(np.min(self.track["cos"]))
         t_drive, t_brake = adhesion_torques(p, adh, self.adhesion_share, vmax, q_total,
                                             min(a_drive, 0.95 * self.mu0 * 9.80665),
                                             min(a_brake, 0.95 * self.mu0 * 9.80665))
         t_brake_eff = min(t_brake, -m.torque_min_nm)
-        decel = (2.0 * t_brake_eff / r + p[P_MASS] * p[P_G] * p[P_DAVIS_A]) / m_eff
+        decel = (2.0 * t_brake_eff / r + p[0]["mass"] * p[0]["g"] * p[0]["davis_a"]) / m_eff
         cp = self.cp
         cp[:] = 0.0
         cp[CP_KIND] = self.kind

@@ -40,16 +40,6 @@ from minerail.errors import ConfigError
 from minerail.physics.adhesion import peak_creep, peak_creep_force  # noqa: F401 (re-exported)
 from minerail.physics.dynamics import axle_loads, section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
-from minerail.physics.params import (
-    P_CONTACT,
-    P_FADE,
-    P_IDEAL,
-    P_INERTIA,
-    P_MASS,
-    P_RADIUS,
-    P_VEPS,
-)
-from minerail.physics.track import T_END, T_LIMIT, T_START
 
 _END_NODES = 64  # geometric grid nodes in the last grid interval before the destination
 _FINE_STEPS = 32  # integration steps per grid interval at low speed (the electric brake's fade)
@@ -61,12 +51,12 @@ def adhesion_force_limit(p, adh, q_total, accel_mps2, speed_mps, braking):
     peak of the lighter axle after load transfer at ``accel_mps2``."""
     q1, q2 = axle_loads(p, q_total, accel_mps2)
     q_light = min(q1, q2)
-    return 2.0 * peak_creep_force(speed_mps, q_light, adh, p[P_CONTACT], p[P_VEPS], braking)
+    return 2.0 * peak_creep_force(speed_mps, q_light, adh, p[0].contact, p[0].veps, braking)
 
 
 @nb.njit(cache=True)
 def effective_mass(p):
-    return p[P_MASS] + 2.0 * p[P_INERTIA] / (p[P_RADIUS] * p[P_RADIUS])
+    return p[0].mass + 2.0 * p[0].inertia / (p[0].radius * p[0].radius)
 
 
 @nb.njit(cache=True)
@@ -75,17 +65,17 @@ def max_acceleration(p, adh, track, sec, v, torque_max_nm):
     with at most ``torque_max_nm`` per axle and within the traction envelope."""
     q_total, grade, _, res = track_forces(p, track, sec, v)
     m_eff = effective_mass(p)
-    tq = min(torque_max_nm, traction_limit(p, v / p[P_RADIUS], v, 1.0))
-    a_torque = (2.0 * tq / p[P_RADIUS] - res - grade) / m_eff
+    tq = min(torque_max_nm, traction_limit(p, v / p[0].radius, v, 1.0))
+    a_torque = (2.0 * tq / p[0].radius - res - grade) / m_eff
     # the adhesion bound depends on itself through the load transfer: solve
     # a = (F(a) - res - grade) / M by the secant method (F falls slowly with a)
     a0 = a_torque
-    g0 = a0 - (adhesion_force_limit(p, adh, q_total, a0, v, False) - res - grade) / p[P_MASS]
+    g0 = a0 - (adhesion_force_limit(p, adh, q_total, a0, v, False) - res - grade) / p[0].mass
     if g0 <= 0.0:
         return a_torque  # torque-limited: adhesion allows at least a_torque
     a1 = a0 - g0
     for _ in range(40):
-        g1 = a1 - (adhesion_force_limit(p, adh, q_total, a1, v, False) - res - grade) / p[P_MASS]
+        g1 = a1 - (adhesion_force_limit(p, adh, q_total, a1, v, False) - res - grade) / p[0].mass
         if abs(g1) < 1e-11 or g1 == g0:
             break
         a0, a1, g0 = a1, a1 - g1 * (a1 - a0) / (g1 - g0), g1
@@ -99,20 +89,20 @@ def max_deceleration(p, adh, track, sec, v, electric_nm, hydraulic_nm, dt_contro
     at standstill) plus ``hydraulic_nm`` of hydraulic brake per axle."""
     q_total, grade, _, res = track_forces(p, track, sec, v)
     m_eff = effective_mass(p)
-    brake_torque_nm = min(electric_nm, electric_brake_limit(p, v / p[P_RADIUS], dt_control_s))
+    brake_torque_nm = min(electric_nm, electric_brake_limit(p, v / p[0].radius, dt_control_s))
     brake_torque_nm += hydraulic_nm
-    d_torque = (2.0 * brake_torque_nm / p[P_RADIUS] + res + grade) / m_eff
+    d_torque = (2.0 * brake_torque_nm / p[0].radius + res + grade) / m_eff
     # below the creep floor speed v_eps the model's braking creep force fades linearly with v
     # (a creep-model artefact that would make the last millimetre take forever): count the
     # adhesion available at v_eps there
-    v = max(v, p[P_VEPS])
+    v = max(v, p[0].veps)
     d0 = d_torque
-    g0 = d0 - (adhesion_force_limit(p, adh, q_total, -d0, v, True) + res + grade) / p[P_MASS]
+    g0 = d0 - (adhesion_force_limit(p, adh, q_total, -d0, v, True) + res + grade) / p[0].mass
     if g0 <= 0.0:
         return d_torque
     d1 = d0 - g0
     for _ in range(40):
-        g1 = d1 - (adhesion_force_limit(p, adh, q_total, -d1, v, True) + res + grade) / p[P_MASS]
+        g1 = d1 - (adhesion_force_limit(p, adh, q_total, -d1, v, True) + res + grade) / p[0].mass
         if abs(g1) < 1e-11 or g1 == g0:
             break
         d0, d1, g0 = d1, d1 - g1 * (d1 - d0) / (g1 - g0), g1
@@ -127,10 +117,10 @@ def _node_limits(track, xs):
         x = xs[i]
         lim = math.inf
         for j in range(track.shape[0]):
-            if track[j, T_START] - 1e-9 <= x <= track[j, T_END] + 1e-9:
-                lim = min(lim, track[j, T_LIMIT])
+            if track[j].start - 1e-9 <= x <= track[j].end + 1e-9:
+                lim = min(lim, track[j].limit)
         if not math.isfinite(lim):
-            lim = track[section_index(track, x, 0), T_LIMIT]
+            lim = track[section_index(track, x, 0)].limit
         out[i] = lim
     return out
 
@@ -148,7 +138,7 @@ def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, electric_
     fwd[0] = min(v_start * v_start, ulim[0])
     code = 0
     # below this squared speed the electric brake fades: finer steps (none for the ideal source)
-    slow = 0.0 if p[P_IDEAL] != 0.0 else (2.0 * p[P_FADE]) ** 2
+    slow = 0.0 if p[0].ideal != 0.0 else (2.0 * p[0].fade) ** 2
     for i in range(n - 1):
         dx = xs[i + 1] - xs[i]
         sec = section_index(track, 0.5 * (xs[i] + xs[i + 1]), 0)
@@ -271,9 +261,9 @@ def minimum_time_profile(cfg, mu0: float | None = None, use_brake: bool = False,
     m = cfg.mdp
     v = cfg.vehicle
     mu0 = cfg.adhesion.mu0 if mu0 is None else float(mu0)
-    adh = cfg.adhesion.to_array(mu0)
-    p = v.to_array(getattr(cfg, "consist", None))
-    track = cfg.track.to_array()
+    adh = cfg.adhesion.bundle(mu0)
+    p = v.bundle(getattr(cfg, "consist", None))
+    track = cfg.track.bundle()
     tmax = m.torque_max_nm if torque_max_nm is None else float(torque_max_nm)
     tmin = m.torque_min_nm if torque_min_nm is None else float(torque_min_nm)
     if tmax <= 0.0 or tmin >= 0.0:

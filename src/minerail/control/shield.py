@@ -66,19 +66,6 @@ from minerail.physics.dynamics import (
     track_forces,
 )
 from minerail.physics.envelope import electric_brake_limit, traction_limit
-from minerail.physics.params import (
-    P_BRAKE_BUILD,
-    P_BRAKE_MAX,
-    P_CONTACT,
-    P_IDEAL,
-    P_INERTIA,
-    P_MASS,
-    P_RADIUS,
-    P_SPIN_CREEP,
-    P_SPIN_VEL,
-    P_VEPS,
-)
-from minerail.physics.track import T_LIMIT, T_START
 from minerail.records import build, param
 from minerail.scenarios.obstacles import O_ACTIVE, O_POS
 
@@ -170,7 +157,7 @@ def shield_arrays(cfg, mu0: float | None = None, params: ShieldParams | dict | N
     v = cfg.vehicle
     mu0 = cfg.adhesion.mu0 if mu0 is None else float(mu0)
     mu_c = mu0 if math.isnan(params.mu_assumed) else params.mu_assumed
-    track = cfg.track.to_array()
+    track = cfg.track.bundle()
     sa = np.zeros(SH_HEADER + N_TABLES * TABLE_POINTS)
     sa[SH_S_SAFE] = m.s_safe_m
     sa[SH_MARGIN] = params.margin_m
@@ -197,10 +184,10 @@ def shield_arrays(cfg, mu0: float | None = None, params: ShieldParams | dict | N
     vmax = 2.0 * max(s.speed_limit_mps for s in cfg.track.sections) + 1.0
     sa[SH_TABLE_DV] = vmax / (TABLE_POINTS - 1)
     sa[SH_TABLE_N] = TABLE_POINTS
-    sa[SH_MIN_COS] = float(np.min(track[:, 7]))
+    sa[SH_MIN_COS] = float(np.min(track["cos"]))
     sa[SH_FACTOR] = params.adhesion_factor
     sa[SH_MAX_STEPS] = 100000
-    fill_tables(sa, v.to_array(), cfg.adhesion.to_array(mu_c), cfg.adhesion.to_array(mu0))
+    fill_tables(sa, v.bundle(), cfg.adhesion.bundle(mu_c), cfg.adhesion.bundle(mu0))
     return sa
 
 
@@ -214,10 +201,10 @@ def fill_tables(sa, p, adh_assumed, adh_actual):
     again when the friction changes."""
     n = int(sa[SH_TABLE_N])
     dv = sa[SH_TABLE_DV]
-    mass = p[P_MASS]
-    r = p[P_RADIUS]
+    mass = p[0].mass
+    r = p[0].radius
     g_load = mass * 9.80665 * sa[SH_MIN_COS]
-    m_eff = mass + 2.0 * p[P_INERTIA] / (r * r)
+    m_eff = mass + 2.0 * p[0].inertia / (r * r)
     a_drive = 2.0 * sa[SH_TMAX] / r / m_eff
     a_brake = 2.0 * (sa[SH_BRAKE] - sa[SH_TMIN]) / r / m_eff
     qd1, qd2 = axle_loads(p, g_load, a_drive)
@@ -225,21 +212,21 @@ def fill_tables(sa, p, adh_assumed, adh_actual):
     q_drive = min(qd1, qd2)
     q_brake = min(qb1, qb2)
     for i in range(n):
-        v = max(i * dv, p[P_VEPS])
+        v = max(i * dv, p[0].veps)
         d = 0.0
         fc = 0.0
         for _ in range(40):  # load transfer at the braking deceleration, fixed point
             q1, q2 = axle_loads(p, g_load, -d)
             q_light = min(q1, q2)
-            fc = sa[SH_FACTOR] * peak_creep_force(v, q_light, adh_assumed, p[P_CONTACT],
-                                                   p[P_VEPS], True)
+            fc = sa[SH_FACTOR] * peak_creep_force(v, q_light, adh_assumed, p[0].contact,
+                                                   p[0].veps, True)
             d_new = 2.0 * fc / mass
             if abs(d_new - d) < 1e-9:
                 break
             d = 0.5 * (d + d_new)
         sa[SH_HEADER + TB_FORCE * n + i] = fc
-        _, w_drive = peak_creep(i * dv, q_drive, adh_actual, p[P_CONTACT], p[P_VEPS], False)
-        _, w_brake = peak_creep(v, q_brake, adh_actual, p[P_CONTACT], p[P_VEPS], True)
+        _, w_drive = peak_creep(i * dv, q_drive, adh_actual, p[0].contact, p[0].veps, False)
+        _, w_brake = peak_creep(v, q_brake, adh_actual, p[0].contact, p[0].veps, True)
         sa[SH_HEADER + TB_SLIP_DRIVE * n + i] = w_drive
         sa[SH_HEADER + TB_SLIP_BRAKE * n + i] = w_brake
 
@@ -262,21 +249,21 @@ def adhering(sa, p, state):
     """Are both wheelsets of ``state`` rolling: on the stable side of their creep-force peak
     and not spinning or sliding by the physics core's own test (|creep| and |slip velocity|
     both above ``spin_creep``, ``spin_slip_mps``)?"""
-    r = p[P_RADIUS]
+    r = p[0].radius
     v = state[S_V]
     av = abs(v)
     for i in range(2):
         om = state[S_W1 + i]
         direction = 1.0 if v > 0.0 else -1.0
-        if av <= p[P_VEPS]:
+        if av <= p[0].veps:
             direction = 1.0 if om >= 0.0 else -1.0
         w = (om * r - v) * direction  # > 0: driving slip, < 0: braking slip
         if w > ADHESION_SHARE * _table(sa, TB_SLIP_DRIVE, av):
             return False
-        if -w > ADHESION_SHARE * max(_table(sa, TB_SLIP_BRAKE, av), p[P_VEPS]):
+        if -w > ADHESION_SHARE * max(_table(sa, TB_SLIP_BRAKE, av), p[0].veps):
             return False
-        creep = abs(w) / max(av, abs(om * r), p[P_VEPS])
-        if creep > p[P_SPIN_CREEP] and abs(w) > p[P_SPIN_VEL]:
+        creep = abs(w) / max(av, abs(om * r), p[0].veps)
+        if creep > p[0].spin_creep and abs(w) > p[0].spin_vel:
             return False
     return True
 
@@ -294,13 +281,13 @@ def braking_action(sa, p, track, sec, v, motor_prev, b_prev, h):
     tops the motor up to the adhesion the curves count on, and builds up at its rate (the
     deceleration counts on the brake applied at the start of the interval; the last value is
     the brake applied at its end)."""
-    r = p[P_RADIUS]
-    mass = p[P_MASS]
-    m_eff = mass + 2.0 * p[P_INERTIA] / (r * r)
+    r = p[0].radius
+    mass = p[0].mass
+    m_eff = mass + 2.0 * p[0].inertia / (r * r)
     _, grade, _, res = track_forces(p, track, sec, v)
     fc = _table(sa, TB_FORCE, v)
     d_adh = (2.0 * fc + res + grade) / mass
-    tau_need = r * fc + p[P_INERTIA] * d_adh / r  # braking torque per axle the adhesion allows
+    tau_need = r * fc + p[0].inertia * d_adh / r  # braking torque per axle the adhesion allows
     cmd = max(sa[SH_TMIN], -tau_need)
     motor = smooth(motor_prev, cmd, sa[SH_THR])
     w = v / r
@@ -311,10 +298,10 @@ def braking_action(sa, p, track, sec, v, motor_prev, b_prev, h):
     b_cmd = min(max(tau_need - e, 0.0), sa[SH_BRAKE])
     b_now = b_cmd
     b_end = b_cmd
-    build = p[P_BRAKE_BUILD]
-    if p[P_IDEAL] == 0.0 and build > 0.0:
+    build = p[0].brake_build
+    if p[0].ideal == 0.0 and build > 0.0:
         b_now = min(b_cmd, max(b_prev, 0.0))
-        b_end = min(b_cmd, max(b_prev, 0.0) + p[P_BRAKE_MAX] * h / build)
+        b_end = min(b_cmd, max(b_prev, 0.0) + p[0].brake_max * h / build)
     d = min((2.0 * (b_now + e) / r + res + grade) / m_eff, d_adh)
     return cmd, motor, b_cmd, d, b_end
 
@@ -359,12 +346,12 @@ def emergency_stop_ok(sa, p, track, x, v, motor_prev, b_prev, x_auth, check_limi
             v_new = v - d * h
             x_new = x + 0.5 * (v + v_new) * h
         if check_limits:
-            while nxt < n_sec and track[nxt, T_START] <= x_new:
-                s = track[nxt, T_START]
+            while nxt < n_sec and track[nxt].start <= x_new:
+                s = track[nxt].start
                 if s > x:
                     v2 = v * v - 2.0 * max(d, 0.0) * (s - x)
                     v_cross = math.sqrt(v2) if v2 > 0.0 else 0.0
-                    if v_cross > track[nxt, T_LIMIT] - lm + 1e-12:
+                    if v_cross > track[nxt].limit - lm + 1e-12:
                         return False
                 nxt += 1
         x = x_new
@@ -398,7 +385,7 @@ def continuation_ok(sa, p, adh, track, state, motor, auth, limits):
     :func:`emergency_stop_ok` continues from the conservative adhesion assumption."""
     n_sub = int(sa[SH_N_SUB])
     dtp = sa[SH_DT_PHYS]
-    r = p[P_RADIUS]
+    r = p[0].radius
     for k in range(EXACT_MAX):
         v = state[S_V]
         if v <= 0.0:
@@ -413,7 +400,7 @@ def continuation_ok(sa, p, adh, track, state, motor, auth, limits):
         x = state[S_X]
         if x > auth:
             return False
-        if limits and state[S_V] > track[section_index(track, x, 0), T_LIMIT] + 1e-12:
+        if limits and state[S_V] > track[section_index(track, x, 0)].limit + 1e-12:
             return False
     return emergency_stop_ok(sa, p, track, state[S_X], state[S_V], motor,
                              state[S_BRAKE_APPLIED], auth, limits)
@@ -435,7 +422,7 @@ def _safe(sa, p, adh, track, loco, scratch, applied, brake, auth):
     if v1 < -1e-6 and v1 < loco[S_V] - 1e-9 and math.isfinite(sa[SH_REVERSE_TOL]):
         return False  # gathering speed backwards, however little
     limits = sa[SH_LIMITS] > 0.0
-    if limits and scratch[S_V] > track[section_index(track, x1, 0), T_LIMIT] + 1e-12:
+    if limits and scratch[S_V] > track[section_index(track, x1, 0)].limit + 1e-12:
         return False
     if x1 > auth:
         return False

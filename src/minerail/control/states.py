@@ -42,8 +42,6 @@ import math
 
 import numba as nb
 
-from minerail.physics.track import T_LIMIT, T_RADIUS, T_START
-
 STATE_NAMES = (
     "begin",
     "to_the_end",
@@ -123,10 +121,10 @@ def _speed_class(v, limit, band, over, at_max, below):
 def lower_limit_ahead(track, sec):
     """(start position, limit) of the nearest section ahead with a lower limit than ``sec``;
     (inf, limit of sec) if none."""
-    lim = track[sec, T_LIMIT]
+    lim = track[sec].limit
     for j in range(sec + 1, track.shape[0]):
-        if track[j, T_LIMIT] < lim:
-            return track[j, T_START], track[j, T_LIMIT]
+        if track[j].limit < lim:
+            return track[j].start, track[j].limit
     return math.inf, lim
 
 
@@ -138,7 +136,7 @@ def classify(x, v, gap, track, sec, c):
     av = abs(v)
     if abs(x - dest) <= c[C_DEST_TOL] and av <= c[C_ARRIVE_SPEED]:
         return TO_THE_END
-    curve = track[sec, T_RADIUS] > 0.0
+    curve = track[sec].radius > 0.0
     decel = c[C_PLAN_DECEL]
     # the speed toward the obstacle and the destination: forward speed (running backwards
     # closes on neither), or |v| in the paper's literal reading
@@ -159,7 +157,7 @@ def classify(x, v, gap, track, sec, c):
             if v > c[C_END_CREEP_SPEED] or to_go < -c[C_DEST_TOL]:
                 return NEAR_END_BRAKE
             return NEAR_END_DRIVE
-    elif to_go <= braking_distance(track[sec, T_LIMIT], 0.0, decel) + c[C_END_MARGIN]:
+    elif to_go <= braking_distance(track[sec].limit, 0.0, decel) + c[C_END_MARGIN]:
         # mine reading: the end zone is fixed (the braking distance from the section's limit
         # plus end_margin_m), so braking inside it does not leave it; inside, brake within the
         # arrival zone (every arrival then follows braking) or above the braking curve to its
@@ -173,7 +171,7 @@ def classify(x, v, gap, track, sec, c):
         return NEAR_END_DRIVE
     if x < c[C_BEGIN_ZONE]:
         return BEGIN
-    lim = track[sec, T_LIMIT]
+    lim = track[sec].limit
     band = c[C_MAX_BAND]
     if curve:
         return _speed_class(v, lim, band, OVER_SPD_C, MAX_SPD_C, BELOW_SPD_C)

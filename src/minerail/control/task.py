@@ -24,7 +24,6 @@ from minerail.control import states as st
 from minerail.control.smoothing import smooth
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, advance, section_index
-from minerail.physics.track import T_LIMIT
 from minerail.records import param
 from minerail.scenarios.obstacles import gap_ahead, obstacle_step
 
@@ -291,7 +290,7 @@ def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
         end = END_OVERRUN
     elif ep[EP_REV_DIST] > kp[K_REVERSE_END]:
         end = END_REVERSE
-    limit = track[sec, T_LIMIT]
+    limit = track[sec].limit
     if ep[EP_STEP] <= kp[K_REWARD_FREE]:
         for i in range(terms.shape[0]):
             terms[i] = 0.0

@@ -149,11 +149,11 @@ class MinerailLocomotive(Fmi2Slave):
         self._adhesion = build(AdhesionParams, ph.get("adhesion"), "adhesion")
         self._track = Track.from_mapping(ph["track"], "track")
         self._consist = build(ConsistParams, ph.get("consist"), "consist")
-        self._p = self._vehicle.to_array(self._consist)
-        self._track_array = self._track.to_array()
+        self._p = self._vehicle.bundle(self._consist)
+        self._track_array = self._track.bundle()
 
     def _reset_state(self) -> None:
-        self._adh = self._adhesion.to_array(self.mu0)
+        self._adh = self._adhesion.bundle(self.mu0)
         self._state = self._dyn.new_state()
         self._dyn.init_state(self._state, float(self.position0_m), float(self.speed0_mps),
                              self._vehicle.wheel_radius_m, self._track_array)

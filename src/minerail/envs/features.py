@@ -14,7 +14,6 @@ import numpy as np
 
 from minerail.control.task import EP_PREV_TORQUE
 from minerail.physics.dynamics import section_index
-from minerail.physics.track import T_END, T_LIMIT, T_START
 from minerail.scenarios.obstacles import O_ACTIVE, O_POS, O_SPEED
 
 FEATURE_NAMES = (
@@ -72,13 +71,13 @@ def features(x, v, track, obs, ep, dest, lo, hi):
     """The continuous observation at position ``x`` and speed ``v``, a new float32 array."""
     out = np.empty(N_FEATURES, dtype=np.float32)
     sec = section_index(track, x, 0)
-    lim = track[sec, T_LIMIT]
+    lim = track[sec].limit
     nxt = lim
-    nxt_dist = track[track.shape[0] - 1, T_END] - x
+    nxt_dist = track[track.shape[0] - 1].end - x
     for j in range(sec + 1, track.shape[0]):
-        if track[j, T_LIMIT] != lim:
-            nxt = track[j, T_LIMIT]
-            nxt_dist = track[j, T_START] - x
+        if track[j].limit != lim:
+            nxt = track[j].limit
+            nxt_dist = track[j].start - x
             break
     raw = np.empty(N_FEATURES)
     raw[F_POSITION] = x

@@ -13,7 +13,6 @@ import math
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from minerail.physics.track import T_LIMIT, T_RADIUS
 from minerail.scenarios.obstacles import KIND_LEADING, O_ACTIVE, O_KIND, O_POS
 
 WIDTH, HEIGHT = 720, 400
@@ -45,18 +44,18 @@ def _font(size: int):
 def centreline(track: np.ndarray, n_per_m: float = 2.0) -> tuple[np.ndarray, np.ndarray,
                                                                      np.ndarray, float]:
     """(s, x, y) points of the plan view and the curvature exaggeration used."""
-    turns = [(r[1] - r[0]) / r[T_RADIUS] for r in track if r[T_RADIUS] > 0.0]
+    turns = [(r[1] - r[0]) / r["radius"] for r in track if r["radius"] > 0.0]
     k = 1.0
     if turns:
         k = max(1.0, MIN_SHOWN_TURN_RAD / min(turns))
         k = min(k, max(1.0, MAX_SHOWN_TURN_RAD / sum(turns)))
-    length = track[-1, 1]
-    bounds = np.unique(np.concatenate([track[:, 0], track[:, 1]]))
+    length = track[-1]["end"]
+    bounds = np.unique(np.concatenate([track["start"], track["end"]]))
     s = np.union1d(np.linspace(0.0, length, max(2, int(length * n_per_m) + 1)), bounds)
     heading = np.zeros_like(s)  # exact: each curve turns by k / R per metre inside it
     for r in track:
-        if r[T_RADIUS] > 0.0:
-            heading += k / r[T_RADIUS] * np.clip(s - r[0], 0.0, r[1] - r[0])
+        if r["radius"] > 0.0:
+            heading += k / r["radius"] * np.clip(s - r[0], 0.0, r[1] - r[0])
     mid = 0.5 * (heading[1:] + heading[:-1])
     ds = np.diff(s)
     x = np.concatenate([[0.0], np.cumsum(np.cos(mid) * ds)])
@@ -68,10 +67,10 @@ class Renderer:
     """Draws frames for one config; keep one per environment."""
 
     def __init__(self, cfg):
-        self.track = cfg.track.to_array()
-        self.length = float(self.track[-1, 1])
+        self.track = cfg.track.bundle()
+        self.length = float(self.track[-1]["end"])
         self.dest = cfg.mdp.destination(cfg.track)
-        self.vmax = max(float(self.track[:, T_LIMIT].max()) * 1.4, 0.5)
+        self.vmax = max(float(self.track["limit"].max()) * 1.4, 0.5)
         self.font = _font(12)
         self.small = _font(10)
         s, x, y, self.k = centreline(self.track)
@@ -116,10 +115,10 @@ class Renderer:
             m = (self.s >= r[0]) & (self.s <= r[1])
             pts = list(zip(self.px[m].tolist(), self.py[m].tolist(), strict=True))
             if len(pts) >= 2:
-                d.line(pts, fill=CURVE if r[T_RADIUS] > 0 else STRAIGHT, width=6, joint="curve")
+                d.line(pts, fill=CURVE if r["radius"] > 0 else STRAIGHT, width=6, joint="curve")
             mx, my, _ = self.plan_point(0.5 * (r[0] + r[1]))
-            label = (f"R {r[T_RADIUS]:.0f} m, " if r[T_RADIUS] > 0 else "") + \
-                f"{r[T_LIMIT]:.2f} m/s"
+            label = (f"R {r['radius']:.0f} m, " if r["radius"] > 0 else "") + \
+                f"{r['limit']:.2f} m/s"
             d.text((mx, my + 10), label, fill=TEXT, font=self.small, anchor="mt")
         for pos, name in ((0.0, "start"), (self.dest, "destination")):
             x, y, _ = self.plan_point(pos)
@@ -132,13 +131,13 @@ class Renderer:
         left, top, right, bottom = PROFILE
         d.rectangle([left, top, right, bottom], outline=STRAIGHT)
         for r in tr:
-            x0, x1, yl = self._px(r[0]), self._px(r[1]), self._py(r[T_LIMIT])
+            x0, x1, yl = self._px(r[0]), self._px(r[1]), self._py(r["limit"])
             d.line([(x0, yl), (x1, yl)], fill=LIMIT, width=2)
-            if r[T_RADIUS] > 0:
+            if r["radius"] > 0:
                 d.rectangle([x0, bottom - 4, x1, bottom], fill=CURVE)
         for i in range(len(tr) - 1):
-            x = self._px(tr[i, 1])
-            d.line([(x, self._py(tr[i, T_LIMIT])), (x, self._py(tr[i + 1, T_LIMIT]))],
+            x = self._px(tr[i]["end"])
+            d.line([(x, self._py(tr[i]["limit"])), (x, self._py(tr[i + 1]["limit"]))],
                    fill=LIMIT, width=2)
         for v in np.arange(0.0, self.vmax + 1e-9, 1.0):
             d.text((left - 4, self._py(v)), f"{v:.0f}", fill=TEXT, font=self.small, anchor="rm")
@@ -185,8 +184,8 @@ class Renderer:
                    self._px(min(max(x_m, 0), self.length)) + 3, self._py(v) + 3], fill=SPEED)
         # gauge: speed against the current limit
         sec = sim.loco.track_array
-        i = int(np.clip(np.searchsorted(sec[:, 0], x_m, side="right") - 1, 0, len(sec) - 1))
-        limit = float(sec[i, T_LIMIT])
+        i = int(np.clip(np.searchsorted(sec["start"], x_m, side="right") - 1, 0, len(sec) - 1))
+        limit = float(sec[i]["limit"])
         left, top, right, bottom = GAUGE
         full = self.vmax
         d.rectangle([left, top, right, bottom], outline=STRAIGHT)

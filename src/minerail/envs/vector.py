@@ -118,8 +118,8 @@ def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, ter
             k = active[i]
             tq = torques[k]
             if shield_on:
-                tq, brakes[k], flag = shielded_command(locos[k], obs[k], track, p, adh[k], sa[k],
-                                                       counters[k], tq, 0.0)
+                tq, brakes[k], flag = shielded_command(locos[k], obs[k], track, p, adh[k:k + 1],
+                                                       sa[k], counters[k], tq, 0.0)
                 if flag != 0:
                     tq = _on_action_space(tq, discrete, grid_min, grid_step, grid_max)
             applied[k] = task_pre(ep[k], kp, tq)
@@ -258,7 +258,7 @@ class MineLocoVectorEnv(VectorEnv):
         else:
             self._flo = self._fhi = np.zeros(N_FEATURES, np.float32)
         self.locos = np.zeros((n, lo.state.size))
-        self.adh = np.zeros((n, lo.adh.size))
+        self.adh = np.zeros(n, lo.adh.dtype)
         self.obs = np.zeros((n, sim0.obs.size))
         self.ep = np.zeros((n, sim0.ep.size))
         self.terms = np.zeros((n, rw.N_TERMS))
@@ -306,7 +306,7 @@ class MineLocoVectorEnv(VectorEnv):
         sim = env.sim
         state = sim.reset(env.np_random, scenario, mu0)
         self.locos[k] = sim.loco.state
-        self.adh[k] = sim.loco.adh
+        self.adh[k] = sim.loco.adh[0]
         self.obs[k] = sim.obs
         self.ep[k] = sim.ep
         self.terms[k] = 0.0

@@ -344,7 +344,7 @@ class LaneTrainer:
         lo = first.sim.loco
         n = n_lanes
         self.locos = np.zeros((n, lo.state.size))
-        self.adh = np.zeros((n, lo.adh.size))
+        self.adh = np.zeros(n, lo.adh.dtype)
         self.obs = np.zeros((n, first.sim.obs.size))
         self.ep = np.zeros((n, first.sim.ep.size))
         self.terms = np.zeros((n, rw.N_TERMS))
@@ -412,7 +412,7 @@ class LaneTrainer:
         sim = self.lanes[lane].sim
         self.state[lane] = sim.reset(env_rng)
         self.locos[lane] = sim.loco.state
-        self.adh[lane] = sim.loco.adh
+        self.adh[lane] = sim.loco.adh[0]
         self.obs[lane] = sim.obs
         self.ep[lane] = sim.ep
         self.terms[lane] = sim.terms

@@ -80,9 +80,9 @@ def _configs(overrides: tuple[str, ...] = ()) -> dict:
 
 def _b_fall(mu0: float) -> float:
     """Polach's B of the fit in mu0 (physics.params.polach_coefficients)."""
-    from minerail.physics.params import A_B, polach_coefficients
+    from minerail.physics.params import polach_coefficients
 
-    return float(polach_coefficients(mu0)[A_B])
+    return float(polach_coefficients(mu0)[0]["b"])
 
 
 def run_case(cfg, case: Case) -> tuple[dict, pd.DataFrame]:

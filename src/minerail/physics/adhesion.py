@@ -13,8 +13,6 @@ import math
 import numba as nb
 import numpy as np
 
-from minerail.physics.params import A_A, A_B, A_KA, A_KS, A_MU0
-
 # Fast-math flags of the compiled core. Never "nnan"/"ninf": the core must keep producing (and
 # detecting) NaN and inf instead of assuming them away.
 # no "reassoc"/"contract": with them a fresh compile and a cache-loaded one gave different bits
@@ -137,10 +135,12 @@ def polach(slip_mps, denom_mps, load_n, mu_inf, mu_fall, b_fall, ka, ks, c_eps):
 def creep_force(slip_mps, denom_mps, load_n, adh, contact_n):
     """Creep force (N, signed like the slip) and its slope dF/dw (N s/m, >= 0) at fixed
     denominator. The slope excludes the friction fall-off with slip velocity, which is
-    slow compared with the contact stiffness and is integrated explicitly."""
-    mu_inf = adh[A_MU0] * adh[A_A]
-    f, slope, _ = polach(slip_mps, denom_mps, load_n, mu_inf, adh[A_MU0] - mu_inf, adh[A_B],
-                         adh[A_KA], adh[A_KS], _PI_OVER_4 * contact_n)
+    slow compared with the contact stiffness and is integrated explicitly. ``adh`` is the
+    adhesion bundle (:func:`minerail.physics.params.polach_coefficients`)."""
+    a = adh[0]
+    mu_inf = a.mu0 * a.a
+    f, slope, _ = polach(slip_mps, denom_mps, load_n, mu_inf, a.mu0 - mu_inf, a.b, a.ka, a.ks,
+                         _PI_OVER_4 * contact_n)
     return f, slope
 
 

@@ -26,14 +26,6 @@ import numpy as np
 from minerail.physics import dynamics as dyn
 from minerail.physics.adhesion import JIT, peak_creep_force
 from minerail.physics.envelope import electric_brake_limit
-from minerail.physics.params import (
-    P_BRAKE_MAX,
-    P_CONTACT,
-    P_RADIUS,
-    P_STOP_SPEED,
-    P_TORQUE_MAX,
-    P_VEPS,
-)
 
 LIMITS_M = {"material": 40.0, "people": 20.0}  # Coal Mine Safety Regulations (2016)
 WSP_SHARE = 0.95  # braking held at this share of the adhesion peak
@@ -51,12 +43,12 @@ def wsp_brake_commands(state, p, adh, track, share, dt_control_s):
     sec = dyn.section_index(track, state[dyn.S_X], int(state[dyn.S_SEC]))
     q_total, _grade, _rs, _res = dyn.track_forces(p, track, sec, v)
     q1, q2 = dyn.axle_loads(p, q_total, state[dyn.S_ACC])
-    f_peak = peak_creep_force(max(abs(v), p[P_VEPS]), min(q1, q2), adh, p[P_CONTACT],
-                              p[P_VEPS], True)
-    t_adh = share * p[P_RADIUS] * f_peak
+    f_peak = peak_creep_force(max(abs(v), p[0].veps), min(q1, q2), adh, p[0].contact,
+                              p[0].veps, True)
+    t_adh = share * p[0].radius * f_peak
     om = max(abs(state[dyn.S_W1]), abs(state[dyn.S_W2]))
-    elec = min(p[P_TORQUE_MAX], electric_brake_limit(p, om, dt_control_s), t_adh)
-    hyd = min(max(t_adh - elec, 0.0), p[P_BRAKE_MAX])
+    elec = min(p[0].torque_max, electric_brake_limit(p, om, dt_control_s), t_adh)
+    hyd = min(max(t_adh - elec, 0.0), p[0].brake_max)
     return -elec, hyd
 
 
@@ -71,7 +63,7 @@ def brake_to_stop(state, p, adh, track, n_sub, dt, max_steps, share0):
     x0 = state[dyn.S_X]
     t0 = state[dyn.S_T]
     dtc = n_sub * dt
-    eps = p[P_STOP_SPEED]
+    eps = p[0].stop_speed
     share = share0
     slid = False
     prev = state.copy()
@@ -96,7 +88,7 @@ def brake_to_stop(state, p, adh, track, n_sub, dt, max_steps, share0):
             t_stop = tmp[dyn.S_T] - t0
             back = 0.0
             for _ in range(int(round(1.0 / dtc))):
-                dyn.advance(state, p, adh, track, 0.0, p[P_BRAKE_MAX], n_sub, dt)
+                dyn.advance(state, p, adh, track, 0.0, p[0].brake_max, n_sub, dt)
                 back = max(back, -state[dyn.S_V])
             return x_stop, t_stop, True, slid, back
     return state[dyn.S_X] - x0, math.nan, False, slid, math.nan

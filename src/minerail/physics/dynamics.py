@@ -24,8 +24,11 @@ friction and commands) lane by lane, so that the compiler vectorises the fast pa
 vehicles; a lane that leaves the fast pass is integrated by the single-vehicle code. Both give
 the same numbers, byte for byte (tested). Speeds: ``benchmarks/bench_physics.py``.
 
-State, parameters, adhesion and track are plain float64 arrays (indices ``S_*`` here, ``P_*``
-and ``A_*`` in :mod:`minerail.physics.params`, ``T_*`` in :mod:`minerail.physics.track`).
+The vehicle, the adhesion and the track are named bundles, record arrays read by field name
+(:mod:`minerail.physics.params`, :mod:`minerail.physics.track`): the public functions take the
+bundles, the inline pieces inside take the vehicle's and the adhesion's record (row 0, or a
+vehicle's row of the batched adhesion). The state is a float64 vector with the indices ``S_*``
+below (docs/model.md, "Data layout", says why).
 """
 
 from __future__ import annotations
@@ -37,31 +40,6 @@ import numpy as np
 
 from minerail.physics.adhesion import FASTMATH, JIT, polach
 from minerail.physics.envelope import _at_standstill, _hydraulic_brake, _motor_torque
-from minerail.physics.params import (
-    A_A,
-    A_B,
-    A_KA,
-    A_KS,
-    A_MU0,
-    P_ADH_MASS,
-    P_CHAIN,
-    P_CONTACT,
-    P_CURVE_A,
-    P_CURVE_B,
-    P_DAVIS_A,
-    P_DAVIS_B,
-    P_DAVIS_C,
-    P_G,
-    P_HCG,
-    P_INERTIA,
-    P_MASS,
-    P_RADIUS,
-    P_SPIN_CREEP,
-    P_SPIN_VEL,
-    P_VEPS,
-    P_WHEELBASE,
-)
-from minerail.physics.track import T_COS, T_END, T_RADIUS, T_SIN, T_START
 
 # --- the state vector --------------------------------------------------------------------
 STATE_FIELDS = (
@@ -162,18 +140,19 @@ def _flush(x):
 
 
 @nb.njit(inline="always", **CORE)
-def form_commands(state, p, torque_nm, brake_nm, dt_control_s):
+def form_commands(state, veh, torque_nm, brake_nm, dt_control_s):
     """The torques of one control step from the commands and the state at its start: the motor
     torque through the traction envelope and the hydraulic brake through its build-up
     (:mod:`minerail.physics.envelope`). Records commands and applied torques in the state and
     returns (motor torque per axle, hydraulic brake per axle). The ideal vehicle: the commands
-    clipped to +-T_max and [0, B_max]; a NaN brake makes the torque NaN. Inlined, with the
-    envelope's bodies, into :func:`advance` and the batched kernel."""
+    clipped to +-T_max and [0, B_max]; a NaN brake makes the torque NaN. ``veh`` is the
+    vehicle record (row 0 of the vehicle bundle). Inlined, with the envelope's bodies, into
+    :func:`advance` and the batched kernel."""
     state[S_TORQUE] = torque_nm
     state[S_BRAKE] = brake_nm
-    tq = _motor_torque(p, torque_nm, state[S_W1], state[S_W2], state[S_V], state[S_REVERSER],
+    tq = _motor_torque(veh, torque_nm, state[S_W1], state[S_W2], state[S_V], state[S_REVERSER],
                       dt_control_s)
-    b = _hydraulic_brake(p, brake_nm, state[S_BRAKE_APPLIED], dt_control_s)
+    b = _hydraulic_brake(veh, brake_nm, state[S_BRAKE_APPLIED], dt_control_s)
     if b != b:
         tq = b
         b = 0.0
@@ -183,7 +162,7 @@ def form_commands(state, p, torque_nm, brake_nm, dt_control_s):
 
 
 @nb.njit(**JIT)
-def set_reverser(state, p, direction):
+def set_reverser(state, vehicle, direction):
     """Set the reverser to ``direction`` (+1 forward, -1 reverse). Accepted only at standstill
     (vehicle and wheels within the stop speed) or if it is already set so; returns whether the
     reverser now points that way."""
@@ -192,7 +171,7 @@ def set_reverser(state, p, direction):
     if d == now:
         state[S_REVERSER] = d
         return True
-    if _at_standstill(p, state[S_V], state[S_W1], state[S_W2]):
+    if _at_standstill(vehicle[0], state[S_V], state[S_W1], state[S_W2]):
         state[S_REVERSER] = d
         return True
     return False
@@ -203,9 +182,9 @@ def section_index(track, x, hint):
     """Index of the section containing ``x``; before the start the first, past the end the last."""
     n = track.shape[0]
     i = min(max(hint, 0), n - 1)
-    while i > 0 and x < track[i, T_START]:
+    while i > 0 and x < track[i].start:
         i -= 1
-    while i < n - 1 and x >= track[i, T_END]:
+    while i < n - 1 and x >= track[i].end:
         i += 1
     return i
 
@@ -216,9 +195,9 @@ def _track_consts(track, sec, weights, curve_a, curve_b, davis_a):
     basic resistance plus the curve resistance A/(R - B) N/kN. ``weights`` = (weight of the
     train, weight on the driven axles)."""
     weight, adh_weight = weights
-    q_total = adh_weight * track[sec, T_COS]
-    grade_force = weight * track[sec, T_SIN]
-    radius = track[sec, T_RADIUS]
+    q_total = adh_weight * track[sec].cos
+    grade_force = weight * track[sec].sin
+    radius = track[sec].radius
     res_curve = 0.0
     if radius > 0.0:
         res_curve = weight * 1e-3 * curve_a / max(radius - curve_b, 1.0)
@@ -241,21 +220,23 @@ def _axle_loads(q_total, dq):
 
 
 @nb.njit(inline="always", **CORE)
-def track_forces(p, track, sec, v):
+def track_forces(vehicle, track, sec, v):
     """Forces from the track on section ``sec`` at speed ``v``: (total normal load, grade force
-    along +x, static resistance, running resistance), all in N and all >= 0 but the grade."""
-    weight = p[P_MASS] * p[P_G]
-    q_total, grade_force, res_static = _track_consts(track, sec, (weight, p[P_ADH_MASS] * p[P_G]),
-                                                     p[P_CURVE_A],
-                                                     p[P_CURVE_B], p[P_DAVIS_A])
-    res_run = _running_resistance(res_static, weight * p[P_DAVIS_B], weight * p[P_DAVIS_C], v)
+    along +x, static resistance, running resistance), all in N and all >= 0 but the grade.
+    ``vehicle`` and ``track`` are the bundles."""
+    veh = vehicle[0]
+    weight = veh.mass * veh.g
+    q_total, grade_force, res_static = _track_consts(track, sec, (weight, veh.adh_mass * veh.g),
+                                                     veh.curve_a, veh.curve_b, veh.davis_a)
+    res_run = _running_resistance(res_static, weight * veh.davis_b, weight * veh.davis_c, v)
     return q_total, grade_force, res_static, res_run
 
 
 @nb.njit(inline="always", **CORE)
-def axle_loads(p, q_total, accel_mps2):
+def axle_loads(vehicle, q_total, accel_mps2):
     """Normal loads (leading axle 1, trailing axle 2) with quasi-static load transfer."""
-    return _axle_loads(q_total, p[P_ADH_MASS] * p[P_HCG] / p[P_WHEELBASE] * accel_mps2)
+    veh = vehicle[0]
+    return _axle_loads(q_total, veh.adh_mass * veh.cg_height / veh.wheelbase * accel_mps2)
 
 
 @nb.njit(inline="always", **CORE)
@@ -263,8 +244,8 @@ def _section(track, sec, weight, curve_a, curve_b, davis_a):
     """Constants of section ``sec``: the interval [lo, hi) that maps to it (open towards the
     ends of the track) and :func:`_track_consts`."""
     n = track.shape[0]
-    lo = -math.inf if sec == 0 else track[sec, T_START]
-    hi = math.inf if sec == n - 1 else track[sec, T_END]
+    lo = -math.inf if sec == 0 else track[sec].start
+    hi = math.inf if sec == n - 1 else track[sec].end
     q_total, grade_force, res_static = _track_consts(track, sec, weight, curve_a, curve_b,
                                                      davis_a)
     return lo, hi, q_total, grade_force, res_static
@@ -537,24 +518,24 @@ def _accumulate(h, dx, power, d_creep, d_brake, d_res, d_pot, spin, slide, x, e_
 
 
 @nb.njit(inline="always", **CORE)
-def _vehicle(p, dt):
+def _vehicle(veh, dt):
     """The vehicle's constants of a substep ``dt`` (both integrators): mass, wheelset inertia,
     wheel radius, (weight, adhesive weight), load-transfer factor M_loco h / wheelbase, Davis b
     and c times the weight,
     Davis a, curve-resistance A and B, v_eps, pi G a b c11 / 4, the spin thresholds, the
     acceleration filter's weight and 1 / dt."""
-    mass = p[P_MASS]
-    weight = mass * p[P_G]
-    adh_mass = p[P_ADH_MASS]
-    return (mass, p[P_INERTIA], p[P_RADIUS], (weight, adh_mass * p[P_G]),
-            adh_mass * p[P_HCG] / p[P_WHEELBASE],
-            weight * p[P_DAVIS_B], weight * p[P_DAVIS_C], p[P_DAVIS_A], p[P_CURVE_A],
-            p[P_CURVE_B], p[P_VEPS], 0.25 * math.pi * p[P_CONTACT], p[P_SPIN_CREEP],
-            p[P_SPIN_VEL], min(1.0, dt / ACCEL_FILTER_S), 1.0 / dt)
+    mass = veh.mass
+    weight = mass * veh.g
+    adh_mass = veh.adh_mass
+    return (mass, veh.inertia, veh.radius, (weight, adh_mass * veh.g),
+            adh_mass * veh.cg_height / veh.wheelbase,
+            weight * veh.davis_b, weight * veh.davis_c, veh.davis_a, veh.curve_a,
+            veh.curve_b, veh.veps, 0.25 * math.pi * veh.contact, veh.spin_creep,
+            veh.spin_vel, min(1.0, dt / ACCEL_FILTER_S), 1.0 / dt)
 
 
 @nb.njit(_nrt=False, **CORE)
-def _integrate(state, p, adh, track, tq, bcmd, n_sub, dt):
+def _integrate(state, veh, adh, track, tq, bcmd, n_sub, dt):
     """``n_sub`` substeps of ``dt`` at the constant motor torque ``tq`` and hydraulic brake
     ``bcmd`` per axle (as :func:`form_commands` formed them), with the state held in locals.
 
@@ -572,13 +553,13 @@ def _integrate(state, p, adh, track, tq, bcmd, n_sub, dt):
     so the fast result is the careful one. A control step that starts with a wheel spinning or
     sliding goes to the careful pass directly."""
     (mass, inertia, r, weight, mh, res_b, res_c, davis_a, curve_a, curve_b, veps, c_eps,
-     spin_creep, spin_vel, alpha, inv_dt) = _vehicle(p, dt)
+     spin_creep, spin_vel, alpha, inv_dt) = _vehicle(veh, dt)
     braking = bcmd > 0.0
-    mu_inf = adh[A_MU0] * adh[A_A]
-    mu_fall = adh[A_MU0] - mu_inf
-    b_fall = adh[A_B]
-    ka = adh[A_KA]
-    ks = adh[A_KS]
+    mu_inf = adh.mu0 * adh.a
+    mu_fall = adh.mu0 - mu_inf
+    b_fall = adh.b
+    ka = adh.ka
+    ks = adh.ks
 
     (x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res, e_brake, e_pot,
      spin_time, slide_time, spun, slid) = _load(state)
@@ -587,9 +568,9 @@ def _integrate(state, p, adh, track, tq, bcmd, n_sub, dt):
                                                         davis_a)
     s1, l1 = _flags(w1, v, abs(v), r, veps, spin_creep, spin_vel)
     s2, l2 = _flags(w2, v, abs(v), r, veps, spin_creep, spin_vel)
-    chain = p[P_CHAIN] != 0.0  # chain-coupled axles: the careful pass only
+    chain = veh.chain != 0.0  # chain-coupled axles: the careful pass only
     careful = s1 or l1 or s2 or l2 or chain  # a wheel spins or slides: its slip keeps moving
-    tol = FORCE_TOL * adh[A_MU0]
+    tol = FORCE_TOL * adh.mu0
     if not careful:
         check = False  # the last substep moved far along the creep curve: check its forces
         for _ in range(n_sub):
@@ -737,23 +718,27 @@ def is_finite_state(state):
 # arrays): each count is an atomic update, and with form_commands a call of its own they cost a
 # control step some 30 ns, 5 % of the single-vehicle speed (docs/model.md, speed).
 @nb.njit(_nrt=False, **CORE)
-def advance(state, p, adh, track, torque_nm, brake_nm, n_sub, dt):
-    """One control step: ``n_sub`` physics substeps of ``dt`` at constant torque commands.
+def advance(state, vehicle, adhesion, track, torque_nm, brake_nm, n_sub, dt):
+    """One control step: ``n_sub`` physics substeps of ``dt`` at constant torque commands, for
+    the vehicle, adhesion and track bundles (:mod:`minerail.physics.params`,
+    :mod:`minerail.physics.track`).
 
     Returns False (and leaves the non-finite state for inspection) if the step failed."""
+    veh = vehicle[0]
     state[S_SPIN] = 0.0
     state[S_SLIDE] = 0.0
-    tq, b = form_commands(state, p, torque_nm, brake_nm, n_sub * dt)
-    _integrate(state, p, adh, track, tq, b, n_sub, dt)
+    tq, b = form_commands(state, veh, torque_nm, brake_nm, n_sub * dt)
+    _integrate(state, veh, adhesion[0], track, tq, b, n_sub, dt)
     return is_finite_state(state)
 
 
 @nb.njit(**JIT)
-def substep(state, p, adh, track, motor_torque_nm, brake_applied_nm, dt):
+def substep(state, vehicle, adhesion, track, motor_torque_nm, brake_applied_nm, dt):
     """One physics step ``dt`` at an already formed motor torque and hydraulic brake (the
     ``S_MOTOR_TORQUE`` and ``S_BRAKE_APPLIED`` of the control step it replays); spin/slide
     flags accumulate (they are reset by :func:`advance`)."""
-    _integrate(state, p, adh, track, motor_torque_nm, brake_applied_nm, np.int64(1), dt)
+    _integrate(state, vehicle[0], adhesion[0], track, motor_torque_nm, brake_applied_nm,
+               np.int64(1), dt)
 # Lanes of the batched kernel: vehicles are stepped LANES at a time in a scratch block of
 # structure-of-arrays rows with compile-time offsets, so that the compiler can prove the rows
 # independent and vectorise the common case without run-time alias checks.
@@ -779,21 +764,21 @@ def _lane_section(lane, i, track, sec, weight, curve_a, curve_b, davis_a):
 
 @nb.njit(inline="always", **CORE)
 def _lane_load(lane, i, s, a, torque_nm, brake_nm, track, weight, curve_a, curve_b, davis_a,
-               p, dt_control, r, veps, spin_creep, spin_vel):
+               veh, dt_control, r, veps, spin_creep, spin_vel):
     """Lane ``i`` from state row ``s`` as :func:`advance` and :func:`_integrate` start; the lane
     is marked for the single-vehicle integrator if that would not take the free fast pass
     (a wheel spinning or sliding, or the hydraulic brake commanded)."""
     s[S_SPIN] = 0.0
     s[S_SLIDE] = 0.0
-    tq, bcmd = form_commands(s, p, torque_nm, brake_nm, dt_control)
-    mu_inf = a[A_MU0] * a[A_A]
+    tq, bcmd = form_commands(s, veh, torque_nm, brake_nm, dt_control)
+    mu_inf = a.mu0 * a.a
     lane[_L_TQ + i] = tq
-    lane[_L_TOL + i] = FORCE_TOL * a[A_MU0]
+    lane[_L_TOL + i] = FORCE_TOL * a.mu0
     lane[_L_MU_INF + i] = mu_inf
-    lane[_L_MU_FALL + i] = a[A_MU0] - mu_inf
-    lane[_L_B_FALL + i] = a[A_B]
-    lane[_L_KA + i] = a[A_KA]
-    lane[_L_KS + i] = a[A_KS]
+    lane[_L_MU_FALL + i] = a.mu0 - mu_inf
+    lane[_L_B_FALL + i] = a.b
+    lane[_L_KA + i] = a.ka
+    lane[_L_KS + i] = a.ks
     (x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res, e_brake, e_pot,
      spin_time, slide_time, spun, slid) = _load(s)
     lane[_L_X + i] = x
@@ -821,11 +806,12 @@ def _lane_load(lane, i, s, a, torque_nm, brake_nm, track, weight, curve_a, curve
     s1, l1 = _flags(w1, v, abs(v), r, veps, spin_creep, spin_vel)
     s2, l2 = _flags(w2, v, abs(v), r, veps, spin_creep, spin_vel)
     lane[_L_CHECK + i] = 0.0
-    lane[_L_REDO + i] = 1.0 if (s1 or l1 or s2 or l2 or bcmd > 0.0 or p[P_CHAIN] != 0.0) else 0.0
+    lane[_L_REDO + i] = 1.0 if (s1 or l1 or s2 or l2 or bcmd > 0.0 or veh.chain != 0.0) else 0.0
 
 
 @nb.njit(_nrt=False, **CORE)
-def integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, lane):
+def integrate_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok,
+                   lane):
     """:func:`advance` on each row ``rows[:n_rows]`` of ``states``, byte for byte, with the
     vehicles in the inner loop so that the compiler vectorises the fast pass across them.
 
@@ -839,15 +825,16 @@ def integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, 
     Unchecked and compiled without reference counting: the caller guarantees what
     :func:`advance_rows` checks (distinct rows in range, one entry per row in every array,
     ``lane`` of N_LANE_SCRATCH entries)."""
+    veh = vehicle[0]
     (mass, inertia, r, weight, mh, res_b, res_c, davis_a, curve_a, curve_b, veps, c_eps,
-     spin_creep, spin_vel, alpha, inv_dt) = _vehicle(p, dt)
+     spin_creep, spin_vel, alpha, inv_dt) = _vehicle(veh, dt)
     dt_control = n_sub * dt
     for b0 in range(0, n_rows, LANES):
         m = min(LANES, n_rows - b0)
         for i in range(m):
             j = rows[b0 + i]
             _lane_load(lane, i, states[j], adh[j], torques[j], brakes[j], track, weight,
-                       curve_a, curve_b, davis_a, p, dt_control, r, veps, spin_creep, spin_vel)
+                       curve_a, curve_b, davis_a, veh, dt_control, r, veps, spin_creep, spin_vel)
         for _ in range(n_sub):
             for i in range(m):  # the section at the start of the substep, as in _integrate
                 x = lane[_L_X + i]
@@ -910,7 +897,7 @@ def integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, 
                                 mh, r, veps, c_eps)
             if lane[_L_REDO + i] != 0.0:
                 sj = states[j]
-                _integrate(sj, p, adh[j], track, sj[S_MOTOR_TORQUE], sj[S_BRAKE_APPLIED], n_sub,
+                _integrate(sj, veh, adh[j], track, sj[S_MOTOR_TORQUE], sj[S_BRAKE_APPLIED], n_sub,
                            dt)
             else:
                 _store(states[j], lane[_L_X + i], lane[_L_V + i], lane[_L_W1 + i],
@@ -959,19 +946,21 @@ def lane_scratch() -> np.ndarray:
 
 
 @nb.njit(**JIT)
-def advance_batch(states, p, adh, track, torques, brakes, n_sub, dt, ok):
+def advance_batch(states, vehicle, adh, track, torques, brakes, n_sub, dt, ok):
     """One control step for each of ``len(states)`` independent vehicles: row ``j`` of
     ``states`` (shape (n, N_STATE)) under ``torques[j]``, ``brakes[j]`` and the adhesion row
-    ``adh[j]`` (shape (n, N_ADHESION)); vehicle parameters ``p`` and the track are shared.
+    ``adh[j]`` (a record array of ``ADHESION_DTYPE``, one row per vehicle:
+    :func:`minerail.physics.params.adhesion_rows`); the vehicle and track bundles are shared.
     Exactly :func:`advance` on each row, byte for byte (tested). ``ok[j]`` is False where the
     state became non-finite."""
     rows = np.arange(states.shape[0])
-    advance_rows(states, p, adh, track, torques, brakes, rows, rows.shape[0], n_sub, dt, ok,
+    advance_rows(states, vehicle, adh, track, torques, brakes, rows, rows.shape[0], n_sub, dt, ok,
                  np.empty(N_LANE_SCRATCH))
 
 
 @nb.njit(**JIT)
-def advance_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, scratch):
+def advance_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok,
+                 scratch):
     """:func:`advance_batch` on the rows ``rows[:n_rows]`` only (distinct indices into
     ``states``; the other rows, and their ``torques``, ``brakes`` and ``ok`` entries, are left
     alone); ``scratch`` is :func:`lane_scratch`'s block. The arguments are checked here, since
@@ -991,7 +980,8 @@ def advance_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt
         if seen[j]:
             raise ValueError("advance_rows: a row is given twice")
         seen[j] = True
-    integrate_rows(states, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok, scratch)
+    integrate_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok,
+                   scratch)
 
 
 @nb.njit(**JIT)

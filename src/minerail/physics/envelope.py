@@ -31,23 +31,12 @@ from __future__ import annotations
 import numba as nb
 
 from minerail.physics.adhesion import FASTMATH, JIT
-from minerail.physics.params import (
-    P_BRAKE_BUILD,
-    P_BRAKE_MAX,
-    P_FADE,
-    P_IDEAL,
-    P_INERTIA,
-    P_MASS,
-    P_POWER,
-    P_RADIUS,
-    P_STOP_SPEED,
-    P_TAPER,
-    P_TORQUE_MAX,
-    P_VMAX,
-    P_VREV,
-)
 
 CORE = dict(fastmath=FASTMATH, **JIT)
+
+# The inline bodies below take the vehicle record ``veh`` (row 0 of the vehicle bundle,
+# :meth:`minerail.physics.params.VehicleParams.bundle`); the public functions at the end take
+# the bundle itself.
 
 
 @nb.njit(inline="always", **CORE)
@@ -57,11 +46,11 @@ def _direction_of(reverser):
 
 
 @nb.njit(inline="always", **CORE)
-def _speed_taper(p, speed_along_mps, direction):
+def _speed_taper(veh, speed_along_mps, direction):
     """Factor in [0, 1] of the speed cut-off at ``speed_along_mps`` (the vehicle speed in the
     driving direction): 1 below the limit minus the taper band, 0 at and above the limit."""
-    vlim = p[P_VMAX] if direction > 0.0 else p[P_VREV]
-    band = p[P_TAPER]
+    vlim = veh.vmax if direction > 0.0 else veh.vrev
+    band = veh.taper
     if band <= 0.0:
         return 1.0 if speed_along_mps < vlim else 0.0
     f = (vlim - speed_along_mps) / band
@@ -73,52 +62,52 @@ def _speed_taper(p, speed_along_mps, direction):
 
 
 @nb.njit(inline="always", **CORE)
-def _motor_limit(p, aw):
+def _motor_limit(veh, aw):
     """min(T_max, P / |omega|) at |omega| = ``aw`` (T_max at standstill)."""
-    tmax = p[P_TORQUE_MAX]
-    if aw * tmax > p[P_POWER]:
-        return p[P_POWER] / aw
+    tmax = veh.torque_max
+    if aw * tmax > veh.power:
+        return veh.power / aw
     return tmax
 
 
 @nb.njit(inline="always", **CORE)
-def _traction_limit(p, omega_radps, speed_mps, direction):
+def _traction_limit(veh, omega_radps, speed_mps, direction):
     """Largest motoring torque per axle (N m, >= 0) of the realistic vehicle with the wheels at
     ``omega_radps`` (the faster axle), the vehicle at ``speed_mps`` and the reverser at
     ``direction`` (+1 / -1): min(T_max, P / |omega|) times the speed cut-off. The ideal
     vehicle: T_max."""
-    if p[P_IDEAL] != 0.0:
-        return p[P_TORQUE_MAX]
-    return _motor_limit(p, abs(omega_radps)) * _speed_taper(p, speed_mps * direction, direction)
+    if veh.ideal != 0.0:
+        return veh.torque_max
+    return _motor_limit(veh, abs(omega_radps)) * _speed_taper(veh, speed_mps * direction, direction)
 
 
 @nb.njit(inline="always", **CORE)
-def _electric_brake_limit(p, omega_radps, dt_control_s):
+def _electric_brake_limit(veh, omega_radps, dt_control_s):
     """Largest electric braking torque per axle (N m, >= 0) at wheel speed ``omega_radps``:
     the motor's envelope min(T_max, P / |omega|), faded linearly to zero below the fade speed,
     and at most the torque that stops the axle's share of the vehicle within ``dt_control_s``
     (so it never reverses it). The ideal vehicle: T_max."""
-    if p[P_IDEAL] != 0.0:
-        return p[P_TORQUE_MAX]
+    if veh.ideal != 0.0:
+        return veh.torque_max
     aw = abs(omega_radps)
-    t = _motor_limit(p, aw)
-    r = p[P_RADIUS]
+    t = _motor_limit(veh, aw)
+    r = veh.radius
     wheel_speed = aw * r
-    fade = p[P_FADE]
+    fade = veh.fade
     if fade > 0.0 and wheel_speed < fade:
         t = t * (wheel_speed / fade)
     # half the vehicle's effective inertia at the axle: (M r^2 / 2 + J) |omega| / dt
-    stop = (0.5 * p[P_MASS] * r * r + p[P_INERTIA]) * aw / dt_control_s
+    stop = (0.5 * veh.mass * r * r + veh.inertia) * aw / dt_control_s
     return min(t, stop)
 
 
 @nb.njit(inline="always", **CORE)
-def _motor_torque(p, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control_s):
+def _motor_torque(veh, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control_s):
     """The torque per axle the motor applies for a command ``torque_cmd`` (N m, signed along
     +x) with the wheels at ``omega1``, ``omega2`` and the vehicle at ``speed_mps`` at the start
     of the control step. A NaN command gives NaN (the step then fails visibly)."""
-    tmax = p[P_TORQUE_MAX]
-    if p[P_IDEAL] != 0.0 or torque_cmd != torque_cmd:
+    tmax = veh.torque_max
+    if veh.ideal != 0.0 or torque_cmd != torque_cmd:
         tq = torque_cmd
         if tq > tmax:
             tq = tmax
@@ -128,29 +117,29 @@ def _motor_torque(p, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control
     om = omega1 if abs(omega1) >= abs(omega2) else omega2
     d = _direction_of(reverser)
     if torque_cmd * d > 0.0:  # motoring in the reverser's direction
-        lim = _traction_limit(p, om, speed_mps, d)
+        lim = _traction_limit(veh, om, speed_mps, d)
         mag = min(abs(torque_cmd), lim)
         return d * mag
     if torque_cmd == 0.0 or om == 0.0:
         return 0.0
-    lim = _electric_brake_limit(p, om, dt_control_s)
+    lim = _electric_brake_limit(veh, om, dt_control_s)
     mag = min(abs(torque_cmd), lim)
     return -mag if om > 0.0 else mag
 
 
 @nb.njit(inline="always", **CORE)
-def _hydraulic_brake(p, brake_cmd, applied_before, dt_control_s):
+def _hydraulic_brake(veh, brake_cmd, applied_before, dt_control_s):
     """The hydraulic brake torque per axle applied during the control step: the command clipped
     to [0, B_max], approached from the torque applied before at B_max / build-up time (at once
     if the build-up time is 0 or the vehicle is ideal). NaN stays NaN."""
-    bmax = p[P_BRAKE_MAX]
+    bmax = veh.brake_max
     b = brake_cmd
     if b > bmax:
         b = bmax
     elif b < 0.0:
         b = 0.0
-    build = p[P_BRAKE_BUILD]
-    if p[P_IDEAL] != 0.0 or build <= 0.0 or b != b:
+    build = veh.brake_build
+    if veh.ideal != 0.0 or build <= 0.0 or b != b:
         return b
     step = bmax * dt_control_s / build
     prev = applied_before if applied_before == applied_before else 0.0
@@ -162,32 +151,65 @@ def _hydraulic_brake(p, brake_cmd, applied_before, dt_control_s):
 
 
 @nb.njit(inline="always", **CORE)
-def _at_standstill(p, speed_mps, omega1, omega2):
+def _at_standstill(veh, speed_mps, omega1, omega2):
     """True if the vehicle and both wheels stand (within the stop speed)."""
-    eps = p[P_STOP_SPEED]
-    r = p[P_RADIUS]
+    eps = veh.stop_speed
+    r = veh.radius
     return abs(speed_mps) <= eps and abs(omega1 * r) <= eps and abs(omega2 * r) <= eps
 
 
-# The public functions, compiled as calls; the core (``dynamics.form_commands``) inlines the
-# bodies above instead: a call passing ``p`` costs two atomic reference-count updates, more
-# than the envelope itself (same operations, same flags, so the same numbers either way).
+# The public functions, compiled as calls, on the vehicle bundle; the core
+# (``dynamics.form_commands``) inlines the bodies above instead: a call passing the bundle costs
+# two atomic reference-count updates, more than the envelope itself (same operations, same
+# flags, so the same numbers either way).
 direction_of = nb.njit(**CORE)(_direction_of.py_func)
-speed_taper = nb.njit(**CORE)(_speed_taper.py_func)
-traction_limit = nb.njit(**CORE)(_traction_limit.py_func)
-electric_brake_limit = nb.njit(**CORE)(_electric_brake_limit.py_func)
-motor_torque = nb.njit(**CORE)(_motor_torque.py_func)
-hydraulic_brake = nb.njit(**CORE)(_hydraulic_brake.py_func)
-at_standstill = nb.njit(**CORE)(_at_standstill.py_func)
+
+
+@nb.njit(**CORE)
+def speed_taper(vehicle, speed_along_mps, direction):
+    """:func:`_speed_taper` of the vehicle bundle."""
+    return _speed_taper(vehicle[0], speed_along_mps, direction)
+
+
+@nb.njit(**CORE)
+def traction_limit(vehicle, omega_radps, speed_mps, direction):
+    """:func:`_traction_limit` of the vehicle bundle."""
+    return _traction_limit(vehicle[0], omega_radps, speed_mps, direction)
+
+
+@nb.njit(**CORE)
+def electric_brake_limit(vehicle, omega_radps, dt_control_s):
+    """:func:`_electric_brake_limit` of the vehicle bundle."""
+    return _electric_brake_limit(vehicle[0], omega_radps, dt_control_s)
+
+
+@nb.njit(**CORE)
+def motor_torque(vehicle, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control_s):
+    """:func:`_motor_torque` of the vehicle bundle."""
+    return _motor_torque(vehicle[0], torque_cmd, omega1, omega2, speed_mps, reverser,
+                         dt_control_s)
+
+
+@nb.njit(**CORE)
+def hydraulic_brake(vehicle, brake_cmd, applied_before, dt_control_s):
+    """:func:`_hydraulic_brake` of the vehicle bundle."""
+    return _hydraulic_brake(vehicle[0], brake_cmd, applied_before, dt_control_s)
+
+
+@nb.njit(**CORE)
+def at_standstill(vehicle, speed_mps, omega1, omega2):
+    """:func:`_at_standstill` of the vehicle bundle."""
+    return _at_standstill(vehicle[0], speed_mps, omega1, omega2)
 
 
 def envelope_curve(p, speeds_mps, direction: float = 1.0):
-    """(motoring torque limit, electric brake limit) per axle at each rolling speed (a
+    """(motoring torque limit, electric brake limit) per axle of the vehicle bundle ``p`` at
+    each rolling speed (a
     magnitude, moving in the reverser's ``direction``), for plots and tables (control step
     0.01 s)."""
     import numpy as np
 
-    r = p[P_RADIUS]
+    r = p[0]["radius"]
     tr = np.array([traction_limit(p, v / r, direction * v, direction) for v in speeds_mps])
     br = np.array([electric_brake_limit(p, v / r, 0.01) for v in speeds_mps])
     return tr, br
@@ -207,7 +229,7 @@ def envelope_figure(vehicle=None):
     from minerail.physics.params import VehicleParams
 
     v = vehicle or VehicleParams()
-    p = v.to_array()
+    p = v.bundle()
     r = v.wheel_radius_m
     plt = _plt()
     speeds = np.linspace(0.0, 3.2, 641)

@@ -1,9 +1,15 @@
 """Parameters of the CTY1.5/6 locomotive, the wheel/rail contact and the integrator.
 
 Units are in the field names. Values from the paper's Table 1 are marked ``paper``; the rest
-are assumptions or literature values, each documented in ``docs/model.md``. The compiled core
-takes plain float64 arrays; :meth:`VehicleParams.to_array` packs them in the order of the
-``P_*`` indices below, which is the only place that order is defined.
+are assumptions or literature values, each documented in ``docs/model.md``.
+
+The compiled core reads them as named bundles: one-row record arrays (NumPy structured arrays,
+numba ``Record``) whose fields the compiled code reads by name, ``vehicle[0].mass``,
+``adhesion[0].mu0``. :meth:`VehicleParams.bundle` builds the vehicle's (``VEHICLE_DTYPE``),
+:meth:`AdhesionParams.bundle` and :func:`polach_coefficients` the adhesion's
+(``ADHESION_DTYPE``); many vehicles' adhesion is one record array of ``ADHESION_DTYPE`` with a
+row per vehicle (:func:`adhesion_rows`). Records were chosen by measured speed over namedtuples,
+structrefs and plain float arrays (docs/model.md, "Data layout").
 """
 
 from __future__ import annotations
@@ -18,39 +24,37 @@ from minerail.records import param
 
 GRAVITY_MPS2 = 9.80665
 
-# Index of each packed vehicle parameter in the array the compiled core reads.
-(
-    P_MASS,
-    P_INERTIA,
-    P_RADIUS,
-    P_G,
-    P_HCG,
-    P_WHEELBASE,
-    P_DAVIS_A,
-    P_DAVIS_B,
-    P_DAVIS_C,
-    P_CONTACT,
-    P_VEPS,
-    P_BRAKE_MAX,
-    P_TORQUE_MAX,
-    P_SPIN_CREEP,
-    P_SPIN_VEL,
-    P_CURVE_A,
-    P_CURVE_B,
-    P_STOP_SPEED,
-    P_ADH_MASS,
-    P_IDEAL,
-    P_POWER,
-    P_VMAX,
-    P_TAPER,
-    P_VREV,
-    P_FADE,
-    P_BRAKE_BUILD,
-    P_CHAIN,
-) = range(27)
-N_PARAMS = 27
-# P_MASS is the mass the body equation accelerates (locomotive and cars), P_ADH_MASS the
-# locomotive's own (its weight is the normal load on the driven axles and the load transfer).
+# The vehicle bundle: one record of named float64 fields (the compiled core's vehicle).
+VEHICLE_FIELDS = (
+    ("mass", "kg: the mass the body equation accelerates (locomotive and cars)"),
+    ("inertia", "kg m^2: polar inertia of one wheelset incl. motor"),
+    ("radius", "m: wheel radius"),
+    ("g", "m/s^2: gravity"),
+    ("cg_height", "m: centre-of-gravity height"),
+    ("wheelbase", "m: axle spacing"),
+    ("davis_a", "running resistance per weight, constant part"),
+    ("davis_b", "s/m: running resistance per weight, speed-linear part"),
+    ("davis_c", "s^2/m^2: running resistance per weight, speed-squared part"),
+    ("contact", "N: G a b c11 of Polach's model"),
+    ("veps", "m/s: creep speed floor"),
+    ("brake_max", "N m: largest hydraulic brake torque per axle"),
+    ("torque_max", "N m: largest motor torque per axle"),
+    ("spin_creep", "|creep| above which a wheel spins or slides"),
+    ("spin_vel", "m/s: |slip velocity| also needed to flag spin"),
+    ("curve_a", "N/kN m: curve resistance A in A/(R-B)"),
+    ("curve_b", "m: curve resistance B in A/(R-B)"),
+    ("stop_speed", "m/s: standstill below this"),
+    ("adh_mass", "kg: the locomotive's own mass (normal loads, load transfer)"),
+    ("ideal", "1.0 for the ideal torque source, else 0.0"),
+    ("power", "W: motor power per axle"),
+    ("vmax", "m/s: speed cut-off forward"),
+    ("taper", "m/s: torque taper band below the cut-off"),
+    ("vrev", "m/s: speed cut-off in reverse"),
+    ("fade", "m/s: wheel speed below which the electric brake fades"),
+    ("brake_build", "s: hydraulic brake build-up time"),
+    ("chain", "1.0 if the axles are chain-coupled, else 0.0"),
+)
+VEHICLE_DTYPE = np.dtype([(name, np.float64) for name, _ in VEHICLE_FIELDS], align=True)
 
 VEHICLE_MODELS = ("realistic", "ideal")
 KMH = 1.0 / 3.6
@@ -58,9 +62,9 @@ KMH = 1.0 / 3.6
 HOURLY_POWER_PER_AXLE_W = 0.5 * 3200.0 * 6.5 * KMH
 MAX_SPEED_MPS = 10.2 * KMH  # paper Table 1
 
-# Packed adhesion coefficients of Polach's model.
-A_MU0, A_A, A_B, A_KA, A_KS = range(5)
-N_ADHESION = 5
+# The adhesion bundle: Polach's coefficients (mu0, A, B, kA, kS) as one record.
+ADHESION_DTYPE = np.dtype([("mu0", np.float64), ("a", np.float64), ("b", np.float64),
+                           ("ka", np.float64), ("ks", np.float64)], align=True)
 
 
 @dataclass(frozen=True)
@@ -146,47 +150,48 @@ class VehicleParams:
         with cars add ``ConsistParams.total_mass_kg``)."""
         return self.mass_kg + 2.0 * self.wheelset_inertia_kgm2 / self.wheel_radius_m**2
 
-    def to_array(self, consist: ConsistParams | None = None) -> np.ndarray:
-        """The packed parameters; with a ``consist`` the body mass and the running resistance
-        are the train's (mass-weighted resistance coefficients), the normal loads the
-        locomotive's."""
-        p = np.zeros(N_PARAMS)
-        p[P_MASS] = self.mass_kg
-        p[P_INERTIA] = self.wheelset_inertia_kgm2
-        p[P_RADIUS] = self.wheel_radius_m
-        p[P_G] = GRAVITY_MPS2
-        p[P_HCG] = self.cg_height_m
-        p[P_WHEELBASE] = self.wheelbase_m
-        p[P_DAVIS_A] = self.davis_a
-        p[P_DAVIS_B] = self.davis_b_spm
-        p[P_DAVIS_C] = self.davis_c_s2pm2
-        p[P_CONTACT] = self.contact_stiffness_n
-        p[P_VEPS] = self.creep_speed_floor_mps
-        p[P_BRAKE_MAX] = self.hydraulic_brake_max_nm
-        p[P_TORQUE_MAX] = self.motor_torque_max_nm
-        p[P_SPIN_CREEP] = self.spin_creep
-        p[P_SPIN_VEL] = self.spin_slip_mps
-        p[P_CURVE_A] = self.curve_a_npkn_m
-        p[P_CURVE_B] = self.curve_b_m
-        p[P_STOP_SPEED] = self.stop_speed_mps
-        p[P_ADH_MASS] = self.mass_kg
-        p[P_IDEAL] = 1.0 if self.ideal else 0.0
-        p[P_POWER] = self.motor_power_w
-        p[P_VMAX] = self.max_speed_mps
-        p[P_TAPER] = self.speed_taper_mps
-        p[P_VREV] = self.reverse_speed_mps
-        p[P_FADE] = self.electric_brake_fade_mps
-        p[P_BRAKE_BUILD] = self.brake_build_up_s
-        p[P_CHAIN] = 1.0 if self.chain_coupled else 0.0
+    def bundle(self, consist: ConsistParams | None = None) -> np.ndarray:
+        """The vehicle bundle: a one-row record array of ``VEHICLE_DTYPE``. With a ``consist``
+        the body mass and the running resistance are the train's (mass-weighted resistance
+        coefficients), the normal loads the locomotive's."""
+        b = np.zeros(1, VEHICLE_DTYPE)
+        p = b[0]
+        p["mass"] = self.mass_kg
+        p["inertia"] = self.wheelset_inertia_kgm2
+        p["radius"] = self.wheel_radius_m
+        p["g"] = GRAVITY_MPS2
+        p["cg_height"] = self.cg_height_m
+        p["wheelbase"] = self.wheelbase_m
+        p["davis_a"] = self.davis_a
+        p["davis_b"] = self.davis_b_spm
+        p["davis_c"] = self.davis_c_s2pm2
+        p["contact"] = self.contact_stiffness_n
+        p["veps"] = self.creep_speed_floor_mps
+        p["brake_max"] = self.hydraulic_brake_max_nm
+        p["torque_max"] = self.motor_torque_max_nm
+        p["spin_creep"] = self.spin_creep
+        p["spin_vel"] = self.spin_slip_mps
+        p["curve_a"] = self.curve_a_npkn_m
+        p["curve_b"] = self.curve_b_m
+        p["stop_speed"] = self.stop_speed_mps
+        p["adh_mass"] = self.mass_kg
+        p["ideal"] = 1.0 if self.ideal else 0.0
+        p["power"] = self.motor_power_w
+        p["vmax"] = self.max_speed_mps
+        p["taper"] = self.speed_taper_mps
+        p["vrev"] = self.reverse_speed_mps
+        p["fade"] = self.electric_brake_fade_mps
+        p["brake_build"] = self.brake_build_up_s
+        p["chain"] = 1.0 if self.chain_coupled else 0.0
         if consist is not None and consist.cars > 0:
             cars = consist.total_mass_kg
             m = self.mass_kg + cars
-            p[P_MASS] = m
+            p["mass"] = m
             # resistance per weight of the train: (W_loco a_loco + W_cars a_cars) / W_train
-            p[P_DAVIS_A] = (self.mass_kg * self.davis_a + cars * consist.davis_a) / m
-            p[P_DAVIS_B] = (self.mass_kg * self.davis_b_spm + cars * consist.davis_b_spm) / m
-            p[P_DAVIS_C] = self.mass_kg * self.davis_c_s2pm2 / m
-        return p
+            p["davis_a"] = (self.mass_kg * self.davis_a + cars * consist.davis_a) / m
+            p["davis_b"] = (self.mass_kg * self.davis_b_spm + cars * consist.davis_b_spm) / m
+            p["davis_c"] = self.mass_kg * self.davis_c_s2pm2 / m
+        return b
 
 
 # MGC1.1-6, the common 1-tonne fixed-body mine car for 600 mm gauge (MT/T 154.2 series): tare
@@ -235,7 +240,9 @@ class AdhesionParams:
     k_a: float = param(math.nan, 0.0, 10.0, "kA: stiffness reduction in the adhesion area")
     k_s: float = param(math.nan, 0.0, 10.0, "kS: stiffness reduction in the slip area")
 
-    def to_array(self, mu0: float | None = None) -> np.ndarray:
+    def bundle(self, mu0: float | None = None) -> np.ndarray:
+        """The adhesion bundle (a one-row record array of ``ADHESION_DTYPE``), at ``mu0`` if
+        given (the fits of the unset coefficients follow it)."""
         return polach_coefficients(
             self.mu0 if mu0 is None else mu0, self.a_ratio, self.b_spm, self.k_a, self.k_s
         )
@@ -248,17 +255,25 @@ def polach_coefficients(
     k_a: float = math.nan,
     k_s: float = math.nan,
 ) -> np.ndarray:
-    """Packed (mu0, A, B, kA, kS). NaN entries take the linear fits in mu0 (docs/model.md), which
-    reproduce Polach's (2005) published dry (mu0 0.55) and wet (mu0 0.30) sets."""
+    """The adhesion bundle (mu0, A, B, kA, kS): a one-row record array of ``ADHESION_DTYPE``.
+    NaN entries take the linear fits in mu0 (docs/model.md), which reproduce Polach's (2005)
+    published dry (mu0 0.55) and wet (mu0 0.30) sets."""
     if not (0.0 < mu0 <= 1.0):
         raise ConfigError(f"mu0 = {mu0!r} is out of range; allowed (0, 1].")
-    out = np.empty(N_ADHESION)
-    out[A_MU0] = mu0
-    out[A_A] = 0.4 if math.isnan(a_ratio) else a_ratio
-    out[A_B] = max(0.2, 1.6 * mu0 - 0.28) if math.isnan(b_spm) else b_spm
-    out[A_KA] = max(0.3, 2.8 * mu0 - 0.54) if math.isnan(k_a) else k_a
-    out[A_KS] = max(0.1, 1.2 * mu0 - 0.26) if math.isnan(k_s) else k_s
-    return out
+    b = np.zeros(1, ADHESION_DTYPE)
+    out = b[0]
+    out["mu0"] = mu0
+    out["a"] = 0.4 if math.isnan(a_ratio) else a_ratio
+    out["b"] = max(0.2, 1.6 * mu0 - 0.28) if math.isnan(b_spm) else b_spm
+    out["ka"] = max(0.3, 2.8 * mu0 - 0.54) if math.isnan(k_a) else k_a
+    out["ks"] = max(0.1, 1.2 * mu0 - 0.26) if math.isnan(k_s) else k_s
+    return b
+
+
+def adhesion_rows(n: int) -> np.ndarray:
+    """Adhesion of ``n`` vehicles (the batched kernel's): a record array of ``ADHESION_DTYPE``,
+    one row per vehicle, zero until filled (``rows[j] = bundle[0]``)."""
+    return np.zeros(n, ADHESION_DTYPE)
 
 
 @dataclass(frozen=True)

@@ -21,17 +21,13 @@ from minerail.errors import ConfigError
 from minerail.physics import dynamics as dyn
 from minerail.physics.adhesion import JIT
 from minerail.physics.params import (
-    P_MASS,
-    P_RADIUS,
-    P_SPIN_VEL,
-    P_STOP_SPEED,
     AdhesionParams,
     ConsistParams,
     IntegratorParams,
     VehicleParams,
     polach_coefficients,
 )
-from minerail.physics.track import T_LIMIT, Track
+from minerail.physics.track import Track
 
 # --- summary of an open-loop run (filled by the compiled driver) ---------------------------
 SUMMARY_FIELDS = (
@@ -106,7 +102,7 @@ def open_loop(state, p, adh, track, torque, brake, n_sub, dt, hold, every, out, 
     ``SUMMARY_FIELDS`` over all steps. Stops early if the state becomes non-finite. Returns the
     number of rows written."""
     n = torque.shape[0]
-    eps = p[P_STOP_SPEED]
+    eps = p[0].stop_speed
     v = state[dyn.S_V]
     summary[:] = 0.0
     summary[U_VMAX] = v
@@ -125,7 +121,7 @@ def open_loop(state, p, adh, track, torque, brake, n_sub, dt, hold, every, out, 
     for k in range(n):
         prev[:] = state
         sec = dyn.section_index(track, state[dyn.S_X], int(state[dyn.S_SEC]))
-        limit = track[sec, T_LIMIT]
+        limit = track[sec].limit
         tq = torque[k]
         if hold:
             tq = hold_torque(tq, state[dyn.S_V], limit)
@@ -146,13 +142,13 @@ def open_loop(state, p, adh, track, torque, brake, n_sub, dt, hold, every, out, 
         # creep is a ratio to max(|v|, |omega r|): at standstill it means nothing, so the
         # peak counts axles moving faster than the spin threshold's slip velocity only
         for i, om in ((dyn.S_CREEP1, state[dyn.S_W1]), (dyn.S_CREEP2, state[dyn.S_W2])):
-            if max(abs(v), abs(om * p[P_RADIUS])) > p[P_SPIN_VEL]:
+            if max(abs(v), abs(om * p[0].radius)) > p[0].spin_vel:
                 summary[U_PEAK_CREEP] = max(summary[U_PEAK_CREEP], abs(state[i]))
         # a wheel turning faster than twice its rolling speed (and by more than the spin
         # threshold's slip velocity, which is what "faster" means at a standstill)
-        wheel = max(abs(state[dyn.S_W1]), abs(state[dyn.S_W2])) * p[P_RADIUS]
+        wheel = max(abs(state[dyn.S_W1]), abs(state[dyn.S_W2])) * p[0].radius
         summary[U_MAX_WHEEL] = max(summary[U_MAX_WHEEL], wheel)
-        if wheel > 2.0 * abs(v) + p[P_SPIN_VEL]:
+        if wheel > 2.0 * abs(v) + p[0].spin_vel:
             summary[U_OVERSPEED] += n_sub * dt
         # a stop: the speed falls to the stop speed, or passes through zero within the step
         # (the core stops the body at zero there, so the replay finds the standstill)
@@ -270,8 +266,8 @@ class Locomotive:
     consist: ConsistParams | None = None
 
     def __post_init__(self) -> None:
-        self.p = self.vehicle.to_array(self.consist)
-        self.track_array = self.track.to_array()
+        self.p = self.vehicle.bundle(self.consist)
+        self.track_array = self.track.bundle()
         self.n_sub = self.integrator.substeps
         self.dt = self.integrator.dt_physics_s
         self.set_mu0(self.mu0)
@@ -288,7 +284,7 @@ class Locomotive:
     def set_mu0(self, mu0: float) -> None:
         self.mu0 = float(mu0)
         if self.adhesion is not None:
-            self.adh = self.adhesion.to_array(self.mu0)
+            self.adh = self.adhesion.bundle(self.mu0)
         else:
             self.adh = polach_coefficients(self.mu0)
 
@@ -347,7 +343,7 @@ class Locomotive:
     @property
     def mass_kg(self) -> float:
         """The mass the body equation accelerates: the locomotive and its cars."""
-        return float(self.p[P_MASS])
+        return float(self.p[0]["mass"])
 
     @property
     def ok(self) -> bool:

@@ -2,7 +2,8 @@
 
 A track is a list of sections laid end to end from position 0. ``radius_m = 0`` means straight
 track. Grades are in per mille, positive uphill in the direction of travel (+x). The compiled
-core reads the packed array of :meth:`Track.to_array`, columns ``T_*``.
+core reads the track bundle of :meth:`Track.bundle`: a record array of ``TRACK_DTYPE``, one row
+per section, read by name (``track[i].start``, or the column ``track["limit"]`` in Python).
 """
 
 from __future__ import annotations
@@ -14,8 +15,11 @@ import numpy as np
 from minerail.errors import ConfigError
 from minerail.records import build, param
 
-T_START, T_END, T_RADIUS, T_SUPER, T_GRADE, T_LIMIT, T_SIN, T_COS = range(8)
-N_TRACK_COLS = 8  # the last two are derived: sin and cos of the grade angle
+# One record per section; the last two fields are derived: sin and cos of the grade angle.
+TRACK_DTYPE = np.dtype([("start", np.float64), ("end", np.float64), ("radius", np.float64),
+                        ("superelevation", np.float64), ("grade", np.float64),
+                        ("limit", np.float64), ("sin", np.float64), ("cos", np.float64)],
+                       align=True)
 
 MIN_RADIUS_M = 4.0  # paper Table 1: minimum curve radius of the CTY1.5/6
 
@@ -59,8 +63,11 @@ class Track:
         """Section boundaries, ``len(sections) + 1`` entries starting at 0."""
         return np.concatenate([[0.0], np.cumsum([s.length_m for s in self.sections])])
 
-    def to_array(self) -> np.ndarray:
-        arr = np.zeros((len(self.sections), N_TRACK_COLS))
+    def bundle(self) -> np.ndarray:
+        """The track bundle: a record array of ``TRACK_DTYPE``, one row per section (start,
+        end, radius, superelevation, grade in per mille, speed limit, sin and cos of the
+        grade angle)."""
+        arr = np.zeros(len(self.sections), TRACK_DTYPE)
         b = self.bounds_m
         for i, s in enumerate(self.sections):
             theta = np.arctan(s.grade_permille * 1e-3)
