@@ -34,6 +34,7 @@ below (docs/model.md, "Data layout", says why).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba as nb
 import numpy as np
@@ -239,34 +240,112 @@ def axle_loads(vehicle, q_total, accel_mps2):
     return _axle_loads(q_total, veh.adh_mass * veh.cg_height / veh.wheelbase * accel_mps2)
 
 
+# --- the quantities of a substep, as named tuples ----------------------------------------
+# Values, not arrays: after inlining they live in registers, and the pieces below read them by
+# name. Each is built in one place (:func:`_vehicle`, :func:`_grip`, :func:`_section`,
+# :func:`_load`, :func:`_forces`, :func:`_update`, :func:`_accumulate`).
+_Vehicle = namedtuple("_Vehicle", (
+    "mass",  # the mass the body equation accelerates, kg
+    "inertia",  # one wheelset, kg m^2
+    "r",  # wheel radius, m
+    "weight",  # of the train, N
+    "adh_weight",  # on the driven axles, N
+    "mh",  # load-transfer factor M_loco h / wheelbase, kg
+    "res_b",  # Davis b times the weight, N s/m
+    "res_c",  # Davis c times the weight, N s^2/m^2
+    "davis_a", "curve_a", "curve_b", "veps",
+    "c_eps",  # pi G a b c11 / 4, N
+    "spin_creep", "spin_vel",
+    "alpha",  # weight of the acceleration filter over one substep dt
+    "inv_dt",
+    "chain",  # the axles are chain-coupled (the careful pass only)
+))
+_Grip = namedtuple("_Grip", ("mu_inf", "mu_fall", "b_fall", "ka", "ks",
+                             "tol"))  # A mu0, (1 - A) mu0, B, kA, kS, FORCE_TOL mu0
+_Section = namedtuple("_Section", ("sec", "lo", "hi", "q_total", "grade_force", "res_static"))
+_Body = namedtuple("_Body", ("x", "v", "w1", "w2", "acc"))
+_Forces = namedtuple("_Forces", ("res_run", "q1", "q2", "f1", "k1", "e1", "f2", "k2", "e2"))
+_Work = namedtuple("_Work", ("fe1", "fe2", "power", "d_creep", "d_brake", "d_res", "d_pot",
+                             "spin", "slide"))
+_Tally = namedtuple("_Tally", ("fe1", "fe2", "power", "e_trac", "e_regen", "e_creep", "e_res",
+                               "e_brake", "e_pot", "spin_time", "slide_time", "spun", "slid"))
+
+
 @nb.njit(inline="always", **CORE)
-def _section(track, sec, weight, curve_a, curve_b, davis_a):
+def _vehicle(veh, dt):
+    """The vehicle's constants of a substep ``dt`` from its record (both integrators)."""
+    mass = veh.mass
+    weight = mass * veh.g
+    adh_mass = veh.adh_mass
+    return _Vehicle(mass, veh.inertia, veh.radius, weight, adh_mass * veh.g,
+                    adh_mass * veh.cg_height / veh.wheelbase,
+                    weight * veh.davis_b, weight * veh.davis_c, veh.davis_a, veh.curve_a,
+                    veh.curve_b, veh.veps, 0.25 * math.pi * veh.contact, veh.spin_creep,
+                    veh.spin_vel, min(1.0, dt / ACCEL_FILTER_S), 1.0 / dt, veh.chain != 0.0)
+
+
+@nb.njit(inline="always", **CORE)
+def _grip(adh):
+    """Polach's coefficients of one vehicle's adhesion record, unpacked for :func:`polach`, and
+    the force tolerance of the linearisation checks."""
+    mu_inf = adh.mu0 * adh.a
+    return _Grip(mu_inf, adh.mu0 - mu_inf, adh.b, adh.ka, adh.ks, FORCE_TOL * adh.mu0)
+
+
+@nb.njit(inline="always", **CORE)
+def _section(track, sec, k):
     """Constants of section ``sec``: the interval [lo, hi) that maps to it (open towards the
     ends of the track) and :func:`_track_consts`."""
     n = track.shape[0]
     lo = -math.inf if sec == 0 else track[sec].start
     hi = math.inf if sec == n - 1 else track[sec].end
-    q_total, grade_force, res_static = _track_consts(track, sec, weight, curve_a, curve_b,
-                                                     davis_a)
-    return lo, hi, q_total, grade_force, res_static
+    q_total, grade_force, res_static = _track_consts(track, sec, (k.weight, k.adh_weight),
+                                                     k.curve_a, k.curve_b, k.davis_a)
+    return _Section(sec, lo, hi, q_total, grade_force, res_static)
 
 
 @nb.njit(inline="always", **CORE)
-def _forces(v, w1, w2, acc, q_total, res_static, res_b, res_c, mh, r, veps, mu_inf, mu_fall,
-            b_fall, ka, ks, c_eps):
+def _section_at(track, x, sc, k):
+    """The section at ``x``: ``sc`` while ``x`` lies in it, else looked up from there."""
+    if x < sc.lo or x >= sc.hi:
+        return _section(track, section_index(track, x, sc.sec), k)
+    return sc
+
+
+@nb.njit(inline="always", **CORE)
+def _forces(b, sc, k, g):
     """Running resistance, axle loads and creep forces (with slopes and de/dw) at a state."""
-    res_run = _running_resistance(res_static, res_b, res_c, v)
-    q1, q2 = _axle_loads(q_total, mh * acc)
+    v = b.v
+    res_run = _running_resistance(sc.res_static, k.res_b, k.res_c, v)
+    q1, q2 = _axle_loads(sc.q_total, k.mh * b.acc)
     av = abs(v)
-    wr1 = w1 * r
-    wr2 = w2 * r
-    f1, k1, e1 = polach(wr1 - v, max(av, abs(wr1), veps), q1, mu_inf, mu_fall, b_fall, ka, ks,
-                        c_eps)
-    f2, k2, e2 = polach(wr2 - v, max(av, abs(wr2), veps), q2, mu_inf, mu_fall, b_fall, ka, ks,
-                        c_eps)
-    return res_run, q1, q2, f1, k1, e1, f2, k2, e2
+    wr1 = b.w1 * k.r
+    wr2 = b.w2 * k.r
+    f1, k1, e1 = polach(wr1 - v, max(av, abs(wr1), k.veps), q1, g.mu_inf, g.mu_fall, g.b_fall,
+                        g.ka, g.ks, k.c_eps)
+    f2, k2, e2 = polach(wr2 - v, max(av, abs(wr2), k.veps), q2, g.mu_inf, g.mu_fall, g.b_fall,
+                        g.ka, g.ks, k.c_eps)
+    return _Forces(res_run, q1, q2, f1, k1, e1, f2, k2, e2)
 
 
+@nb.njit(inline="always", **CORE)
+def _no_forces(q1, q2):
+    """Forces not evaluated yet: only the axle loads (as recorded in the state) are known."""
+    return _Forces(0.0, q1, q2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@nb.njit(inline="always", **CORE)
+def _disagree(f, fe1, fe2, tol):
+    """The linearised creep forces ``fe1``, ``fe2`` of a substep differ from the creep forces
+    ``f`` at its end by more than ``tol`` (FORCE_TOL mu0) times the axle load."""
+    return abs(f.f1 - fe1) > tol * f.q1 or abs(f.f2 - fe2) > tol * f.q2
+
+
+@nb.njit(inline="always", **CORE)
+def _far(f, r, dw1, dw2, dv):
+    """The substep moved a wheel's slip far along the creep curve (Polach's gradient e by more
+    than LIN_DE): its linearisation is to be checked against the forces at its end."""
+    return f.e1 * abs(r * dw1 - dv) > LIN_DE or f.e2 * abs(r * dw2 - dv) > LIN_DE
 @nb.njit(inline="always", **CORE)
 def _solve(dt, inertia, r, mass, t1, f1, k1, fix1, d1, t2, f2, k2, fix2, d2, e_body, fixv, dvf):
     """Closed-form solution of the linearly implicit substep for (dω1, dω2, dv)."""
@@ -375,6 +454,29 @@ def _complementarity(dt, inv_dt, inertia, r, mass, tq, bcmd, braking, v, w1, w2,
 
 
 @nb.njit(inline="always", **CORE)
+def _free_step(h, k, tq, b, f, sc):
+    """The free solution of a substep ``h`` (no brake, no stiction) and whether it holds: the
+    body moves and does not cross zero speed."""
+    dirv = _sign(b.v)
+    dw1, dw2, dv = _solve_free(h, k.inertia, k.r, k.mass, tq, f.f1, f.k1, tq, f.f2, f.k2,
+                               -sc.grade_force - dirv * f.res_run)
+    return dw1, dw2, dv, dirv != 0.0 and (b.v + dv) * dirv >= 0.0
+
+
+@nb.njit(inline="always", **CORE)
+def _solve_step(h, inv_h, k, tq, bcmd, braking, b, f, sc, complementarity):
+    """(dω1, dω2, dv) of a substep ``h``: the free solution where it holds (moving, no hydraulic
+    brake), else ``complementarity`` (:func:`_complementarity`, inlined in the fast pass, or
+    its compiled call in the careful pass)."""
+    if not braking and _sign(b.v) != 0.0:
+        dw1, dw2, dv, free = _free_step(h, k, tq, b, f, sc)
+        if free:
+            return dw1, dw2, dv
+    return complementarity(h, inv_h, k.inertia, k.r, k.mass, tq, bcmd, braking, b.v, b.w1, b.w2,
+                           f.f1, f.k1, f.f2, f.k2, sc.grade_force, f.res_run, sc.res_static)
+
+
+@nb.njit(inline="always", **CORE)
 def _flags(om, v_new, av, r, veps, spin_creep, spin_vel):
     """(spin, slide) of one axle at the new state: |creep| > spin_creep and |slip| > spin_vel,
     written without the division of the creep."""
@@ -389,38 +491,73 @@ def _flags(om, v_new, av, r, veps, spin_creep, spin_vel):
 
 
 @nb.njit(inline="always", **CORE)
-def _update(dt, inv_dt, alpha, r, inertia, mass, tq, braking, v, w1, w2, acc, f1, k1, f2, k2,
-            dw1, dw2, dv, grade_force, veps, spin_creep, spin_vel):
+def _slipping(b, k):
+    """A wheel spins or slides at the state ``b`` (its slip keeps moving: the careful pass)."""
+    av = abs(b.v)
+    s1, l1 = _flags(b.w1, b.v, av, k.r, k.veps, k.spin_creep, k.spin_vel)
+    s2, l2 = _flags(b.w2, b.v, av, k.r, k.veps, k.spin_creep, k.spin_vel)
+    return s1 or l1 or s2 or l2
+
+
+@nb.njit(inline="always", **CORE)
+def _update(h, inv_h, alpha_h, k, tq, braking, b, f, dw1, dw2, dv, grade_force):
     """The new state from the solved increments, and the work of each force over the substep.
 
     The brake torque and the resistance force are what the solution actually applied (impulse
     minus the other forces' impulse), so the energy balance closes to rounding. Returns the
-    new (v, ω1, ω2, filtered acceleration), the displacement, the applied creep forces, the
-    motor power, the dissipated creep, brake and resistance work, the potential energy gained
-    and the spin/slide flags at the new state."""
-    fe1 = f1 + k1 * (r * dw1 - dv)
-    fe2 = f2 + k2 * (r * dw2 - dv)
-    v_mid = v + 0.5 * dv
-    w1_mid = w1 + 0.5 * dw1
-    w2_mid = w2 + 0.5 * dw2
+    new body (position, speeds, filtered acceleration) and the :class:`_Work`: the applied
+    creep forces, the motor power, the dissipated creep, brake and resistance work, the
+    potential energy gained and the spin/slide flags at the new state."""
+    r = k.r
+    fe1 = f.f1 + f.k1 * (r * dw1 - dv)
+    fe2 = f.f2 + f.k2 * (r * dw2 - dv)
+    v_mid = b.v + 0.5 * dv
+    w1_mid = b.w1 + 0.5 * dw1
+    w2_mid = b.w2 + 0.5 * dw2
     power = tq * (w1_mid + w2_mid)
-    d_creep = (fe1 * (r * w1_mid - v_mid) + fe2 * (r * w2_mid - v_mid)) * dt
+    d_creep = (fe1 * (r * w1_mid - v_mid) + fe2 * (r * w2_mid - v_mid)) * h
     d_brake = 0.0
     if braking:
-        d_brake = -((inertia * dw1 - (tq - r * fe1) * dt) * w1_mid
-                    + (inertia * dw2 - (tq - r * fe2) * dt) * w2_mid)
-    d_res = -(mass * dv - (fe1 + fe2 - grade_force) * dt) * v_mid
-    dx = v_mid * dt
+        d_brake = -((k.inertia * dw1 - (tq - r * fe1) * h) * w1_mid
+                    + (k.inertia * dw2 - (tq - r * fe2) * h) * w2_mid)
+    d_res = -(k.mass * dv - (fe1 + fe2 - grade_force) * h) * v_mid
+    dx = v_mid * h
     d_pot = grade_force * dx
-    v_new = v + dv
-    w1_new = w1 + dw1
-    w2_new = w2 + dw2
-    acc_new = acc + (dv * inv_dt - acc) * alpha
+    v_new = b.v + dv
+    w1_new = b.w1 + dw1
+    w2_new = b.w2 + dw2
+    acc_new = b.acc + (dv * inv_h - b.acc) * alpha_h
     av = abs(v_new)
-    s1, l1 = _flags(w1_new, v_new, av, r, veps, spin_creep, spin_vel)
-    s2, l2 = _flags(w2_new, v_new, av, r, veps, spin_creep, spin_vel)
-    return (v_new, w1_new, w2_new, acc_new, dx, fe1, fe2, power, d_creep, d_brake, d_res, d_pot,
-            s1 or s2, l1 or l2)
+    s1, l1 = _flags(w1_new, v_new, av, r, k.veps, k.spin_creep, k.spin_vel)
+    s2, l2 = _flags(w2_new, v_new, av, r, k.veps, k.spin_creep, k.spin_vel)
+    return (_Body(b.x + dx, v_new, w1_new, w2_new, acc_new),
+            _Work(fe1, fe2, power, d_creep, d_brake, d_res, d_pot, s1 or s2, l1 or l2))
+
+
+@nb.njit(inline="always", **CORE)
+def _accumulate(h, t, w):
+    """A substep of length ``h`` with work ``w`` added to the tally: the applied forces and
+    power, the energy integrals (traction and regeneration split by the sign of the shaft
+    power) and the spin/slide records."""
+    e_trac = t.e_trac
+    e_regen = t.e_regen
+    if w.power >= 0.0:
+        e_trac += w.power * h
+    else:
+        e_regen -= w.power * h
+    spun = t.spun
+    spin_time = t.spin_time
+    if w.spin:
+        spun = True
+        spin_time += h
+    slid = t.slid
+    slide_time = t.slide_time
+    if w.slide:
+        slid = True
+        slide_time += h
+    return _Tally(w.fe1, w.fe2, w.power, e_trac, e_regen, t.e_creep + w.d_creep,
+                  t.e_res + w.d_res, t.e_brake + w.d_brake, t.e_pot + w.d_pot, spin_time,
+                  slide_time, spun, slid)
 
 
 @nb.njit(**CORE)
@@ -452,258 +589,168 @@ _update_call = nb.njit(**CORE)(_update.py_func)
 
 
 @nb.njit(inline="always", **CORE)
+def _end_forces(track, b, sc, k, g):
+    """The section and the creep forces at the end ``b`` of a checked substep (a call: rare)."""
+    sc_n = _section_at(track, b.x, sc, k)
+    return sc_n, _forces_call(b, sc_n, k, g)
+
+
+@nb.njit(inline="always", **CORE)
 def _creep(om, v, r, veps):
     return (om * r - v) / max(abs(v), abs(om * r), veps)
 
 
 @nb.njit(inline="always", **CORE)
-def _store(state, x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res,
-           e_brake, e_pot, spin_time, slide_time, spun, slid, sec, n_sub, dt, r, veps):
-    """Write the locals back after ``n_sub`` substeps; the creep of each axle at the end."""
+def _store(state, b, t, f, sc, n_sub, dt, k):
+    """Write the integrated state back after ``n_sub`` substeps: the body ``b``, the tally
+    ``t``, the axle loads of the forces ``f`` last evaluated, the section ``sc`` and the creep
+    of each axle at the end."""
     state[S_T] = state[S_T] + n_sub * dt  # one rounding per control step, not one per substep
-    state[S_X] = x
-    state[S_V] = v
-    state[S_W1] = w1
-    state[S_W2] = w2
-    state[S_ACC] = acc
-    state[S_F1] = fe1
-    state[S_F2] = fe2
-    state[S_Q1] = q1
-    state[S_Q2] = q2
-    state[S_POWER] = power
-    state[S_E_TRAC] = e_trac
-    state[S_E_REGEN] = e_regen
-    state[S_E_CREEP] = e_creep
-    state[S_E_RES] = e_res
-    state[S_E_BRAKE] = e_brake
-    state[S_E_POT] = e_pot
-    state[S_SPIN] = 1.0 if spun else 0.0
-    state[S_SLIDE] = 1.0 if slid else 0.0
-    state[S_SPIN_TIME] = spin_time
-    state[S_SLIDE_TIME] = slide_time
-    state[S_SEC] = sec
-    state[S_CREEP1] = _creep(w1, v, r, veps)
-    state[S_CREEP2] = _creep(w2, v, r, veps)
+    state[S_X] = b.x
+    state[S_V] = b.v
+    state[S_W1] = b.w1
+    state[S_W2] = b.w2
+    state[S_ACC] = b.acc
+    state[S_F1] = t.fe1
+    state[S_F2] = t.fe2
+    state[S_Q1] = f.q1
+    state[S_Q2] = f.q2
+    state[S_POWER] = t.power
+    state[S_E_TRAC] = t.e_trac
+    state[S_E_REGEN] = t.e_regen
+    state[S_E_CREEP] = t.e_creep
+    state[S_E_RES] = t.e_res
+    state[S_E_BRAKE] = t.e_brake
+    state[S_E_POT] = t.e_pot
+    state[S_SPIN] = 1.0 if t.spun else 0.0
+    state[S_SLIDE] = 1.0 if t.slid else 0.0
+    state[S_SPIN_TIME] = t.spin_time
+    state[S_SLIDE_TIME] = t.slide_time
+    state[S_SEC] = sc.sec
+    state[S_CREEP1] = _creep(b.w1, b.v, k.r, k.veps)
+    state[S_CREEP2] = _creep(b.w2, b.v, k.r, k.veps)
 
 
 @nb.njit(inline="always", **CORE)
 def _load(state):
-    """The state vector's integrated quantities as locals. Values that decay geometrically at
-    standstill would become subnormal (and slow); below TINY they are zero. Once per control
-    step is enough: a substep shrinks them by 1e-3 at most."""
-    return (state[S_X], _flush(state[S_V]), _flush(state[S_W1]), _flush(state[S_W2]),
-            _flush(state[S_ACC]), state[S_F1], state[S_F2], state[S_POWER], state[S_Q1],
-            state[S_Q2], state[S_E_TRAC], state[S_E_REGEN], state[S_E_CREEP], state[S_E_RES],
-            state[S_E_BRAKE], state[S_E_POT], state[S_SPIN_TIME], state[S_SLIDE_TIME],
-            state[S_SPIN] > 0.0, state[S_SLIDE] > 0.0)
+    """The state vector's integrated quantities: (body, tally, recorded axle loads). Values
+    that decay geometrically at standstill would become subnormal (and slow); below TINY they
+    are zero. Once per control step is enough: a substep shrinks them by 1e-3 at most."""
+    b = _Body(state[S_X], _flush(state[S_V]), _flush(state[S_W1]), _flush(state[S_W2]),
+              _flush(state[S_ACC]))
+    t = _Tally(state[S_F1], state[S_F2], state[S_POWER], state[S_E_TRAC], state[S_E_REGEN],
+               state[S_E_CREEP], state[S_E_RES], state[S_E_BRAKE], state[S_E_POT],
+               state[S_SPIN_TIME], state[S_SLIDE_TIME], state[S_SPIN] > 0.0,
+               state[S_SLIDE] > 0.0)
+    return b, t, _no_forces(state[S_Q1], state[S_Q2])
 
 
 @nb.njit(inline="always", **CORE)
-def _accumulate(h, dx, power, d_creep, d_brake, d_res, d_pot, spin, slide, x, e_trac, e_regen,
-                e_creep, e_brake, e_res, e_pot, spun, slid, spin_time, slide_time):
-    """A substep of length ``h`` added to the position, the energy integrals (traction and
-    regeneration split by the sign of the shaft power) and the spin/slide records."""
-    if power >= 0.0:
-        e_trac += power * h
-    else:
-        e_regen -= power * h
-    if spin:
-        spun = True
-        spin_time += h
-    if slide:
-        slid = True
-        slide_time += h
-    return (x + dx, e_trac, e_regen, e_creep + d_creep, e_brake + d_brake, e_res + d_res,
-            e_pot + d_pot, spun, slid, spin_time, slide_time)
+def _fast_pass(track, k, g, tq, bcmd, b, t, f, sc, n_sub, dt):
+    """All ``n_sub`` substeps of ``dt`` with one linearly implicit step each and no calls (so
+    the state stays in registers). A substep that moved a wheel's slip far along the creep
+    curve (:func:`_far`) is checked: its linearised creep forces must agree with the creep
+    forces at its end, which are the next substep's start forces, so the check costs one
+    creep-force evaluation after the last substep only. Returns (every check passed, body,
+    tally, forces, section); where every check passes, the careful pass would accept every
+    substep as this pass made it, so its result is the careful one."""
+    braking = bcmd > 0.0
+    check = False
+    failed = False
+    for _ in range(n_sub):
+        sc = _section_at(track, b.x, sc, k)
+        f = _forces(b, sc, k, g)
+        if check and _disagree(f, t.fe1, t.fe2, g.tol):
+            failed = True  # finish the pass (cheaper than leaving the loop), then redo
+        dw1, dw2, dv = _solve_step(dt, k.inv_dt, k, tq, bcmd, braking, b, f, sc,
+                                   _complementarity)
+        check = _far(f, k.r, dw1, dw2, dv)
+        b, w = _update(dt, k.inv_dt, k.alpha, k, tq, braking, b, f, dw1, dw2, dv, sc.grade_force)
+        t = _accumulate(dt, t, w)
+    if check and not failed:  # the last substep's end forces (the careful pass's check)
+        sc_n, f_n = _end_forces(track, b, sc, k, g)
+        if _disagree(f_n, t.fe1, t.fe2, g.tol):
+            failed = True
+        else:  # what the careful pass records after a checked last substep
+            sc, f = sc_n, f_n
+    return not failed, b, t, f, sc
 
 
-@nb.njit(inline="always", **CORE)
-def _vehicle(veh, dt):
-    """The vehicle's constants of a substep ``dt`` (both integrators): mass, wheelset inertia,
-    wheel radius, (weight, adhesive weight), load-transfer factor M_loco h / wheelbase, Davis b
-    and c times the weight,
-    Davis a, curve-resistance A and B, v_eps, pi G a b c11 / 4, the spin thresholds, the
-    acceleration filter's weight and 1 / dt."""
-    mass = veh.mass
-    weight = mass * veh.g
-    adh_mass = veh.adh_mass
-    return (mass, veh.inertia, veh.radius, (weight, adh_mass * veh.g),
-            adh_mass * veh.cg_height / veh.wheelbase,
-            weight * veh.davis_b, weight * veh.davis_c, veh.davis_a, veh.curve_a,
-            veh.curve_b, veh.veps, 0.25 * math.pi * veh.contact, veh.spin_creep,
-            veh.spin_vel, min(1.0, dt / ACCEL_FILTER_S), 1.0 / dt)
+@nb.njit(_nrt=False, **CORE)
+def _careful_pass(state, k, g, track, tq, bcmd, n_sub, dt):
+    """The control step from the state at its start again, with every check of the fast pass,
+    integrating a substep whose check fails in shorter steps: a quarter each time, down to
+    dt / REFINE_TICKS, growing back after. A call of its own: it is the rare, slow path."""
+    braking = bcmd > 0.0
+    b, t, f = _load(state)
+    if k.chain:  # the chain keeps both wheelsets at one speed
+        w = 0.5 * (b.w1 + b.w2)
+        b = _Body(b.x, b.v, w, w, b.acc)
+    sc = _section(track, section_index(track, b.x, int(state[S_SEC])), k)
+    tick = dt / REFINE_TICKS
+    have = False  # the forces at the current state are known (from a checked substep's end)
+    for _ in range(n_sub):
+        left = REFINE_TICKS  # ticks of this substep still to integrate
+        ticks = REFINE_TICKS
+        h = dt
+        inv_h = 1.0 / dt
+        alpha_h = min(1.0, dt / ACCEL_FILTER_S)
+        while True:
+            if not have:
+                sc = _section_at(track, b.x, sc, k)
+                f = _forces_call(b, sc, k, g)
+            if k.chain:
+                dw1, dw2, dv = _chain_solve(h, inv_h, k.inertia, k.r, k.mass, tq, bcmd, braking,
+                                            b.v, b.w1, f.f1, f.k1, f.f2, f.k2, sc.grade_force,
+                                            f.res_run, sc.res_static)
+            else:
+                dw1, dw2, dv = _solve_step(h, inv_h, k, tq, bcmd, braking, b, f, sc,
+                                           _complementarity_call)
+            checked = _far(f, k.r, dw1, dw2, dv)
+            b_n, w = _update_call(h, inv_h, alpha_h, k, tq, braking, b, f, dw1, dw2, dv,
+                                  sc.grade_force)
+            if checked:
+                sc_n, f_n = _end_forces(track, b_n, sc, k, g)
+                if ticks > 1 and _disagree(f_n, w.fe1, w.fe2, g.tol):
+                    ticks = max(ticks // 4, 1)
+                    h = ticks * tick
+                    inv_h = 1.0 / h
+                    alpha_h = min(1.0, h / ACCEL_FILTER_S)
+                    have = True  # the forces at the (unchanged) current state are still valid
+                    continue
+            b = b_n
+            t = _accumulate(h, t, w)
+            have = checked
+            if checked:
+                sc, f = sc_n, f_n
+            left -= ticks
+            if left <= 0:
+                break
+            ticks = min(ticks * 4, left)  # after a refinement, grow back towards dt
+            h = ticks * tick
+            inv_h = 1.0 / h
+            alpha_h = min(1.0, h / ACCEL_FILTER_S)
+    _store(state, b, t, f, sc, n_sub, dt, k)
 
 
 @nb.njit(_nrt=False, **CORE)
 def _integrate(state, veh, adh, track, tq, bcmd, n_sub, dt):
     """``n_sub`` substeps of ``dt`` at the constant motor torque ``tq`` and hydraulic brake
-    ``bcmd`` per axle (as :func:`form_commands` formed them), with the state held in locals.
-
-    A fast pass integrates all substeps with one linearly implicit step each and no calls (so
-    the state stays in registers). A substep that moved a wheel's slip far along the creep
-    curve (Polach's gradient e changed by more than LIN_DE: the linearised creep force may be
-    wrong there, as when a wheel breaks away over the peak or is caught again) is checked: its
-    linearised creep forces must agree with the creep forces at its end (within
-    FORCE_TOL * mu0 * Q). The end forces are the next substep's start forces, so the fast pass
-    checks at no extra cost (one creep-force evaluation after the last substep). If a check
-    fails, the fast result is discarded and the control step is integrated again from its
-    start by the careful pass, which makes the same checks and integrates a failing substep in
-    shorter steps (a quarter each time, down to dt / REFINE_TICKS, growing back after). Where
-    every check passes, the careful pass would accept every substep as the fast pass made it,
-    so the fast result is the careful one. A control step that starts with a wheel spinning or
-    sliding goes to the careful pass directly."""
-    (mass, inertia, r, weight, mh, res_b, res_c, davis_a, curve_a, curve_b, veps, c_eps,
-     spin_creep, spin_vel, alpha, inv_dt) = _vehicle(veh, dt)
-    braking = bcmd > 0.0
-    mu_inf = adh.mu0 * adh.a
-    mu_fall = adh.mu0 - mu_inf
-    b_fall = adh.b
-    ka = adh.ka
-    ks = adh.ks
-
-    (x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res, e_brake, e_pot,
-     spin_time, slide_time, spun, slid) = _load(state)
-    sec = section_index(track, x, int(state[S_SEC]))
-    lo, hi, q_total, grade_force, res_static = _section(track, sec, weight, curve_a, curve_b,
-                                                        davis_a)
-    s1, l1 = _flags(w1, v, abs(v), r, veps, spin_creep, spin_vel)
-    s2, l2 = _flags(w2, v, abs(v), r, veps, spin_creep, spin_vel)
-    chain = veh.chain != 0.0  # chain-coupled axles: the careful pass only
-    careful = s1 or l1 or s2 or l2 or chain  # a wheel spins or slides: its slip keeps moving
-    tol = FORCE_TOL * adh.mu0
-    if not careful:
-        check = False  # the last substep moved far along the creep curve: check its forces
-        for _ in range(n_sub):
-            if x < lo or x >= hi:
-                sec = section_index(track, x, sec)
-                lo, hi, q_total, grade_force, res_static = _section(track, sec, weight, curve_a,
-                                                                    curve_b, davis_a)
-            res_run, q1, q2, f1, k1, e1, f2, k2, e2 = _forces(
-                v, w1, w2, acc, q_total, res_static, res_b, res_c, mh, r, veps, mu_inf, mu_fall,
-                b_fall, ka, ks, c_eps)
-            if check and (abs(f1 - fe1) > tol * q1 or abs(f2 - fe2) > tol * q2):
-                careful = True  # finish the pass (cheaper than leaving the loop), then redo
-            dirv = _sign(v)
-            free = False
-            if not braking and dirv != 0.0:
-                # the common case: moving, no hydraulic brake; valid unless the body stops
-                dw1, dw2, dv = _solve_free(dt, inertia, r, mass, tq, f1, k1, tq, f2, k2,
-                                           -grade_force - dirv * res_run)
-                free = (v + dv) * dirv >= 0.0
-            if not free:
-                dw1, dw2, dv = _complementarity(dt, inv_dt, inertia, r, mass, tq, bcmd, braking,
-                                                v, w1, w2, f1, k1, f2, k2, grade_force,
-                                                res_run, res_static)
-            check = e1 * abs(r * dw1 - dv) > LIN_DE or e2 * abs(r * dw2 - dv) > LIN_DE
-            (v, w1, w2, acc, dx, fe1, fe2, power, d_creep, d_brake, d_res, d_pot, s,
-             sl) = _update(dt, inv_dt, alpha, r, inertia, mass, tq, braking, v, w1, w2, acc, f1,
-                           k1, f2, k2, dw1, dw2, dv, grade_force, veps, spin_creep, spin_vel)
-            (x, e_trac, e_regen, e_creep, e_brake, e_res, e_pot, spun, slid, spin_time,
-             slide_time) = _accumulate(dt, dx, power, d_creep, d_brake, d_res, d_pot, s, sl, x,
-                                       e_trac, e_regen, e_creep, e_brake, e_res, e_pot, spun,
-                                       slid, spin_time, slide_time)
-        if check and not careful:  # the last substep's end forces (the careful pass's check)
-            sec_n, lo_n, hi_n, qt_n, rs_n = sec, lo, hi, q_total, res_static
-            if x < lo or x >= hi:
-                sec_n = section_index(track, x, sec)
-                lo_n, hi_n, qt_n, _gf, rs_n = _section(track, sec_n, weight, curve_a, curve_b,
-                                                       davis_a)
-            _res, q1_n, q2_n, f1_n, _k1, _e1, f2_n, _k2, _e2 = _forces_call(
-                v, w1, w2, acc, qt_n, rs_n, res_b, res_c, mh, r, veps, mu_inf, mu_fall, b_fall,
-                ka, ks, c_eps)
-            careful = abs(f1_n - fe1) > tol * q1_n or abs(f2_n - fe2) > tol * q2_n
-            if not careful:  # what the careful pass records after a checked last substep
-                sec, q1, q2 = sec_n, q1_n, q2_n
-    if careful:
-        # the careful pass, from the start state again (in this function: a call here would
-        # cost the fast loop above its registers)
-        tick = dt / REFINE_TICKS
-        (x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res, e_brake,
-         e_pot, spin_time, slide_time, spun, slid) = _load(state)
-        if chain:  # the chain keeps both wheelsets at one speed
-            w1 = w2 = 0.5 * (w1 + w2)
-        sec = section_index(track, x, int(state[S_SEC]))
-        lo, hi, q_total, grade_force, res_static = _section(track, sec, weight, curve_a, curve_b,
-                                                            davis_a)
-        have = False
-        res_run = f1 = k1 = e1 = f2 = k2 = e2 = 0.0
-        sec_n, lo_n, hi_n, qt_n, gf_n, rs_n = sec, lo, hi, q_total, grade_force, res_static
-        res_n = q1_n = q2_n = f1_n = k1_n = e1_n = f2_n = k2_n = e2_n = 0.0
-        for _ in range(n_sub):
-            left = REFINE_TICKS  # ticks of this substep still to integrate
-            ticks = REFINE_TICKS
-            h = dt
-            inv_h = 1.0 / dt
-            alpha_h = min(1.0, dt / ACCEL_FILTER_S)
-            while True:
-                if not have:
-                    if x < lo or x >= hi:
-                        sec = section_index(track, x, sec)
-                        lo, hi, q_total, grade_force, res_static = _section(
-                            track, sec, weight, curve_a, curve_b, davis_a)
-                    res_run, q1, q2, f1, k1, e1, f2, k2, e2 = _forces_call(
-                        v, w1, w2, acc, q_total, res_static, res_b, res_c, mh, r, veps, mu_inf,
-                        mu_fall, b_fall, ka, ks, c_eps)
-                dirv = _sign(v)
-                free = False
-                if chain:
-                    dw1, dw2, dv = _chain_solve(h, inv_h, inertia, r, mass, tq, bcmd, braking, v,
-                                                w1, f1, k1, f2, k2, grade_force, res_run,
-                                                res_static)
-                    free = True
-                elif not braking and dirv != 0.0:
-                    dw1, dw2, dv = _solve_free(h, inertia, r, mass, tq, f1, k1, tq, f2, k2,
-                                               -grade_force - dirv * res_run)
-                    free = (v + dv) * dirv >= 0.0
-                if not free:
-                    dw1, dw2, dv = _complementarity_call(
-                        h, inv_h, inertia, r, mass, tq, bcmd, braking, v, w1, w2, f1, k1, f2, k2,
-                        grade_force, res_run, res_static)
-                ds1 = r * dw1 - dv
-                ds2 = r * dw2 - dv
-                checked = e1 * abs(ds1) > LIN_DE or e2 * abs(ds2) > LIN_DE
-                if checked:
-                    x_n = x + (v + 0.5 * dv) * h
-                    sec_n, lo_n, hi_n = sec, lo, hi
-                    qt_n, gf_n, rs_n = q_total, grade_force, res_static
-                    if x_n < lo or x_n >= hi:
-                        sec_n = section_index(track, x_n, sec)
-                        lo_n, hi_n, qt_n, gf_n, rs_n = _section(track, sec_n, weight, curve_a,
-                                                                curve_b, davis_a)
-                    res_n, q1_n, q2_n, f1_n, k1_n, e1_n, f2_n, k2_n, e2_n = _forces_call(
-                        v + dv, w1 + dw1, w2 + dw2, acc + (dv * inv_h - acc) * alpha_h, qt_n, rs_n,
-                        res_b, res_c, mh, r, veps, mu_inf, mu_fall, b_fall, ka, ks, c_eps)
-                    if ticks > 1 and (abs(f1_n - (f1 + k1 * ds1)) > tol * q1_n
-                                      or abs(f2_n - (f2 + k2 * ds2)) > tol * q2_n):
-                        ticks = max(ticks // 4, 1)
-                        h = ticks * tick
-                        inv_h = 1.0 / h
-                        alpha_h = min(1.0, h / ACCEL_FILTER_S)
-                        have = True  # the forces at the (unchanged) current state are still valid
-                        continue
-                (v, w1, w2, acc, dx, fe1, fe2, power, d_creep, d_brake, d_res, d_pot, s,
-                 sl) = _update_call(h, inv_h, alpha_h, r, inertia, mass, tq, braking, v, w1, w2,
-                                    acc, f1, k1, f2, k2, dw1, dw2, dv, grade_force, veps,
-                                    spin_creep, spin_vel)
-                (x, e_trac, e_regen, e_creep, e_brake, e_res, e_pot, spun, slid, spin_time,
-                 slide_time) = _accumulate(h, dx, power, d_creep, d_brake, d_res, d_pot, s, sl,
-                                           x, e_trac, e_regen, e_creep, e_brake, e_res, e_pot,
-                                           spun, slid, spin_time, slide_time)
-                have = checked
-                if checked:
-                    sec, lo, hi = sec_n, lo_n, hi_n
-                    q_total, grade_force, res_static = qt_n, gf_n, rs_n
-                    res_run, q1, q2 = res_n, q1_n, q2_n
-                    f1, k1, e1, f2, k2, e2 = f1_n, k1_n, e1_n, f2_n, k2_n, e2_n
-                left -= ticks
-                if left <= 0:
-                    break
-                ticks = min(ticks * 4, left)  # after a refinement, grow back towards dt
-                h = ticks * tick
-                inv_h = 1.0 / h
-                alpha_h = min(1.0, h / ACCEL_FILTER_S)
-    _store(state, x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res,
-           e_brake, e_pot, spin_time, slide_time, spun, slid, sec, n_sub, dt, r, veps)
+    ``bcmd`` per axle (as :func:`form_commands` formed them), for the vehicle and adhesion
+    records ``veh`` and ``adh``: the fast pass (:func:`_fast_pass`), and where one of its
+    checks fails the careful pass (:func:`_careful_pass`). A control step that starts with a
+    wheel spinning or sliding, or with chain-coupled axles, goes to the careful pass
+    directly."""
+    k = _vehicle(veh, dt)
+    g = _grip(adh)
+    b, t, f = _load(state)
+    if not (k.chain or _slipping(b, k)):
+        sc = _section(track, section_index(track, b.x, int(state[S_SEC])), k)
+        ok, b, t, f, sc = _fast_pass(track, k, g, tq, bcmd, b, t, f, sc, n_sub, dt)
+        if ok:
+            _store(state, b, t, f, sc, n_sub, dt, k)
+            return
+    _careful_pass(state, k, g, track, tq, bcmd, n_sub, dt)
 
 
 @nb.njit(**JIT)
@@ -739,6 +786,8 @@ def substep(state, vehicle, adhesion, track, motor_torque_nm, brake_applied_nm, 
     flags accumulate (they are reset by :func:`advance`)."""
     _integrate(state, vehicle[0], adhesion[0], track, motor_torque_nm, brake_applied_nm,
                np.int64(1), dt)
+
+
 # Lanes of the batched kernel: vehicles are stepped LANES at a time in a scratch block of
 # structure-of-arrays rows with compile-time offsets, so that the compiler can prove the rows
 # independent and vectorise the common case without run-time alias checks.
@@ -746,67 +795,150 @@ LANES = 64
 (_L_TQ, _L_TOL, _L_MU_INF, _L_MU_FALL, _L_B_FALL, _L_KA, _L_KS, _L_X, _L_V, _L_W1, _L_W2,
  _L_ACC, _L_FE1, _L_FE2, _L_Q1, _L_Q2, _L_POWER, _L_E_TRAC, _L_E_REGEN, _L_E_CREEP, _L_E_RES,
  _L_E_BRAKE, _L_E_POT, _L_SPIN_TIME, _L_SLIDE_TIME, _L_SPUN, _L_SLID, _L_LO, _L_HI, _L_Q_TOTAL,
- _L_GRADE_FORCE, _L_RES_STATIC, _L_SEC, _L_CHECK, _L_REDO) = [k * LANES for k in range(35)]
-_N_LANE_FIELDS = 35
+ _L_GRADE_FORCE, _L_RES_STATIC, _L_SEC, _L_CHECK, _L_REDO, _L_ROW) = [k * LANES for k in range(36)]
+_N_LANE_FIELDS = 36
 
 
 @nb.njit(inline="always", **CORE)
-def _lane_section(lane, i, track, sec, weight, curve_a, curve_b, davis_a):
-    lo, hi, q_total, grade_force, res_static = _section(track, sec, weight, curve_a, curve_b,
-                                                        davis_a)
-    lane[_L_SEC + i] = sec
-    lane[_L_LO + i] = lo
-    lane[_L_HI + i] = hi
-    lane[_L_Q_TOTAL + i] = q_total
-    lane[_L_GRADE_FORCE + i] = grade_force
-    lane[_L_RES_STATIC + i] = res_static
+def _lane_put_section(lane, i, sc):
+    lane[_L_SEC + i] = sc.sec
+    lane[_L_LO + i] = sc.lo
+    lane[_L_HI + i] = sc.hi
+    lane[_L_Q_TOTAL + i] = sc.q_total
+    lane[_L_GRADE_FORCE + i] = sc.grade_force
+    lane[_L_RES_STATIC + i] = sc.res_static
 
 
 @nb.njit(inline="always", **CORE)
-def _lane_load(lane, i, s, a, torque_nm, brake_nm, track, weight, curve_a, curve_b, davis_a,
-               veh, dt_control, r, veps, spin_creep, spin_vel):
-    """Lane ``i`` from state row ``s`` as :func:`advance` and :func:`_integrate` start; the lane
-    is marked for the single-vehicle integrator if that would not take the free fast pass
-    (a wheel spinning or sliding, or the hydraulic brake commanded)."""
-    s[S_SPIN] = 0.0
-    s[S_SLIDE] = 0.0
-    tq, bcmd = form_commands(s, veh, torque_nm, brake_nm, dt_control)
-    mu_inf = a.mu0 * a.a
+def _lane_section(lane, i):
+    return _Section(int(lane[_L_SEC + i]), lane[_L_LO + i], lane[_L_HI + i],
+                    lane[_L_Q_TOTAL + i], lane[_L_GRADE_FORCE + i], lane[_L_RES_STATIC + i])
+
+
+@nb.njit(inline="always", **CORE)
+def _lane_grip(lane, i):
+    return _Grip(lane[_L_MU_INF + i], lane[_L_MU_FALL + i], lane[_L_B_FALL + i],
+                 lane[_L_KA + i], lane[_L_KS + i], lane[_L_TOL + i])
+
+
+@nb.njit(inline="always", **CORE)
+def _lane_body(lane, i):
+    return _Body(lane[_L_X + i], lane[_L_V + i], lane[_L_W1 + i], lane[_L_W2 + i],
+                 lane[_L_ACC + i])
+
+
+@nb.njit(inline="always", **CORE)
+def _lane_tally(lane, i):
+    return _Tally(lane[_L_FE1 + i], lane[_L_FE2 + i], lane[_L_POWER + i], lane[_L_E_TRAC + i],
+                  lane[_L_E_REGEN + i], lane[_L_E_CREEP + i], lane[_L_E_RES + i],
+                  lane[_L_E_BRAKE + i], lane[_L_E_POT + i], lane[_L_SPIN_TIME + i],
+                  lane[_L_SLIDE_TIME + i], lane[_L_SPUN + i] != 0.0, lane[_L_SLID + i] != 0.0)
+
+
+@nb.njit(inline="always", **CORE)
+def _lane_put(lane, i, b, t, f):
+    """Body, tally and the axle loads of the forces ``f`` into lane ``i``."""
+    lane[_L_X + i] = b.x
+    lane[_L_V + i] = b.v
+    lane[_L_W1 + i] = b.w1
+    lane[_L_W2 + i] = b.w2
+    lane[_L_ACC + i] = b.acc
+    lane[_L_FE1 + i] = t.fe1
+    lane[_L_FE2 + i] = t.fe2
+    lane[_L_POWER + i] = t.power
+    lane[_L_E_TRAC + i] = t.e_trac
+    lane[_L_E_REGEN + i] = t.e_regen
+    lane[_L_E_CREEP + i] = t.e_creep
+    lane[_L_E_RES + i] = t.e_res
+    lane[_L_E_BRAKE + i] = t.e_brake
+    lane[_L_E_POT + i] = t.e_pot
+    lane[_L_SPIN_TIME + i] = t.spin_time
+    lane[_L_SLIDE_TIME + i] = t.slide_time
+    lane[_L_SPUN + i] = 1.0 if t.spun else 0.0
+    lane[_L_SLID + i] = 1.0 if t.slid else 0.0
+    lane[_L_Q1 + i] = f.q1
+    lane[_L_Q2 + i] = f.q2
+
+
+@nb.njit(inline="always", **CORE)
+def _lane_load(lane, i, j, tq, g, b, t, f, sc):
+    """Lane ``i`` from state row ``j`` as :func:`_integrate` starts it: the motor torque, the
+    grip, the body, the tally, the recorded axle loads and the section."""
+    lane[_L_ROW + i] = j
     lane[_L_TQ + i] = tq
-    lane[_L_TOL + i] = FORCE_TOL * a.mu0
-    lane[_L_MU_INF + i] = mu_inf
-    lane[_L_MU_FALL + i] = a.mu0 - mu_inf
-    lane[_L_B_FALL + i] = a.b
-    lane[_L_KA + i] = a.ka
-    lane[_L_KS + i] = a.ks
-    (x, v, w1, w2, acc, fe1, fe2, power, q1, q2, e_trac, e_regen, e_creep, e_res, e_brake, e_pot,
-     spin_time, slide_time, spun, slid) = _load(s)
-    lane[_L_X + i] = x
-    lane[_L_V + i] = v
-    lane[_L_W1 + i] = w1
-    lane[_L_W2 + i] = w2
-    lane[_L_ACC + i] = acc
-    lane[_L_FE1 + i] = fe1
-    lane[_L_FE2 + i] = fe2
-    lane[_L_POWER + i] = power
-    lane[_L_Q1 + i] = q1
-    lane[_L_Q2 + i] = q2
-    lane[_L_E_TRAC + i] = e_trac
-    lane[_L_E_REGEN + i] = e_regen
-    lane[_L_E_CREEP + i] = e_creep
-    lane[_L_E_RES + i] = e_res
-    lane[_L_E_BRAKE + i] = e_brake
-    lane[_L_E_POT + i] = e_pot
-    lane[_L_SPIN_TIME + i] = spin_time
-    lane[_L_SLIDE_TIME + i] = slide_time
-    lane[_L_SPUN + i] = 1.0 if spun else 0.0
-    lane[_L_SLID + i] = 1.0 if slid else 0.0
-    _lane_section(lane, i, track, section_index(track, x, int(s[S_SEC])), weight, curve_a,
-                  curve_b, davis_a)
-    s1, l1 = _flags(w1, v, abs(v), r, veps, spin_creep, spin_vel)
-    s2, l2 = _flags(w2, v, abs(v), r, veps, spin_creep, spin_vel)
+    lane[_L_TOL + i] = g.tol
+    lane[_L_MU_INF + i] = g.mu_inf
+    lane[_L_MU_FALL + i] = g.mu_fall
+    lane[_L_B_FALL + i] = g.b_fall
+    lane[_L_KA + i] = g.ka
+    lane[_L_KS + i] = g.ks
+    _lane_put(lane, i, b, t, f)
+    _lane_put_section(lane, i, sc)
     lane[_L_CHECK + i] = 0.0
-    lane[_L_REDO + i] = 1.0 if (s1 or l1 or s2 or l2 or bcmd > 0.0 or veh.chain != 0.0) else 0.0
+    lane[_L_REDO + i] = 0.0
+
+
+@nb.njit(inline="always", **CORE)
+def _lane_fill(lane, states, vehicle, adh, track, torques, brakes, rows, r, n_rows, n_sub, dt,
+               ok, k):
+    """Fill the lanes from ``rows[r:]`` as :func:`advance` starts each row, with the rows the
+    free fast pass can take; a row it cannot (a wheel spinning or sliding, the hydraulic brake
+    commanded, or chain-coupled axles) is integrated at once by the single-vehicle
+    integrator. Returns (lanes filled, next row)."""
+    veh = vehicle[0]
+    m = 0
+    while m < LANES and r < n_rows:
+        j = rows[r]
+        r += 1
+        s = states[j]
+        s[S_SPIN] = 0.0
+        s[S_SLIDE] = 0.0
+        tq, bcmd = form_commands(s, veh, torques[j], brakes[j], n_sub * dt)
+        b, t, f = _load(s)
+        if k.chain or bcmd > 0.0 or _slipping(b, k):
+            _integrate(s, veh, adh[j], track, tq, bcmd, n_sub, dt)
+            ok[j] = is_finite_state(s)
+        else:
+            sc = _section(track, section_index(track, b.x, int(s[S_SEC])), k)
+            _lane_load(lane, m, j, tq, _grip(adh[j]), b, t, f, sc)
+            m += 1
+    return m, r
+
+
+@nb.njit(inline="always", **CORE)
+def _lane_substep(lane, i, k, dt):
+    """One substep of :func:`_fast_pass` on lane ``i``, written without calls or early exits
+    so that the compiler vectorises it across the lanes: the free solution (no brake), its
+    check of the previous substep and its own linearisation flag; a lane where the free
+    solution does not hold or a check fails is marked for redoing."""
+    b = _lane_body(lane, i)
+    t = _lane_tally(lane, i)
+    sc = _lane_section(lane, i)
+    g = _lane_grip(lane, i)
+    tq = lane[_L_TQ + i]
+    f = _forces(b, sc, k, g)
+    failed = lane[_L_CHECK + i] != 0.0 and _disagree(f, t.fe1, t.fe2, g.tol)
+    dw1, dw2, dv, free = _free_step(dt, k, tq, b, f, sc)
+    redo = lane[_L_REDO + i] != 0.0 or failed or not free
+    lane[_L_REDO + i] = 1.0 if redo else 0.0
+    lane[_L_CHECK + i] = 1.0 if _far(f, k.r, dw1, dw2, dv) else 0.0
+    b, w = _update(dt, k.inv_dt, k.alpha, k, tq, False, b, f, dw1, dw2, dv, sc.grade_force)
+    _lane_put(lane, i, b, _accumulate(dt, t, w), f)
+
+
+@nb.njit(inline="always", **CORE)
+def _lane_end_check(lane, i, track, k):
+    """The check of the last substep against the creep forces at its end (as in
+    :func:`_fast_pass`); marks the lane for redoing if it fails, else records the end
+    section and loads as the careful pass would."""
+    sc_n, f_n = _end_forces(track, _lane_body(lane, i), _lane_section(lane, i), k,
+                            _lane_grip(lane, i))
+    if _disagree(f_n, lane[_L_FE1 + i], lane[_L_FE2 + i], lane[_L_TOL + i]):
+        lane[_L_REDO + i] = 1.0
+    else:
+        lane[_L_SEC + i] = sc_n.sec
+        lane[_L_Q1 + i] = f_n.q1
+        lane[_L_Q2 + i] = f_n.q2
 
 
 @nb.njit(_nrt=False, **CORE)
@@ -815,126 +947,43 @@ def integrate_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n
     """:func:`advance` on each row ``rows[:n_rows]`` of ``states``, byte for byte, with the
     vehicles in the inner loop so that the compiler vectorises the fast pass across them.
 
-    The fast pass of :func:`_integrate` runs for every lane at once, as the same operations in
-    the same order (its branches as selects), with no brake, no stop and every linearisation
-    check passing. A lane where any of these fails (or that starts spinning or sliding, or
-    braking) is left as it was and integrated afterwards by :func:`_integrate` itself, which
-    takes the same decisions on it. Nothing here computes a number the single-vehicle path
-    would not.
+    The fast pass of :func:`_integrate` runs for every lane at once (:func:`_lane_substep`),
+    as the same operations in the same order (its branches as selects), with no brake, no
+    stop and every linearisation check passing. A row that starts spinning or sliding, or
+    braking, never enters a lane (:func:`_lane_fill`); a lane where a check fails or the
+    body stops is left as it was and integrated afterwards by :func:`_integrate` itself,
+    which takes the same decisions on it. Nothing here computes a number the single-vehicle
+    path would not.
 
     Unchecked and compiled without reference counting: the caller guarantees what
     :func:`advance_rows` checks (distinct rows in range, one entry per row in every array,
     ``lane`` of N_LANE_SCRATCH entries)."""
     veh = vehicle[0]
-    (mass, inertia, r, weight, mh, res_b, res_c, davis_a, curve_a, curve_b, veps, c_eps,
-     spin_creep, spin_vel, alpha, inv_dt) = _vehicle(veh, dt)
-    dt_control = n_sub * dt
-    for b0 in range(0, n_rows, LANES):
-        m = min(LANES, n_rows - b0)
-        for i in range(m):
-            j = rows[b0 + i]
-            _lane_load(lane, i, states[j], adh[j], torques[j], brakes[j], track, weight,
-                       curve_a, curve_b, davis_a, veh, dt_control, r, veps, spin_creep, spin_vel)
+    k = _vehicle(veh, dt)
+    r = 0
+    while r < n_rows:
+        m, r = _lane_fill(lane, states, vehicle, adh, track, torques, brakes, rows, r, n_rows,
+                          n_sub, dt, ok, k)
         for _ in range(n_sub):
-            for i in range(m):  # the section at the start of the substep, as in _integrate
+            for i in range(m):  # the section at the start of the substep, as in _fast_pass
                 x = lane[_L_X + i]
                 if x < lane[_L_LO + i] or x >= lane[_L_HI + i]:
-                    _lane_section(lane, i, track, section_index(track, x, int(lane[_L_SEC + i])),
-                                  weight, curve_a, curve_b, davis_a)
+                    _lane_put_section(lane, i, _section_at(track, x, _lane_section(lane, i), k))
             for i in range(m):  # the free fast pass, all lanes at once
-                v = lane[_L_V + i]
-                w1 = lane[_L_W1 + i]
-                w2 = lane[_L_W2 + i]
-                acc = lane[_L_ACC + i]
-                tq = lane[_L_TQ + i]
-                gf = lane[_L_GRADE_FORCE + i]
-                tol = lane[_L_TOL + i]
-                res_run, q1, q2, f1, k1, e1, f2, k2, e2 = _forces(
-                    v, w1, w2, acc, lane[_L_Q_TOTAL + i], lane[_L_RES_STATIC + i], res_b, res_c,
-                    mh, r, veps, lane[_L_MU_INF + i], lane[_L_MU_FALL + i], lane[_L_B_FALL + i],
-                    lane[_L_KA + i], lane[_L_KS + i], c_eps)
-                failed = lane[_L_CHECK + i] != 0.0 and (abs(f1 - lane[_L_FE1 + i]) > tol * q1
-                                                        or abs(f2 - lane[_L_FE2 + i]) > tol * q2)
-                dirv = _sign(v)
-                dw1, dw2, dv = _solve_free(dt, inertia, r, mass, tq, f1, k1, tq, f2, k2,
-                                           -gf - dirv * res_run)
-                free = dirv != 0.0 and (v + dv) * dirv >= 0.0
-                redo = lane[_L_REDO + i] != 0.0 or failed or not free
-                lane[_L_REDO + i] = 1.0 if redo else 0.0
-                check = e1 * abs(r * dw1 - dv) > LIN_DE or e2 * abs(r * dw2 - dv) > LIN_DE
-                lane[_L_CHECK + i] = 1.0 if check else 0.0
-                (vn, w1n, w2n, accn, dx, fe1, fe2, power, d_creep, d_brake, d_res, d_pot, sp,
-                 sl) = _update(dt, inv_dt, alpha, r, inertia, mass, tq, False, v, w1, w2, acc, f1,
-                               k1, f2, k2, dw1, dw2, dv, gf, veps, spin_creep, spin_vel)
-                lane[_L_V + i] = vn
-                lane[_L_W1 + i] = w1n
-                lane[_L_W2 + i] = w2n
-                lane[_L_ACC + i] = accn
-                lane[_L_X + i] += dx
-                lane[_L_FE1 + i] = fe1
-                lane[_L_FE2 + i] = fe2
-                lane[_L_Q1 + i] = q1
-                lane[_L_Q2 + i] = q2
-                lane[_L_POWER + i] = power
-                e_trac = lane[_L_E_TRAC + i]
-                e_regen = lane[_L_E_REGEN + i]
-                lane[_L_E_TRAC + i] = e_trac + power * dt if power >= 0.0 else e_trac
-                lane[_L_E_REGEN + i] = e_regen if power >= 0.0 else e_regen - power * dt
-                lane[_L_E_CREEP + i] += d_creep
-                lane[_L_E_BRAKE + i] += d_brake
-                lane[_L_E_RES + i] += d_res
-                lane[_L_E_POT + i] += d_pot
-                spin_time = lane[_L_SPIN_TIME + i]
-                slide_time = lane[_L_SLIDE_TIME + i]
-                lane[_L_SPIN_TIME + i] = spin_time + dt if sp else spin_time
-                lane[_L_SLIDE_TIME + i] = slide_time + dt if sl else slide_time
-                lane[_L_SPUN + i] = 1.0 if sp else lane[_L_SPUN + i]
-                lane[_L_SLID + i] = 1.0 if sl else lane[_L_SLID + i]
+                _lane_substep(lane, i, k, dt)
         for i in range(m):
-            j = rows[b0 + i]
+            j = int(lane[_L_ROW + i])
             if lane[_L_REDO + i] == 0.0 and lane[_L_CHECK + i] != 0.0:
-                _lane_end_check(lane, i, track, weight, curve_a, curve_b, davis_a, res_b, res_c,
-                                mh, r, veps, c_eps)
+                _lane_end_check(lane, i, track, k)
             if lane[_L_REDO + i] != 0.0:
                 sj = states[j]
                 _integrate(sj, veh, adh[j], track, sj[S_MOTOR_TORQUE], sj[S_BRAKE_APPLIED], n_sub,
                            dt)
             else:
-                _store(states[j], lane[_L_X + i], lane[_L_V + i], lane[_L_W1 + i],
-                       lane[_L_W2 + i], lane[_L_ACC + i], lane[_L_FE1 + i], lane[_L_FE2 + i],
-                       lane[_L_POWER + i], lane[_L_Q1 + i], lane[_L_Q2 + i],
-                       lane[_L_E_TRAC + i], lane[_L_E_REGEN + i], lane[_L_E_CREEP + i],
-                       lane[_L_E_RES + i], lane[_L_E_BRAKE + i], lane[_L_E_POT + i],
-                       lane[_L_SPIN_TIME + i], lane[_L_SLIDE_TIME + i],
-                       lane[_L_SPUN + i] != 0.0, lane[_L_SLID + i] != 0.0,
-                       int(lane[_L_SEC + i]), n_sub, dt, r, veps)
+                _store(states[j], _lane_body(lane, i), _lane_tally(lane, i),
+                       _no_forces(lane[_L_Q1 + i], lane[_L_Q2 + i]), _lane_section(lane, i),
+                       n_sub, dt, k)
             ok[j] = is_finite_state(states[j])
-
-
-@nb.njit(inline="always", **CORE)
-def _lane_end_check(lane, i, track, weight, curve_a, curve_b, davis_a, res_b, res_c, mh, r,
-                    veps, c_eps):
-    """The check of the last substep against the creep forces at its end (as in
-    :func:`_integrate`); marks the lane for redoing if it fails, else records the end
-    section and loads as the careful pass would."""
-    x = lane[_L_X + i]
-    sec = int(lane[_L_SEC + i])
-    qt = lane[_L_Q_TOTAL + i]
-    rs = lane[_L_RES_STATIC + i]
-    if x < lane[_L_LO + i] or x >= lane[_L_HI + i]:
-        sec = section_index(track, x, sec)
-        _lo, _hi, qt, _gf, rs = _section(track, sec, weight, curve_a, curve_b, davis_a)
-    _res, q1, q2, f1, _k1, _e1, f2, _k2, _e2 = _forces_call(
-        lane[_L_V + i], lane[_L_W1 + i], lane[_L_W2 + i], lane[_L_ACC + i], qt, rs, res_b, res_c,
-        mh, r, veps, lane[_L_MU_INF + i], lane[_L_MU_FALL + i], lane[_L_B_FALL + i],
-        lane[_L_KA + i], lane[_L_KS + i], c_eps)
-    tol = lane[_L_TOL + i]
-    if abs(f1 - lane[_L_FE1 + i]) > tol * q1 or abs(f2 - lane[_L_FE2 + i]) > tol * q2:
-        lane[_L_REDO + i] = 1.0
-    else:
-        lane[_L_SEC + i] = sec
-        lane[_L_Q1 + i] = q1
-        lane[_L_Q2 + i] = q2
 
 
 N_LANE_SCRATCH = _N_LANE_FIELDS * LANES
