@@ -19,6 +19,7 @@ from minerail.control.baselines import (
     run_policy,
 )
 from minerail.control.min_time import t_min
+from minerail.control.sim import Command
 from minerail.control.task import EP_COLLISIONS, EP_TIME_OVER
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SLIDE_TIME, S_SPIN_TIME
@@ -80,9 +81,7 @@ def test_car_following_keeps_a_time_gap_behind_a_leader():
     gaps, speeds = [], []
     while True:
         t, b = command_of(policy.act(obs, info))
-        base.brake_nm = b
-        obs, _, term, trunc, info = env.step(base.action_of(t))
-        base.brake_nm = 0.0
+        obs, _, term, trunc, info = env.step(Command(base.action_of(t), b))
         if math.isfinite(info["gap_m"]):
             gaps.append(info["gap_m"])
             speeds.append(info["speed_mps"])

@@ -18,11 +18,12 @@ import minerail  # noqa: F401  (registers the env)
 import minerail.envs as menvs
 from minerail.config import load_config
 from minerail.control import states as st
-from minerail.control.sim import TaskSim
+from minerail.control.sim import Command, TaskSim
 from minerail.control.task import END_NAMES
 from minerail.envs.features import FEATURE_NAMES
 from minerail.envs.mine_loco import MineLocoEnv
 from minerail.errors import ConfigError
+from minerail.physics.dynamics import S_BRAKE
 
 ID = "minerail/MineLoco-v0"
 INFO_KEYS = {"state", "state_name", "terms", "torque_nm", "action_applied", "gap_m",
@@ -520,6 +521,45 @@ def test_step_matches_the_sim_directly():
                                                                    END_NAMES[end])
         if term:
             break
+
+
+def test_a_command_carries_the_hydraulic_brake_for_one_step():
+    env = menvs.make("paper", mu0=0.4)  # through Gymnasium's wrappers
+    base = env.unwrapped
+    sim = TaskSim(base.cfg, mu0=0.4)
+    env.reset(seed=2, options={"scenario": "none"})
+    sim.reset(np.random.default_rng(2), "none")
+    drive = base.action_of(150.0)
+    for action, brake in ((drive, 0.0), (drive, 0.0), (Command(drive, 250.0), 250.0),
+                          (Command(drive), 0.0), (Command(drive, 10**4), 10**4), (drive, 0.0)):
+        obs, r, _, _, info = env.step(action)
+        assert base.sim.loco.state[S_BRAKE] == brake  # the command of this step only
+        s, r2, _, applied = sim.step(base.torque_of(drive), brake)
+        assert (obs, r, info["torque_nm"]) == (s, r2, applied)
+    for bad in (-1.0, math.nan, "5", True):
+        with pytest.raises(ValueError, match="brake_nm"):
+            env.step(Command(drive, bad))
+    with pytest.raises(ValueError, match="not in"):
+        env.step(Command(Command(drive, 1.0), 1.0))
+
+
+@pytest.mark.parametrize("action", ["paper", 10, "continuous"])
+def test_the_action_grid_is_public_and_read_only(action):
+    env = MineLocoEnv(action=action, observation="continuous")
+    m = env.cfg.mdp
+    assert (env.torque_min_nm, env.torque_max_nm, env.torque_step_nm) == (
+        m.torque_min_nm, m.torque_max_nm, m.torque_step_nm)
+    assert env.n_actions == len(m.action_grid())
+    if action != "continuous":
+        assert env.n_actions == env.action_space.n
+        assert env.torque_of(env.n_actions - 1) == env.torque_max_nm
+    assert env.continuous_observation
+    lo, hi = env.feature_bounds
+    assert np.array_equal(lo, env.observation_space.low)
+    with pytest.raises(AttributeError):
+        env.torque_min_nm = 0.0
+    with pytest.raises(AttributeError, match="continuous"):
+        _ = MineLocoEnv().feature_bounds
 
 
 def test_pickle_round_trip_continues_identically():

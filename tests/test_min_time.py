@@ -8,13 +8,10 @@ import numpy as np
 import pytest
 
 from minerail.config import from_mapping, load_config
-from minerail.control.min_time import (
-    minimum_time_profile,
-    peak_creep_force,
-    replay_schedule,
-)
+from minerail.control.min_time import minimum_time_profile, replay_schedule
 from minerail.control.sim import TaskSim
 from minerail.errors import ConfigError
+from minerail.physics.adhesion import peak_creep_force
 from minerail.physics.params import GRAVITY_MPS2
 
 

@@ -28,6 +28,7 @@ from minerail.control.shield import (
 )
 from minerail.control.sim import TaskSim
 from minerail.control.task import (
+    END_RUNNING,
     EP_COLLISIONS,
     EP_MAX_OVER,
     EP_MIN_GAP,
@@ -35,6 +36,7 @@ from minerail.control.task import (
     task_step,
 )
 from minerail.errors import ConfigError
+from minerail.physics.dynamics import S_BRAKE
 
 
 def _hilly(base="paper-ideal"):
@@ -91,7 +93,7 @@ def _shielded_episode(cfg, mu0, kind, scenario_seed, policy_kind, policy_seed, s
     for k in range(steps):
         torque, brake, _ = shield.filter(policy(k))
         _, _, end, _ = sim.step(torque, brake)
-        if end:
+        if end != END_RUNNING:
             break
     return sim, shield
 
@@ -138,10 +140,10 @@ def test_unshielded_full_throttle_does_collide():
     cfg = CONFIGS["paper"]
     sim = TaskSim(cfg, mu0=0.4)
     sim.reset(np.random.default_rng(3), "standing")
-    end = 0
+    end = END_RUNNING
     for _ in range(8000):
         _, _, end, _ = sim.step(300.0)
-        if end:
+        if end != END_RUNNING:
             break
     assert sim.end_name(end) == "collision"
 
@@ -189,12 +191,13 @@ def test_gym_wrapper(action):
         flags.append(info["shield"]["flag"])
         assert env.observation_space.contains(obs)
         assert info["brake_nm"] == info["shield"]["brake_nm"] >= 0.0
+        # the shield's brake reached the physics as this step's command
+        assert env.unwrapped.sim.loco.state[S_BRAKE] == info["brake_nm"]
         if term or trunc:
             break
     assert info["shield"]["shield_interventions"] == sum(1 for f in flags if f & 3)
     assert any(f & (FLAG_REDUCED | FLAG_EMERGENCY) for f in flags)  # full throttle was cut
     assert info["min_gap_m"] >= 5.0 - 1e-6
-    assert env.unwrapped.brake_nm == 0.0  # the brake is set for one step only
 
 
 def test_gym_wrapper_is_deterministic():
@@ -217,14 +220,14 @@ def test_gym_wrapper_is_deterministic():
 def _compiled_loop(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms, sa,
                    counters, steps):
     """What a fused training loop does: propose, shield, step, all compiled."""
-    end = 0
+    end = END_RUNNING
     taken = 0
     while taken < steps:
         t, b, _ = shielded_command(loco, obs, track, p, adh, sa, counters, 300.0, 0.0)
         _, _, end, _ = task_step(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes,
                                  t, b, terms)
         taken += 1
-        if end != 0:
+        if end != END_RUNNING:
             break
     return end, taken
 
@@ -333,13 +336,13 @@ def _drive(cfg, policy, steps, shielded):
     sim.reset(np.random.default_rng(0), "none")
     shield = Shield(sim)
     shield.reset()
-    end = 0
+    end = END_RUNNING
     for k in range(steps):
         torque, brake = policy(k), 0.0
         if shielded:
             torque, brake, _ = shield.filter(torque)
         _, _, end, _ = sim.step(torque, brake)
-        if end:
+        if end != END_RUNNING:
             break
     return sim, shield, end
 
@@ -354,7 +357,7 @@ def test_reverse_running_is_prevented():
         return 300.0 if k < 300 else -300.0
 
     sim, shield, end = _drive(CONFIGS["paper"], policy, 3000, True)
-    assert end == 0 and sim.ep[EP_REV_DIST] < 0.01
+    assert end == END_RUNNING and sim.ep[EP_REV_DIST] < 0.01
     assert shield.summary()["shield_interventions"] > 0
     sim, _, end = _drive(CONFIGS["paper"], policy, 3000, False)
     assert sim.end_name(end) in ("reverse", "rollback")

@@ -36,16 +36,23 @@ from typing import Any, Protocol, runtime_checkable
 import numba as nb
 import numpy as np
 
-from minerail.control.min_time import (
+from minerail.control.limits import (
+    GRID_FLOOR,
+    braking_curve_speed,
     effective_mass,
-    minimum_time_profile,
-    peak_creep_force,
-    replay_schedule,
+    grid_action,
+    lowest_axle_adhesion_force,
+    next_limit_section,
+    normal_load,
+    steepest_grade_cos,
+    stopping_curve_speed,
 )
+from minerail.control.min_time import minimum_time_profile, replay_schedule
+from minerail.control.sim import Command
 from minerail.errors import ConfigError
-from minerail.physics.dynamics import axle_loads, section_index, track_forces
+from minerail.physics.dynamics import section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
-from minerail.physics.params import P_CONTACT, P_DAVIS_A, P_G, P_MASS, P_RADIUS, P_VEPS
+from minerail.physics.params import GRAVITY_MPS2, P_DAVIS_A, P_G, P_MASS, P_RADIUS
 from minerail.physics.track import T_LIMIT, T_START
 
 
@@ -115,23 +122,23 @@ def target_speed(cp, track, x, v, gap, gap_rate, with_obstacle):
     a_ref = 0.0
     lim = track[sec, T_LIMIT]
     vp = max(v, 0.0)
-    for j in range(sec + 1, track.shape[0]):
-        lj = track[j, T_LIMIT]
-        if lj < lim:
-            dist = track[j, T_START] - cp[CP_APPROACH] - x
-            target = max(lj - band, 0.0)
-            vc = math.sqrt(target * target + 2.0 * d * max(dist, 0.0))
-            if vc < v_ref:
-                v_ref = vc
-                a_ref = -d * min(vp / max(vc, 1e-3), 1.5) if dist > 0.0 else 0.0
+    j = next_limit_section(track, sec, lim, True)
+    while j >= 0:  # every lower limit ahead
+        dist = track[j, T_START] - cp[CP_APPROACH] - x
+        target = max(track[j, T_LIMIT] - band, 0.0)
+        vc = braking_curve_speed(target, d, dist)
+        if vc < v_ref:
+            v_ref = vc
+            a_ref = -d * min(vp / max(vc, 1e-3), 1.5) if dist > 0.0 else 0.0
+        j = next_limit_section(track, j, lim, True)
     dist = cp[CP_DEST] - x
-    vc = math.sqrt(2.0 * d * max(dist, 0.0))
+    vc = stopping_curve_speed(d, dist)
     if vc < v_ref:
         v_ref = vc
         a_ref = -d * min(vp / max(vc, 1e-3), 1.5) if dist > 0.0 else 0.0
     if with_obstacle and math.isfinite(gap):
         dist = gap - cp[CP_S0]
-        vc = math.sqrt(2.0 * d * max(dist, 0.0))
+        vc = stopping_curve_speed(d, dist)
         if vc < v_ref:
             v_ref = vc
             rate = min(max(d * gap_rate / max(vc, 1e-3), -1.5 * d), 0.0)
@@ -219,7 +226,7 @@ def _follow(cp, cs, track, p, x, v, gap):
         a_gap = cp[CP_K_GAP] * (gap - s0 - cp[CP_TIME_GAP] * v) + cp[CP_K_REL] * (vl - v)
         d = cp[CP_DECEL]
         room = max(gap - s0, 0.0)
-        v_safe = math.sqrt(vl * vl + 2.0 * d * room)  # stop s0 behind a leader braking at d
+        v_safe = braking_curve_speed(vl, d, room)  # stop s0 behind a leader braking at d
         a_safe = (-d if room > 0.0 else 0.0) + cp[CP_K_SPEED] * (v_safe - v)
         a_cmd = min(a_cmd, a_gap, a_safe)
         if room <= 0.0:
@@ -277,14 +284,8 @@ def adhesion_torques(p, adh, share, v_max, q_total, a_drive, a_brake):
     lowest over the speed range, plus the wheel's own inertia at that acceleration."""
     r = p[P_RADIUS]
     j = effective_mass(p) - p[P_MASS]  # 2 J / r^2
-    qd1, qd2 = axle_loads(p, q_total, a_drive)
-    qb1, qb2 = axle_loads(p, q_total, -a_brake)
-    fd = math.inf
-    fb = math.inf
-    for i in range(17):
-        v = max(v_max * i / 16.0, p[P_VEPS])
-        fd = min(fd, peak_creep_force(v, min(qd1, qd2), adh, p[P_CONTACT], p[P_VEPS], False))
-        fb = min(fb, peak_creep_force(v, min(qb1, qb2), adh, p[P_CONTACT], p[P_VEPS], True))
+    fd = lowest_axle_adhesion_force(p, adh, q_total, a_drive, v_max, False)
+    fb = lowest_axle_adhesion_force(p, adh, q_total, -a_brake, v_max, True)
     # torque = r F + J a / r per axle, J a / r = (j / 2) r a
     return share * r * fd + 0.5 * j * r * a_drive, share * r * fb + 0.5 * j * r * a_brake
 
@@ -335,10 +336,10 @@ class CompiledPolicy:
         a_drive = 2.0 * m.torque_max_nm / r / m_eff
         a_brake = 2.0 * -m.torque_min_nm / r / m_eff
         vmax = max(s.speed_limit_mps for s in cfg.track.sections)
-        q_total = v.mass_kg * 9.80665 * float(np.min(self.track[:, 7]))
+        q_total = normal_load(p, steepest_grade_cos(self.track))  # the locomotive's weight
+        a_adh = 0.95 * self.mu0 * GRAVITY_MPS2  # plan the load transfer within the adhesion
         t_drive, t_brake = adhesion_torques(p, adh, self.adhesion_share, vmax, q_total,
-                                            min(a_drive, 0.95 * self.mu0 * 9.80665),
-                                            min(a_brake, 0.95 * self.mu0 * 9.80665))
+                                            min(a_drive, a_adh), min(a_brake, a_adh))
         t_brake_eff = min(t_brake, -m.torque_min_nm)
         decel = (2.0 * t_brake_eff / r + p[P_MASS] * p[P_G] * p[P_DAVIS_A]) / m_eff
         cp = self.cp
@@ -488,30 +489,23 @@ def make_controller(name: str, cfg, mu0: float | None = None, **kwargs) -> Compi
 def run_policy(env, policy, seed: int | None = None, options: Mapping[str, Any] | None = None,
                max_steps: int | None = None) -> dict[str, Any]:
     """One episode of ``policy`` in a :class:`~minerail.envs.MineLocoEnv` (possibly wrapped).
-    The policy's hydraulic brake goes through ``env.unwrapped.brake_nm``. Returns the last
-    info plus the steps taken and the return."""
+    Each step is a :class:`~minerail.control.sim.Command`: the policy's torque as the action
+    (on a grid the grid torque at or below it) with its hydraulic brake. Returns the last info
+    plus the steps taken and the return."""
     base = env.unwrapped
+    tmin, tmax, step = base.torque_min_nm, base.torque_max_nm, base.torque_step_nm
     obs, info = env.reset(seed=seed, options=options)
     policy.reset(info)
     total, steps = 0.0, 0
     limit = max_steps if max_steps is not None else 10**9
     while steps < limit:
         torque, brake = command_of(policy.act(obs, info))
-        torque = min(max(torque, base._tmin), base._tmax)
-        base.brake_nm = max(brake, 0.0)
-        try:
-            obs, reward, terminated, truncated, info = env.step(base.action_of(torque)
-                                                                if base.continuous_action
-                                                                else _grid_action(base, torque))
-        finally:
-            base.brake_nm = 0.0
+        torque = min(max(torque, tmin), tmax)
+        action = (base.action_of(torque) if base.continuous_action
+                  else grid_action(torque, tmin, step, base.n_actions, GRID_FLOOR))
+        obs, reward, terminated, truncated, info = env.step(Command(action, max(brake, 0.0)))
         total += float(reward)
         steps += 1
         if terminated or truncated:
             break
     return {**info, "steps": steps, "return": total}
-
-
-def _grid_action(base, torque: float):
-    i = int(math.floor((torque - base._tmin) / base._tstep + 1e-9))
-    return min(max(i, 0), base.action_space.n - 1)

@@ -36,67 +36,33 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from minerail.control.limits import adhesion_limit_secant, effective_mass, node_limits
 from minerail.errors import ConfigError
-from minerail.physics.adhesion import peak_creep, peak_creep_force  # noqa: F401 (re-exported)
-from minerail.physics.dynamics import axle_loads, section_index, track_forces
+from minerail.physics.dynamics import section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
-from minerail.physics.params import (
-    P_CONTACT,
-    P_FADE,
-    P_IDEAL,
-    P_INERTIA,
-    P_MASS,
-    P_RADIUS,
-    P_VEPS,
-)
-from minerail.physics.track import T_END, T_LIMIT, T_START
+from minerail.physics.params import P_FADE, P_IDEAL, P_RADIUS, P_VEPS
 
 _END_NODES = 64  # geometric grid nodes in the last grid interval before the destination
 _FINE_STEPS = 32  # integration steps per grid interval at low speed (the electric brake's fade)
 
 
 @nb.njit(cache=True)
-def adhesion_force_limit(p, adh, q_total, accel_mps2, speed_mps, braking):
-    """Total creep force (N, both axles) available with equal torques on both axles: twice the
-    peak of the lighter axle after load transfer at ``accel_mps2``."""
-    q1, q2 = axle_loads(p, q_total, accel_mps2)
-    q_light = min(q1, q2)
-    return 2.0 * peak_creep_force(speed_mps, q_light, adh, p[P_CONTACT], p[P_VEPS], braking)
-
-
-@nb.njit(cache=True)
-def effective_mass(p):
-    return p[P_MASS] + 2.0 * p[P_INERTIA] / (p[P_RADIUS] * p[P_RADIUS])
-
-
-@nb.njit(cache=True)
 def max_acceleration(p, adh, track, sec, v, torque_max_nm):
     """Largest body acceleration (m/s^2, may be negative) at speed ``v`` on section ``sec``,
-    with at most ``torque_max_nm`` per axle and within the traction envelope."""
+    with at most ``torque_max_nm`` per axle and within the traction envelope and the adhesion
+    (:func:`~minerail.control.limits.adhesion_limit_secant`)."""
     q_total, grade, _, res = track_forces(p, track, sec, v)
     m_eff = effective_mass(p)
     tq = min(torque_max_nm, traction_limit(p, v / p[P_RADIUS], v, 1.0))
     a_torque = (2.0 * tq / p[P_RADIUS] - res - grade) / m_eff
-    # the adhesion bound depends on itself through the load transfer: solve
-    # a = (F(a) - res - grade) / M by the secant method (F falls slowly with a)
-    a0 = a_torque
-    g0 = a0 - (adhesion_force_limit(p, adh, q_total, a0, v, False) - res - grade) / p[P_MASS]
-    if g0 <= 0.0:
-        return a_torque  # torque-limited: adhesion allows at least a_torque
-    a1 = a0 - g0
-    for _ in range(40):
-        g1 = a1 - (adhesion_force_limit(p, adh, q_total, a1, v, False) - res - grade) / p[P_MASS]
-        if abs(g1) < 1e-11 or g1 == g0:
-            break
-        a0, a1, g0 = a1, a1 - g1 * (a1 - a0) / (g1 - g0), g1
-    return min(a1, a_torque)
+    return adhesion_limit_secant(p, adh, q_total, v, res, grade, a_torque, False)
 
 
 @nb.njit(cache=True)
 def max_deceleration(p, adh, track, sec, v, electric_nm, hydraulic_nm, dt_control_s):
     """Largest body deceleration (m/s^2, positive slows down) at speed ``v`` on section ``sec``
     with up to ``electric_nm`` of electric braking per axle (within the envelope, which fades
-    at standstill) plus ``hydraulic_nm`` of hydraulic brake per axle."""
+    at standstill) plus ``hydraulic_nm`` of hydraulic brake per axle, within the adhesion."""
     q_total, grade, _, res = track_forces(p, track, sec, v)
     m_eff = effective_mass(p)
     brake_torque_nm = min(electric_nm, electric_brake_limit(p, v / p[P_RADIUS], dt_control_s))
@@ -106,33 +72,7 @@ def max_deceleration(p, adh, track, sec, v, electric_nm, hydraulic_nm, dt_contro
     # (a creep-model artefact that would make the last millimetre take forever): count the
     # adhesion available at v_eps there
     v = max(v, p[P_VEPS])
-    d0 = d_torque
-    g0 = d0 - (adhesion_force_limit(p, adh, q_total, -d0, v, True) + res + grade) / p[P_MASS]
-    if g0 <= 0.0:
-        return d_torque
-    d1 = d0 - g0
-    for _ in range(40):
-        g1 = d1 - (adhesion_force_limit(p, adh, q_total, -d1, v, True) + res + grade) / p[P_MASS]
-        if abs(g1) < 1e-11 or g1 == g0:
-            break
-        d0, d1, g0 = d1, d1 - g1 * (d1 - d0) / (g1 - g0), g1
-    return min(d1, d_torque)
-
-
-@nb.njit(cache=True)
-def _node_limits(track, xs):
-    """The limit at each grid node: the lowest limit of the sections that touch the node."""
-    out = np.empty(xs.shape[0])
-    for i in range(xs.shape[0]):
-        x = xs[i]
-        lim = math.inf
-        for j in range(track.shape[0]):
-            if track[j, T_START] - 1e-9 <= x <= track[j, T_END] + 1e-9:
-                lim = min(lim, track[j, T_LIMIT])
-        if not math.isfinite(lim):
-            lim = track[section_index(track, x, 0), T_LIMIT]
-        out[i] = lim
-    return out
+    return adhesion_limit_secant(p, adh, q_total, v, res, grade, d_torque, True)
 
 
 @nb.njit(cache=True)
@@ -141,7 +81,7 @@ def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, electric_
     """Squared speeds of the minimum-time profile on grid ``xs`` and a feasibility code
     (0 feasible, 1 cannot move on / stalls, 2 cannot stop: braking is too weak)."""
     n = xs.shape[0]
-    ulim = _node_limits(track, xs)
+    ulim = node_limits(track, xs)
     for i in range(n):
         ulim[i] = ulim[i] * ulim[i]
     fwd = np.empty(n)
@@ -321,7 +261,7 @@ def minimum_time_profile(cfg, mu0: float | None = None, use_brake: bool = False,
               "the vehicle cannot move on (stalls) at this friction and torque" if code == 1 else
               "the vehicle cannot brake to a stop (braking too weak)")
     return MinTimeProfile(
-        position_m=xs, speed_mps=speed, time_s=time, limit_mps=_node_limits(track, xs),
+        position_m=xs, speed_mps=speed, time_s=time, limit_mps=node_limits(track, xs),
         accel_mps2=accel, torque_nm=torque, brake_nm=brake,
         t_min_s=float(time[-1]) if feasible else math.inf, mu0=mu0, feasible=feasible,
         reason=reason, use_brake=use_brake)

@@ -21,13 +21,13 @@ if none does, the emergency brake: the motor toward braking and the hydraulic br
 to the torque the assumed adhesion can transmit (an ATP emergency brake with wheel-slide
 protection), or a holding brake at standstill.
 
-The emergency continuation is a braking curve computed per control step with the force laws of
-the physics core (:func:`track_forces`, the Polach peak of :mod:`minerail.control.min_time`),
-from a conservative adhesion assumption: ``adhesion_factor`` times the peak creep force at the
-assumed friction (default: the episode's mu0) and at the lighter axle's load, with the one-step
-latency of the decision and the torque-rate (smoothing) limit of the motor: the motor torque
-applied now ramps toward braking by ``smoothing_threshold_nm`` per step while the hydraulic
-brake acts at once. The wheel inertia is included (M_eff).
+The emergency continuation is a braking curve computed per control step with the force laws of the
+physics core (:func:`track_forces`; the Polach peak under load transfer of
+:mod:`minerail.control.limits`), from a conservative adhesion assumption: ``adhesion_factor`` times
+the peak creep force at the assumed friction (default: the episode's mu0) and at the lighter axle's
+load, with the one-step latency of the decision and the torque-rate (smoothing) limit of the motor:
+the motor torque applied now ramps toward braking by ``smoothing_threshold_nm`` per step while the
+hydraulic brake acts at once. The wheel inertia is included (M_eff).
 
 An obstacle that appears inside the stopping distance (the paper's sudden obstacle appears 5 m
 ahead, exactly s_safe: any moving vehicle then violates the safety distance) is counted apart as
@@ -50,9 +50,21 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from minerail.control.min_time import peak_creep, peak_creep_force
+from minerail.control.limits import (
+    GRID_FLOOR,
+    adhesion_decel_fixed_point,
+    braking_distance,
+    effective_mass,
+    grid_action,
+    lighter_axle_load,
+    normal_load,
+    speed_after_braking,
+    steepest_grade_cos,
+)
+from minerail.control.sim import Command
 from minerail.control.smoothing import smooth
 from minerail.control.task import K_SMOOTH_ON, K_SMOOTH_THR
+from minerail.physics.adhesion import peak_creep
 from minerail.physics.dynamics import (
     N_STATE,
     S_BRAKE_APPLIED,
@@ -61,7 +73,6 @@ from minerail.physics.dynamics import (
     S_W1,
     S_X,
     advance,
-    axle_loads,
     section_index,
     track_forces,
 )
@@ -197,7 +208,7 @@ def shield_arrays(cfg, mu0: float | None = None, params: ShieldParams | dict | N
     vmax = 2.0 * max(s.speed_limit_mps for s in cfg.track.sections) + 1.0
     sa[SH_TABLE_DV] = vmax / (TABLE_POINTS - 1)
     sa[SH_TABLE_N] = TABLE_POINTS
-    sa[SH_MIN_COS] = float(np.min(track[:, 7]))
+    sa[SH_MIN_COS] = steepest_grade_cos(track)
     sa[SH_FACTOR] = params.adhesion_factor
     sa[SH_MAX_STEPS] = 100000
     fill_tables(sa, v.to_array(), cfg.adhesion.to_array(mu_c), cfg.adhesion.to_array(mu0))
@@ -214,29 +225,16 @@ def fill_tables(sa, p, adh_assumed, adh_actual):
     again when the friction changes."""
     n = int(sa[SH_TABLE_N])
     dv = sa[SH_TABLE_DV]
-    mass = p[P_MASS]
     r = p[P_RADIUS]
-    g_load = mass * 9.80665 * sa[SH_MIN_COS]
-    m_eff = mass + 2.0 * p[P_INERTIA] / (r * r)
+    g_load = normal_load(p, sa[SH_MIN_COS])  # ``p`` is the locomotive's alone (no cars)
+    m_eff = effective_mass(p)
     a_drive = 2.0 * sa[SH_TMAX] / r / m_eff
     a_brake = 2.0 * (sa[SH_BRAKE] - sa[SH_TMIN]) / r / m_eff
-    qd1, qd2 = axle_loads(p, g_load, a_drive)
-    qb1, qb2 = axle_loads(p, g_load, -a_brake)
-    q_drive = min(qd1, qd2)
-    q_brake = min(qb1, qb2)
+    q_drive = lighter_axle_load(p, g_load, a_drive)
+    q_brake = lighter_axle_load(p, g_load, -a_brake)
     for i in range(n):
         v = max(i * dv, p[P_VEPS])
-        d = 0.0
-        fc = 0.0
-        for _ in range(40):  # load transfer at the braking deceleration, fixed point
-            q1, q2 = axle_loads(p, g_load, -d)
-            q_light = min(q1, q2)
-            fc = sa[SH_FACTOR] * peak_creep_force(v, q_light, adh_assumed, p[P_CONTACT],
-                                                   p[P_VEPS], True)
-            d_new = 2.0 * fc / mass
-            if abs(d_new - d) < 1e-9:
-                break
-            d = 0.5 * (d + d_new)
+        fc = adhesion_decel_fixed_point(p, adh_assumed, g_load, v, sa[SH_FACTOR])
         sa[SH_HEADER + TB_FORCE * n + i] = fc
         _, w_drive = peak_creep(i * dv, q_drive, adh_actual, p[P_CONTACT], p[P_VEPS], False)
         _, w_brake = peak_creep(v, q_brake, adh_actual, p[P_CONTACT], p[P_VEPS], True)
@@ -296,7 +294,7 @@ def braking_action(sa, p, track, sec, v, motor_prev, b_prev, h):
     the brake applied at its end)."""
     r = p[P_RADIUS]
     mass = p[P_MASS]
-    m_eff = mass + 2.0 * p[P_INERTIA] / (r * r)
+    m_eff = effective_mass(p)
     _, grade, _, res = track_forces(p, track, sec, v)
     fc = _table(sa, TB_FORCE, v)
     d_adh = (2.0 * fc + res + grade) / mass
@@ -353,7 +351,7 @@ def emergency_stop_ok(sa, p, track, x, v, motor_prev, b_prev, x_auth, check_limi
             cmd, motor, _, d, b_app = braking_action(sa, p, track, sec, v, motor, b_app, h)
             settled = abs(motor - cmd) <= 1e-9
         if d > 0.0 and v - d * h <= 0.0:
-            x_new = x + v * v / (2.0 * d)
+            x_new = x + braking_distance(v, 0.0, d)  # v > 0
             v_new = 0.0
         else:
             v_new = v - d * h
@@ -362,8 +360,7 @@ def emergency_stop_ok(sa, p, track, x, v, motor_prev, b_prev, x_auth, check_limi
             while nxt < n_sec and track[nxt, T_START] <= x_new:
                 s = track[nxt, T_START]
                 if s > x:
-                    v2 = v * v - 2.0 * max(d, 0.0) * (s - x)
-                    v_cross = math.sqrt(v2) if v2 > 0.0 else 0.0
+                    v_cross = speed_after_braking(v, max(d, 0.0), s - x)
                     if v_cross > track[nxt, T_LIMIT] - lm + 1e-12:
                         return False
                 nxt += 1
@@ -612,9 +609,12 @@ class ShieldWrapper(_gym_wrapper_base()):
     """A Gymnasium wrapper that puts :class:`Shield` between the agent and the environment.
 
     The action goes through the shield; on a discrete grid the shielded torque is rounded down
-    to the grid (down is the safe side). ``info["shield"]`` has the step's flag, the proposed and
-    commanded torque, the hydraulic brake and the episode's counters; ``info["action_applied"]``
-    stays the action actually applied, which is what a learner should credit."""
+    to the grid (down is the safe side). The env inside is stepped with a
+    :class:`~minerail.control.sim.Command` carrying the shield's hydraulic brake; an action given
+    as a ``Command`` proposes its brake to the shield. ``info["shield"]`` has the step's flag,
+    the proposed and commanded torque, the hydraulic brake and the episode's counters;
+    ``info["action_applied"]`` stays the action actually applied, which is what a learner should
+    credit."""
 
     def __init__(self, env, cfg=None, params: ShieldParams | dict | None = None):
         super().__init__(env)
@@ -633,20 +633,18 @@ class ShieldWrapper(_gym_wrapper_base()):
         if base.continuous_action:  # a hair below: float32 rounding must not exceed it
             u = base.action_of(torque - 1e-3)
             return np.array([min(max(u, -1.0), 1.0)], dtype=np.float32)
-        n = base.action_space.n
-        i = math.floor((torque - base._tmin) / base._tstep + 1e-9)
-        return int(min(max(i, 0), n - 1))
+        return int(grid_action(torque, base.torque_min_nm, base.torque_step_nm, base.n_actions,
+                               GRID_FLOOR))
 
     def step(self, action):
         base = self.env.unwrapped
+        brake = 0.0
+        if action.__class__ is Command:
+            action, brake = action.action, base.brake_of(action.brake_nm)
         proposed = base.torque_of(action)
-        t, b, flag = self.shield.filter(proposed, 0.0)
+        t, b, flag = self.shield.filter(proposed, brake)
         out = action if flag == 0 else self._action_for(base, t)
-        base.brake_nm = b
-        try:
-            obs, reward, terminated, truncated, info = self.env.step(out)
-        finally:
-            base.brake_nm = 0.0
+        obs, reward, terminated, truncated, info = self.env.step(Command(out, b))
         info["shield"] = {"flag": flag, "proposed_nm": proposed, "command_nm": t,
                           "brake_nm": b, **self.shield.summary()}
         info["brake_nm"] = b

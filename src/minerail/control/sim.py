@@ -5,7 +5,7 @@ resets episodes through it and then runs its compiled loop on the same arrays.""
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -33,6 +33,19 @@ from minerail.scenarios.obstacles import (
 )
 
 SCENARIO_KINDS = (*KINDS, "mixed")
+
+
+class Command(NamedTuple):
+    """One control step's command to an environment: ``action``, an element of its action space
+    (the motor torque), together with ``brake_nm``, the hydraulic brake per axle (N m, >= 0;
+    the vehicle applies at most ``vehicle.hydraulic_brake_max_nm``, built up at its rate, see
+    docs/model.md section 3). ``env.step(Command(a, b))`` is ``env.step(a)`` with that brake
+    for this step only; a plain action brakes with nothing. The shield, the classical
+    controllers and :func:`~minerail.control.baselines.run_policy` step the env this way, and
+    Gymnasium's wrappers pass it through unchanged."""
+
+    action: Any
+    brake_nm: float = 0.0
 
 
 class TaskSim:

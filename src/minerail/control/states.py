@@ -38,11 +38,10 @@ Priority order (the first rule that matches wins):
 
 from __future__ import annotations
 
-import math
-
 import numba as nb
 
-from minerail.physics.track import T_LIMIT, T_RADIUS, T_START
+from minerail.control.limits import braking_distance, lower_limit_ahead, stopping_curve_speed
+from minerail.physics.track import T_LIMIT, T_RADIUS
 
 STATE_NAMES = (
     "begin",
@@ -102,32 +101,12 @@ N_CLASSIFIER = 13
 
 
 @nb.njit(cache=True, inline="always")
-def braking_distance(v, v_target, decel):
-    """Distance to slow from |v| to v_target at a constant deceleration (0 if already slower)."""
-    av = abs(v)
-    if av <= v_target:
-        return 0.0
-    return (av * av - v_target * v_target) / (2.0 * decel)
-
-
-@nb.njit(cache=True, inline="always")
 def _speed_class(v, limit, band, over, at_max, below):
     if v > limit:
         return over
     if v >= limit - band:
         return at_max
     return below
-
-
-@nb.njit(cache=True, inline="always")
-def lower_limit_ahead(track, sec):
-    """(start position, limit) of the nearest section ahead with a lower limit than ``sec``;
-    (inf, limit of sec) if none."""
-    lim = track[sec, T_LIMIT]
-    for j in range(sec + 1, track.shape[0]):
-        if track[j, T_LIMIT] < lim:
-            return track[j, T_START], track[j, T_LIMIT]
-    return math.inf, lim
 
 
 @nb.njit(cache=True, inline="always")
@@ -168,7 +147,7 @@ def classify(x, v, gap, track, sec, c):
         tol = c[C_DEST_TOL]
         if to_go <= tol:
             return NEAR_END_BRAKE
-        if v > max(math.sqrt(2.0 * decel * (to_go - tol)), c[C_END_CREEP_SPEED]):
+        if v > max(stopping_curve_speed(decel, to_go - tol), c[C_END_CREEP_SPEED]):
             return NEAR_END_BRAKE
         return NEAR_END_DRIVE
     if x < c[C_BEGIN_ZONE]:

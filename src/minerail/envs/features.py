@@ -12,6 +12,7 @@ import math
 import numba as nb
 import numpy as np
 
+from minerail.control.limits import next_limit_section
 from minerail.control.task import EP_PREV_TORQUE
 from minerail.physics.dynamics import section_index
 from minerail.physics.track import T_END, T_LIMIT, T_START
@@ -75,11 +76,10 @@ def features(x, v, track, obs, ep, dest, lo, hi):
     lim = track[sec, T_LIMIT]
     nxt = lim
     nxt_dist = track[track.shape[0] - 1, T_END] - x
-    for j in range(sec + 1, track.shape[0]):
-        if track[j, T_LIMIT] != lim:
-            nxt = track[j, T_LIMIT]
-            nxt_dist = track[j, T_START] - x
-            break
+    j = next_limit_section(track, sec, lim, False)  # the next different limit
+    if j >= 0:
+        nxt = track[j, T_LIMIT]
+        nxt_dist = track[j, T_START] - x
     raw = np.empty(N_FEATURES)
     raw[F_POSITION] = x
     raw[F_SPEED] = v

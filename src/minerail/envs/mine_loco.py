@@ -20,8 +20,16 @@ from gymnasium import spaces
 from minerail.config import Config, load_config
 from minerail.control import rewards as rw
 from minerail.control import states as st
-from minerail.control.sim import TaskSim
-from minerail.control.task import END_NAMES, EP_END, EP_LAST_GAP, EP_MIN_GAP, EP_PREV_TORQUE
+from minerail.control.limits import GRID_FLOOR, GRID_HALF_EVEN, grid_index
+from minerail.control.sim import Command, TaskSim
+from minerail.control.task import (
+    END_NAMES,
+    END_RUNNING,
+    EP_END,
+    EP_LAST_GAP,
+    EP_MIN_GAP,
+    EP_PREV_TORQUE,
+)
 from minerail.envs import features as ft
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SLIDE, S_SPIN
@@ -92,6 +100,11 @@ class MineLocoEnv(gym.Env):
       [torque_min_nm, torque_max_nm] (-1 -> -300 Nm, 0 -> 0 Nm, 1 -> 300 Nm). Wrap with
       ``gymnasium.wrappers.RescaleAction(env, np.float32(-300), np.float32(300))`` to act in
       Nm directly.
+
+    ``step(Command(action, brake_nm))`` (``minerail.control.sim.Command``) steps with the
+    action and a hydraulic brake command of ``brake_nm`` per axle (N m, >= 0) for that step; a
+    plain action applies no hydraulic brake. The grid is public as ``torque_min_nm``,
+    ``torque_max_nm``, ``torque_step_nm`` and ``n_actions``.
 
     A positive torque drives, a negative one brakes electrically (and, held at standstill,
     reverses). With smoothing on (default), the applied torque moves from the previous one
@@ -206,10 +219,10 @@ class MineLocoEnv(gym.Env):
         self._tmin = float(m.torque_min_nm)
         self._tmax = float(m.torque_max_nm)
         self._tstep = float(m.torque_step_nm)
-        self._n_actions = int(round((self._tmax - self._tmin) / self._tstep)) + 1
+        self._n_actions = grid_index(self._tmax, self._tmin, self._tstep, GRID_HALF_EVEN) + 1
         if self._discrete_action and m.smoothing:
             thr = m.smoothing_threshold_nm
-            snapped = max(1, math.floor(thr / self._tstep + 1e-9)) * self._tstep
+            snapped = max(1, grid_index(thr, 0.0, self._tstep, GRID_FLOOR)) * self._tstep
             zero = -self._tmin / self._tstep
             if abs(zero - round(zero)) > 1e-9:
                 raise ConfigError(
@@ -247,7 +260,40 @@ class MineLocoEnv(gym.Env):
         self._renderer = None
         self._trace: list[tuple[float, float]] = []
         self._last = (0, END_NAMES[0], 0.0)
-        self.brake_nm = 0.0  # hydraulic brake per axle for the next step (set by the shield)
+
+    # --- the action grid, read-only --------------------------------------------------------------
+    @property
+    def torque_min_nm(self) -> float:
+        """The torque of action 0 (or of -1, continuous), N m per axle: ``mdp.torque_min_nm``."""
+        return self._tmin
+
+    @property
+    def torque_max_nm(self) -> float:
+        """The torque of the last action (or of 1, continuous): ``mdp.torque_max_nm``."""
+        return self._tmax
+
+    @property
+    def torque_step_nm(self) -> float:
+        """The grid step of the discrete actions (``mdp.torque_step_nm``, or ``action``)."""
+        return self._tstep
+
+    @property
+    def n_actions(self) -> int:
+        """The number of grid torques from ``torque_min_nm`` to ``torque_max_nm``."""
+        return self._n_actions
+
+    @property
+    def continuous_observation(self) -> bool:
+        """True for ``observation="continuous"`` (the feature vector)."""
+        return self._continuous_obs
+
+    @property
+    def feature_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) float32 bounds of the feature vector (``observation="continuous"``)."""
+        if not self._continuous_obs:
+            raise AttributeError("feature_bounds: the env observes the paper's states; make it "
+                                 "with observation='continuous'.")
+        return self._flo, self._fhi
 
     # --- actions -------------------------------------------------------------------------------
     def torque_of(self, action) -> float:
@@ -287,9 +333,20 @@ class MineLocoEnv(gym.Env):
 
     def action_of(self, torque_nm: float):
         """The action (grid index, or normalised value) for a torque on the action space."""
-        if self._discrete_action:
-            return int(round((torque_nm - self._tmin) / self._tstep))
+        if self._discrete_action:  # the nearest grid torque, halves to even; not clamped
+            return grid_index(torque_nm, self._tmin, self._tstep, GRID_HALF_EVEN)
         return 2.0 * (torque_nm - self._tmin) / (self._tmax - self._tmin) - 1.0
+
+    @staticmethod
+    def brake_of(brake_nm) -> float:
+        """The hydraulic brake command of a :class:`Command`, checked: a real number >= 0 (N m
+        per axle); raises ValueError otherwise."""
+        if isinstance(brake_nm, bool | np.bool_) or not isinstance(
+                brake_nm, int | float | np.integer | np.floating) or not brake_nm >= 0.0:
+            raise ValueError(f"Command.brake_nm = {brake_nm!r} must be a real number >= 0 "
+                             "(the hydraulic brake per axle in N m; the vehicle applies at "
+                             "most vehicle.hydraulic_brake_max_nm).")
+        return float(brake_nm)
 
     # --- the API -------------------------------------------------------------------------------
     _needs_reset = True  # until a reset succeeds (Gymnasium API: reset before step)
@@ -306,19 +363,24 @@ class MineLocoEnv(gym.Env):
         return self._observe(state), self._info(state, 0, 0.0)
 
     def step(self, action):
-        if self._needs_reset or self.sim.ep[EP_END] != 0:
+        if self._needs_reset or self.sim.ep[EP_END] != END_RUNNING:
             raise RuntimeError("step() " + ("before reset()" if self._needs_reset else
                                f"after the episode ended ({END_NAMES[int(self.sim.ep[EP_END])]})")
                                + ": call reset() to start an episode.")
-        torque = self.torque_of(action)
-        state, reward, end, applied = self.sim.step(torque, self.brake_nm)
+        if action.__class__ is Command:
+            torque = self.torque_of(action.action)
+            brake = self.brake_of(action.brake_nm)
+        else:
+            torque = self.torque_of(action)
+            brake = 0.0
+        state, reward, end, applied = self.sim.step(torque, brake)
         if self.render_mode is not None:
             self._trace.append((self.sim.position_m, self.sim.speed_mps))
             self._last = (state, END_NAMES[end], applied)
         obs = ft.features(self.sim.position_m, self.sim.speed_mps, self.sim.loco.track_array,
                           self.sim.obs, self.sim.ep, self.sim.destination_m, self._flo,
                           self._fhi) if self._continuous_obs else state
-        return obs, reward, end != 0, False, self._info(state, end, applied)
+        return obs, reward, end != END_RUNNING, False, self._info(state, end, applied)
 
     def _observe(self, state: int):
         if self._continuous_obs:
@@ -338,7 +400,7 @@ class MineLocoEnv(gym.Env):
             "state_name": st.STATE_NAMES[state],
             "terms": dict(zip(rw.TERM_NAMES, t, strict=True)),
             "torque_nm": applied,
-            "action_applied": (round((applied - self._tmin) / self._tstep)
+            "action_applied": (grid_index(applied, self._tmin, self._tstep, GRID_HALF_EVEN)
                                if self._discrete_action else self.action_of(applied)),
             "gap_m": ep.item(EP_LAST_GAP),
             "min_gap_m": ep.item(EP_MIN_GAP),

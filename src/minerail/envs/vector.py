@@ -231,7 +231,7 @@ class MineLocoVectorEnv(VectorEnv):
         self.single_observation_space = first.observation_space
         self._scale = None
         if scale_observation:
-            if not first._continuous_obs:
+            if not first.continuous_observation:
                 raise ConfigError("scale_observation = True needs observation='continuous'.")
             box = first.observation_space
             self._scale_lo = box.low.astype(np.float64)
@@ -241,10 +241,11 @@ class MineLocoVectorEnv(VectorEnv):
                                                        dtype=np.float32)
         self.action_space = batch_space(first.action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self._continuous_obs = first._continuous_obs
-        self._discrete_action = first._discrete_action
-        self._tmin, self._tmax, self._tstep = first._tmin, first._tmax, first._tstep
-        self._n_actions = first._n_actions
+        self._continuous_obs = first.continuous_observation
+        self._discrete_action = not first.continuous_action
+        self._tmin, self._tmax, self._tstep = (first.torque_min_nm, first.torque_max_nm,
+                                               first.torque_step_nm)
+        self._n_actions = first.n_actions
 
         sim0 = first.sim
         lo = sim0.loco
@@ -254,7 +255,7 @@ class MineLocoVectorEnv(VectorEnv):
         self._cls, self._rc, self._kp, self._modes = t.classifier, t.reward, t.task, t.modes
         self._dest = float(sim0.destination_m)
         if self._continuous_obs:
-            self._flo, self._fhi = first._flo, first._fhi
+            self._flo, self._fhi = first.feature_bounds
         else:
             self._flo = self._fhi = np.zeros(N_FEATURES, np.float32)
         self.locos = np.zeros((n, lo.state.size))
