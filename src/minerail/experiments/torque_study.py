@@ -19,6 +19,7 @@ is tuned to make a claim hold. The study runs under the default (realistic) vehi
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -27,11 +28,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from minerail.physics.params import GRAVITY_MPS2
+
 TORQUES_NM = (18.5, 100.0, 200.0, 300.0, 388.0)
 TRACKS = ("straight", "curve")
 MU0S = (0.2, 0.4)
 REFERENCE_MU0 = 0.4  # the paper's Fig. 5 is at mu0 0.4
 LARGE_NM = (300.0, 388.0)  # claim 1's "larger torques"
+PAPER_RANGE_NM = 300.0  # claim 8: the paper's best range, -300 to 300 N m
 DRIVE_DURATION_S = 80.0  # 18.5 N m on the curve needs ~66 s to reach 2.83 m/s
 BRAKE_DURATION_S = 30.0
 HOLD_WINDOW_S = (2.0, 12.0)  # after reaching the limit: where holding and ripple are measured
@@ -400,13 +404,16 @@ def decide_claims(table: pd.DataFrame, ideal: bool | None = None) -> list[dict]:
                        _r(b.distance_to_max_m)], "time_longer_pct": _r(100 * dt_rel, 2),
                        "distance_longer_pct": _r(100 * dx_rel, 2), "longer": bool(longer),
                        "significantly_longer": bool(significant)})
-    res_curve = _curve_resistance_n()
+    veh, radius = _study_vehicle()
+    res_curve = _curve_resistance_n(veh, radius)
+    r = veh.wheel_radius_m
+    lo, mid = TORQUES_NM[0], TORQUES_NM[1]
     why = (f"Pairs are [curve, straight]. \"Significantly\" read as more than "
            f"{100 * SIGNIFICANT:g} % longer, decided at mu0 {ref}. In a 1-D model the curve "
-           f"only adds the curve resistance, {res_curve:.1f} N at R = 220.48 m "
-           "(200/(R - 5) N/kN): "
-           + f"{100 * res_curve / (2 * 18.5 / 0.193):.0f} % of the tractive force at 18.5 N m"
-           + f" but {100 * res_curve / (2 * 100 / 0.193):.1f} % at 100 N m. "
+           f"only adds the curve resistance, {res_curve:.1f} N at R = {radius:g} m "
+           f"({veh.curve_a_npkn_m:g}/(R - {veh.curve_b_m:g}) N/kN): "
+           + f"{100 * res_curve / (2 * lo / r):.0f} % of the tractive force at {lo:g} N m"
+           + f" but {100 * res_curve / (2 * mid / r):.1f} % at {mid:g} N m. "
            + ("Significantly longer only at " + ", ".join(f"{t:g}" for t in sig) + " N m. "
               if sig and not ok else "")
            + "The paper's multibody model adds flange contact and lateral creep forces that a "
@@ -435,26 +442,52 @@ def decide_claims(table: pd.DataFrame, ideal: bool | None = None) -> list[dict]:
     # 8 ------------------------------------------------------------------------------------
     both = recommended_range(table, MU0S)
     per_mu = {f"{mu:g}": recommended_range(table, (mu,)) for mu in MU0S}
-    ok = both["drive_max_nm"] == 300.0 and both["brake_max_nm"] == 300.0
+    paper = PAPER_RANGE_NM
+    ok = both["drive_max_nm"] == paper and both["brake_max_nm"] == paper
+    veh, _ = _study_vehicle()
+    limit = _study_limit_mps()
+    # the envelope's torque at the limit, and the adhesion the paper's torque needs on a
+    # statically loaded locomotive: F / Q = 2 T / r / (M g)
+    envelope_nm = veh.motor_power_w / (limit / veh.wheel_radius_m)
+    need = 2 * paper / veh.wheel_radius_m / (veh.mass_kg * GRAVITY_MPS2)
     ev = [{"mu0": "0.2 and 0.4", **both}] + [{"mu0": k, **v} for k, v in per_mu.items()]
     why = ("Derived as the widest tested range with no spin, no overshoot above 2 %, no slide "
            "and no reversal on both tracks"
-           + ("" if ideal else " (the envelope gives at most P / omega = 197 N m at 2.83 m/s, "
-              "so the larger commands differ from 200 N m only at low speed)") + ". "
+           + ("" if ideal else f" (the envelope gives at most P / omega = {envelope_nm:.0f} N m "
+              f"at {limit:g} m/s, so the larger commands differ from 200 N m only at low speed)")
+           + ". "
            f"At mu0 0.4 it is -{per_mu['0.4']['brake_max_nm']:g} to "
            f"{per_mu['0.4']['drive_max_nm']:g} N m, at mu0 0.2 -{per_mu['0.2']['brake_max_nm']:g}"
-           f" to {per_mu['0.2']['drive_max_nm']:g} N m: 300 N m per axle needs F/Q = "
-           f"{2 * 300 / 0.193 / (1500 * 9.80665):.2f}, above what wet rail (mu0 0.2) can "
+           f" to {per_mu['0.2']['drive_max_nm']:g} N m: {paper:g} N m per axle needs F/Q = "
+           f"{need:.2f}, above what wet rail (mu0 0.2) can "
            "transmit in any friction model, so the paper's range is right for dry rail only.")
     out.append(_claim(8, ok, ev, why))
     return out
 
 
-def _curve_resistance_n() -> float:
-    from minerail.physics.params import GRAVITY_MPS2, VehicleParams
+def _study_vehicle():
+    """(the vehicle, the curve radius in m) of the study's ``curve`` preset."""
+    cfg = _preset("curve")
+    radius = next(s.radius_m for s in cfg.track.sections if s.radius_m > 0.0)
+    return cfg.vehicle, radius
 
-    v = VehicleParams()
-    return v.mass_kg * GRAVITY_MPS2 * 1e-3 * v.curve_a_npkn_m / (220.48 - v.curve_b_m)
+
+def _study_limit_mps() -> float:
+    """The speed limit of the study's tracks (the driving runs' cut, the braking runs' start)."""
+    return float(_preset("straight").track.sections[0].speed_limit_mps)
+
+
+@functools.cache
+def _preset(name: str):
+    from minerail.config import load_config
+
+    return load_config(name)
+
+
+def _curve_resistance_n(v, radius_m: float) -> float:
+    """The curve resistance W 1e-3 A / (R - B) in N of vehicle ``v`` on radius ``radius_m``
+    (docs/model.md section 2, Curve)."""
+    return v.mass_kg * GRAVITY_MPS2 * 1e-3 * v.curve_a_npkn_m / (radius_m - v.curve_b_m)
 
 
 def run_models(overrides: tuple[str, ...] = ()) -> dict:
