@@ -44,6 +44,8 @@ from minerail.physics.params import P_FADE, P_IDEAL, P_RADIUS, P_VEPS
 
 _END_NODES = 64  # geometric grid nodes in the last grid interval before the destination
 _FINE_STEPS = 32  # integration steps per grid interval at low speed (the electric brake's fade)
+# feasibility codes of forward_backward
+FEASIBLE, STALLS, CANNOT_STOP = range(3)
 
 
 @nb.njit(cache=True)
@@ -79,14 +81,14 @@ def max_deceleration(p, adh, track, sec, v, electric_nm, hydraulic_nm, dt_contro
 def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, electric_nm, hydraulic_nm,
                      dt_control_s):
     """Squared speeds of the minimum-time profile on grid ``xs`` and a feasibility code
-    (0 feasible, 1 cannot move on / stalls, 2 cannot stop: braking is too weak)."""
+    (``FEASIBLE``; ``STALLS``: cannot move on; ``CANNOT_STOP``: braking is too weak)."""
     n = xs.shape[0]
     ulim = node_limits(track, xs)
     for i in range(n):
         ulim[i] = ulim[i] * ulim[i]
     fwd = np.empty(n)
     fwd[0] = min(v_start * v_start, ulim[0])
-    code = 0
+    code = FEASIBLE
     # below this squared speed the electric brake fades: finer steps (none for the ideal source)
     slow = 0.0 if p[P_IDEAL] != 0.0 else (2.0 * p[P_FADE]) ** 2
     for i in range(n - 1):
@@ -102,7 +104,7 @@ def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, electric_
             k2 = 2.0 * max_acceleration(p, adh, track, sec, math.sqrt(up), torque_max_nm)
             un = max(un + 0.5 * h * (k1 + k2), 0.0) if m > 1 else un + 0.5 * h * (k1 + k2)
         if un <= 0.0:
-            code = 1
+            code = STALLS
             un = 0.0
         fwd[i + 1] = min(un, ulim[i + 1])
     bwd = np.empty(n)
@@ -122,14 +124,14 @@ def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, electric_
                                         hydraulic_nm, dt_control_s)
             un = un + 0.5 * h * (k1 + k2)
         if un <= 0.0 and i > 0:
-            code = 2
+            code = CANNOT_STOP
             un = 0.0
         bwd[i] = min(un, ulim[i])
     out = np.minimum(fwd, bwd)
-    if code == 0:
+    if code == FEASIBLE:
         for i in range(1, n - 1):
             if out[i] <= 0.0:
-                code = 1
+                code = STALLS
                 break
     return out, code
 
@@ -256,10 +258,10 @@ def minimum_time_profile(cfg, mu0: float | None = None, use_brake: bool = False,
         torque[i] = min(max(need, lo), tmax)
         if use_brake and need < lo:
             brake[i] = min(lo - need, v.hydraulic_brake_max_nm)
-    feasible = code == 0 and bool(np.isfinite(time[-1]))
+    feasible = code == FEASIBLE and bool(np.isfinite(time[-1]))
     reason = ("" if feasible else
-              "the vehicle cannot move on (stalls) at this friction and torque" if code == 1 else
-              "the vehicle cannot brake to a stop (braking too weak)")
+              "the vehicle cannot move on (stalls) at this friction and torque"
+              if code == STALLS else "the vehicle cannot brake to a stop (braking too weak)")
     return MinTimeProfile(
         position_m=xs, speed_mps=speed, time_s=time, limit_mps=node_limits(track, xs),
         accel_mps2=accel, torque_nm=torque, brake_nm=brake,

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from minerail.physics.track import T_LIMIT, T_RADIUS
+from minerail.physics.track import T_END, T_LIMIT, T_RADIUS, T_START
 from minerail.scenarios.obstacles import KIND_LEADING, O_ACTIVE, O_KIND, O_POS
 
 WIDTH, HEIGHT = 720, 400
@@ -45,18 +45,18 @@ def _font(size: int):
 def centreline(track: np.ndarray, n_per_m: float = 2.0) -> tuple[np.ndarray, np.ndarray,
                                                                      np.ndarray, float]:
     """(s, x, y) points of the plan view and the curvature exaggeration used."""
-    turns = [(r[1] - r[0]) / r[T_RADIUS] for r in track if r[T_RADIUS] > 0.0]
+    turns = [(r[T_END] - r[T_START]) / r[T_RADIUS] for r in track if r[T_RADIUS] > 0.0]
     k = 1.0
     if turns:
         k = max(1.0, MIN_SHOWN_TURN_RAD / min(turns))
         k = min(k, max(1.0, MAX_SHOWN_TURN_RAD / sum(turns)))
-    length = track[-1, 1]
-    bounds = np.unique(np.concatenate([track[:, 0], track[:, 1]]))
+    length = track[-1, T_END]
+    bounds = np.unique(np.concatenate([track[:, T_START], track[:, T_END]]))
     s = np.union1d(np.linspace(0.0, length, max(2, int(length * n_per_m) + 1)), bounds)
     heading = np.zeros_like(s)  # exact: each curve turns by k / R per metre inside it
     for r in track:
         if r[T_RADIUS] > 0.0:
-            heading += k / r[T_RADIUS] * np.clip(s - r[0], 0.0, r[1] - r[0])
+            heading += k / r[T_RADIUS] * np.clip(s - r[T_START], 0.0, r[T_END] - r[T_START])
     mid = 0.5 * (heading[1:] + heading[:-1])
     ds = np.diff(s)
     x = np.concatenate([[0.0], np.cumsum(np.cos(mid) * ds)])
@@ -69,7 +69,7 @@ class Renderer:
 
     def __init__(self, cfg):
         self.track = cfg.track.to_array()
-        self.length = float(self.track[-1, 1])
+        self.length = float(self.track[-1, T_END])
         self.dest = cfg.mdp.destination(cfg.track)
         self.vmax = max(float(self.track[:, T_LIMIT].max()) * 1.4, 0.5)
         self.font = _font(12)
@@ -113,11 +113,11 @@ class Renderer:
         tr = self.track
         # plan view: sections
         for r in tr:
-            m = (self.s >= r[0]) & (self.s <= r[1])
+            m = (self.s >= r[T_START]) & (self.s <= r[T_END])
             pts = list(zip(self.px[m].tolist(), self.py[m].tolist(), strict=True))
             if len(pts) >= 2:
                 d.line(pts, fill=CURVE if r[T_RADIUS] > 0 else STRAIGHT, width=6, joint="curve")
-            mx, my, _ = self.plan_point(0.5 * (r[0] + r[1]))
+            mx, my, _ = self.plan_point(0.5 * (r[T_START] + r[T_END]))
             label = (f"R {r[T_RADIUS]:.0f} m, " if r[T_RADIUS] > 0 else "") + \
                 f"{r[T_LIMIT]:.2f} m/s"
             d.text((mx, my + 10), label, fill=TEXT, font=self.small, anchor="mt")
@@ -132,12 +132,12 @@ class Renderer:
         left, top, right, bottom = PROFILE
         d.rectangle([left, top, right, bottom], outline=STRAIGHT)
         for r in tr:
-            x0, x1, yl = self._px(r[0]), self._px(r[1]), self._py(r[T_LIMIT])
+            x0, x1, yl = self._px(r[T_START]), self._px(r[T_END]), self._py(r[T_LIMIT])
             d.line([(x0, yl), (x1, yl)], fill=LIMIT, width=2)
             if r[T_RADIUS] > 0:
                 d.rectangle([x0, bottom - 4, x1, bottom], fill=CURVE)
         for i in range(len(tr) - 1):
-            x = self._px(tr[i, 1])
+            x = self._px(tr[i, T_END])
             d.line([(x, self._py(tr[i, T_LIMIT])), (x, self._py(tr[i + 1, T_LIMIT]))],
                    fill=LIMIT, width=2)
         for v in np.arange(0.0, self.vmax + 1e-9, 1.0):
@@ -185,7 +185,7 @@ class Renderer:
                    self._px(min(max(x_m, 0), self.length)) + 3, self._py(v) + 3], fill=SPEED)
         # gauge: speed against the current limit
         sec = sim.loco.track_array
-        i = int(np.clip(np.searchsorted(sec[:, 0], x_m, side="right") - 1, 0, len(sec) - 1))
+        i = int(np.clip(np.searchsorted(sec[:, T_START], x_m, side="right") - 1, 0, len(sec) - 1))
         limit = float(sec[i, T_LIMIT])
         left, top, right, bottom = GAUGE
         full = self.vmax

@@ -28,7 +28,6 @@ array. ``info="full"`` adds per lane the reward terms (``terms``: an array (N, t
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -42,6 +41,7 @@ from gymnasium.vector.utils import batch_space
 
 from minerail.config import Config
 from minerail.control import rewards as rw
+from minerail.control.limits import GRID_FLOOR, GRID_HALF_EVEN, grid_action, grid_index
 from minerail.control.shield import (
     N_COUNTERS,
     ShieldParams,
@@ -75,9 +75,8 @@ def _on_action_space(torque, discrete, grid_min, grid_step, grid_max):
     """The torque the env applies for the action the shield wrapper would send for
     ``torque``: the grid torque below it, or the continuous action just below it (float32)."""
     if discrete:
-        n = int(round((grid_max - grid_min) / grid_step)) + 1
-        i = min(max(int(math.floor((torque - grid_min) / grid_step + 1e-9)), 0), n - 1)
-        return grid_min + i * grid_step
+        n = grid_index(grid_max, grid_min, grid_step, GRID_HALF_EVEN) + 1
+        return grid_min + grid_action(torque, grid_min, grid_step, n, GRID_FLOOR) * grid_step
     span = grid_max - grid_min
     u = np.float64(np.float32(min(max(2.0 * (torque - 1e-3 - grid_min) / span - 1.0, -1.0),
                                   1.0)))

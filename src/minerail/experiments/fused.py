@@ -23,6 +23,7 @@ import numpy as np
 from minerail.agents.qlearning import q_update, select_action, tree_build
 from minerail.control import rewards as rw
 from minerail.control import states as st
+from minerail.control.limits import GRID_HALF_UP, grid_action
 from minerail.control.sim import TaskSim
 from minerail.control.task import (
     END_RUNNING,
@@ -45,12 +46,7 @@ N_TRACE = len(TRACE_FIELDS)
 @nb.njit(cache=True)
 def applied_action_index(applied_nm, grid_min, grid_step, n_actions):
     """The grid action nearest to the torque actually applied (smoothing may move it)."""
-    k = int(math.floor((applied_nm - grid_min) / grid_step + 0.5))
-    if k < 0:
-        return 0
-    if k >= n_actions:
-        return n_actions - 1
-    return k
+    return grid_action(applied_nm, grid_min, grid_step, n_actions, GRID_HALF_UP)
 
 
 @nb.njit(cache=True, inline="always")
