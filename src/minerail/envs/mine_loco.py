@@ -39,6 +39,8 @@ from minerail.records import check_value
 OBSERVATION_MODES = ("paper", "continuous")
 ACTION_MODES = ("paper", "continuous", "an integer grid step in Nm")
 _MU0_META = {f.name: f for f in dataclasses.fields(AdhesionParams)}["mu0"].metadata
+_BOOLS = (bool, np.bool_)
+_REALS = (int, float, np.integer, np.floating)
 
 
 def resolve_config(config: str | Path | Config | None) -> Config:
@@ -341,8 +343,10 @@ class MineLocoEnv(gym.Env):
     def brake_of(brake_nm) -> float:
         """The hydraulic brake command of a :class:`Command`, checked: a real number >= 0 (N m
         per axle); raises ValueError otherwise."""
-        if isinstance(brake_nm, bool | np.bool_) or not isinstance(
-                brake_nm, int | float | np.integer | np.floating) or not brake_nm >= 0.0:
+        if brake_nm.__class__ is float and brake_nm >= 0.0:  # the common case, fast
+            return brake_nm
+        if isinstance(brake_nm, _BOOLS) or not isinstance(brake_nm, _REALS) or not (
+                brake_nm >= 0.0):
             raise ValueError(f"Command.brake_nm = {brake_nm!r} must be a real number >= 0 "
                              "(the hydraulic brake per axle in N m; the vehicle applies at "
                              "most vehicle.hydraulic_brake_max_nm).")
