@@ -15,7 +15,8 @@ the 16-state classifier (:mod:`minerail.control.states`) and the continuous obse
 The force laws are the physics core's (:func:`~minerail.physics.dynamics.axle_loads`,
 :func:`~minerail.physics.adhesion.peak_creep_force`); the equations are docs/model.md section 2,
 the minimum-time bounds docs/baselines.md section 1, the braking curves of the classifier
-docs/mdp.md (thresholds) and of the shield docs/baselines.md (the shield).
+docs/mdp.md ("The 16 states"), of the controllers and of the shield docs/baselines.md sections 2
+and 3; the paper's control problem is its section III.
 
 Everything here is compiled with numba's defaults (no fast-math), like the control code that
 calls it, so a value is bit for bit what the caller computed before it called these functions.
@@ -127,7 +128,7 @@ def adhesion_limit_secant(p, adh, q_total, v, res, grade, x_torque, braking):
 def adhesion_decel_fixed_point(p, adh, q_total, v, factor):
     """The braking creep force per axle (N) that the shield's braking curves count on at speed
     ``v``: ``factor`` times :func:`axle_adhesion_force` at the load transfer of the
-    deceleration d = 2 F / M that this force alone gives (docs/baselines.md, the shield),
+    deceleration d = 2 F / M that this force alone gives (docs/baselines.md section 3),
     solved by a damped fixed-point iteration from d = 0 to 1e-9 m/s^2.
 
     The shield's tables are built from it; the secant of :func:`adhesion_limit_secant` solves a
@@ -161,7 +162,8 @@ def lowest_axle_adhesion_force(p, adh, q_total, accel_mps2, v_max, braking):
 @nb.njit(cache=True, inline="always")
 def braking_distance(v, v_target, decel):
     """Distance (m) to slow from |v| to ``v_target`` at the constant deceleration ``decel``:
-    (v^2 - v_target^2) / (2 decel); 0 if already slower (docs/mdp.md, ``plan_decel_mps2``)."""
+    (v^2 - v_target^2) / (2 decel); 0 if already slower (docs/mdp.md, "The 16 states",
+    ``plan_decel_mps2``)."""
     av = abs(v)
     if av <= v_target:
         return 0.0
