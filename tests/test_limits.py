@@ -11,17 +11,17 @@ import pytest
 from minerail.config import load_config
 from minerail.control import limits as lm
 from minerail.physics.dynamics import axle_loads, track_forces
-from minerail.physics.params import GRAVITY_MPS2, P_MASS
+from minerail.physics.params import GRAVITY_MPS2
 
 CFG = load_config("paper")  # 0-50 m 2.83 m/s, 50-100 m 1.42 m/s (curve), 100-150 m 2.83 m/s
-P = CFG.vehicle.to_array()
-TRACK = CFG.track.to_array()
+P = CFG.vehicle.bundle()
+TRACK = CFG.track.bundle()
 
 
 def test_effective_mass_is_the_vehicles_and_the_trains():
     assert lm.effective_mass(P) == pytest.approx(CFG.vehicle.effective_mass_kg, rel=1e-15)
     cfg = load_config("haulage")
-    p = cfg.vehicle.to_array(cfg.consist)
+    p = cfg.vehicle.bundle(cfg.consist)
     assert lm.effective_mass(p) == pytest.approx(
         cfg.vehicle.effective_mass_kg + cfg.consist.total_mass_kg, rel=1e-15)
     # the normal load is the locomotive's own weight, cars or not
@@ -29,7 +29,7 @@ def test_effective_mass_is_the_vehicles_and_the_trains():
 
 
 def test_the_lighter_axle_bounds_the_adhesion_force():
-    adh = CFG.adhesion.to_array(0.3)
+    adh = CFG.adhesion.bundle(0.3)
     q = lm.normal_load(P, 1.0)
     for a in (-1.5, 0.0, 1.5):
         q1, q2 = axle_loads(P, q, a)
@@ -44,30 +44,30 @@ def test_the_lighter_axle_bounds_the_adhesion_force():
 @pytest.mark.parametrize("mu0", [0.1, 0.2])
 @pytest.mark.parametrize("braking", [False, True])
 def test_secant_solves_the_load_transfer_fixed_point(mu0, braking):
-    adh = CFG.adhesion.to_array(mu0)
+    adh = CFG.adhesion.bundle(mu0)
     v = 1.5
     q, grade, _, res = track_forces(P, TRACK, 0, v)
     x = lm.adhesion_limit_secant(P, adh, q, v, res, grade, 10.0, braking)
     assert x < 10.0  # adhesion-bound at a 10 m/s^2 torque bound
     if braking:
-        rhs = (lm.adhesion_force(P, adh, q, -x, v, True) + res + grade) / P[P_MASS]
+        rhs = (lm.adhesion_force(P, adh, q, -x, v, True) + res + grade) / P[0]["mass"]
     else:
-        rhs = (lm.adhesion_force(P, adh, q, x, v, False) - res - grade) / P[P_MASS]
+        rhs = (lm.adhesion_force(P, adh, q, x, v, False) - res - grade) / P[0]["mass"]
     assert x == pytest.approx(rhs, abs=1e-9)
     # below the adhesion the torque's bound comes back unchanged
     assert lm.adhesion_limit_secant(P, adh, q, v, res, grade, 0.05, braking) == 0.05
 
 
 def test_fixed_point_braking_force_is_consistent_with_its_deceleration():
-    adh = CFG.adhesion.to_array(0.25)
+    adh = CFG.adhesion.bundle(0.25)
     q = lm.normal_load(P, 1.0)
     fc = lm.adhesion_decel_fixed_point(P, adh, q, 2.0, 0.8)
-    d = 2.0 * fc / P[P_MASS]
+    d = 2.0 * fc / P[0]["mass"]
     assert fc == pytest.approx(0.8 * lm.axle_adhesion_force(P, adh, q, -d, 2.0, True), rel=1e-6)
 
 
 def test_lowest_force_over_speeds_is_a_lower_bound():
-    adh = CFG.adhesion.to_array(0.3)
+    adh = CFG.adhesion.bundle(0.3)
     q = lm.normal_load(P, 1.0)
     low = lm.lowest_axle_adhesion_force(P, adh, q, 1.0, 3.0, False)
     speeds = np.linspace(0.01, 3.0, 17)

@@ -35,8 +35,6 @@ from numba.extending import register_jitable
 
 from minerail.physics.adhesion import peak_creep_force
 from minerail.physics.dynamics import axle_loads, section_index
-from minerail.physics.params import P_ADH_MASS, P_CONTACT, P_G, P_INERTIA, P_MASS, P_RADIUS, P_VEPS
-from minerail.physics.track import T_COS, T_END, T_LIMIT, T_START
 
 
 # --- mass and normal load ------------------------------------------------------------------------
@@ -47,20 +45,20 @@ def effective_mass(p):
     roll without slip (docs/model.md section 2, Body and Wheelset: M dv/dt = 2 T / r - R with
     J domega/dt = T - r F and omega r = v). 1607 kg for the CTY1.5/6 alone (docs/baselines.md
     section 1)."""
-    return p[P_MASS] + 2.0 * p[P_INERTIA] / (p[P_RADIUS] * p[P_RADIUS])
+    return p[0].mass + 2.0 * p[0].inertia / (p[0].radius * p[0].radius)
 
 
 @nb.njit(cache=True, inline="always")
 def normal_load(p, cos_grade):
     """Total normal load (N) on the driven axles on a grade of cosine ``cos_grade``: the
     locomotive's own weight W_L cos(theta) (docs/model.md section 2, Loads; cars add none)."""
-    return p[P_ADH_MASS] * p[P_G] * cos_grade
+    return p[0].adh_mass * p[0].g * cos_grade
 
 
 def steepest_grade_cos(track) -> float:
     """The cosine of the steepest grade of a packed track: where the normal load, and with it
     the adhesion, is lowest."""
-    return float(np.min(track[:, T_COS]))
+    return float(np.min(track["cos"]))
 
 
 # --- the adhesion-limited creep force under load transfer ----------------------------------------
@@ -80,7 +78,7 @@ def axle_adhesion_force(p, adh, q_total, accel_mps2, speed_mps, braking):
     (:func:`~minerail.physics.adhesion.peak_creep_force`; ``braking`` selects the braking side)
     at the lighter axle's load after the load transfer (:func:`lighter_axle_load`)."""
     return peak_creep_force(speed_mps, lighter_axle_load(p, q_total, accel_mps2), adh,
-                            p[P_CONTACT], p[P_VEPS], braking)
+                            p[0].contact, p[0].veps, braking)
 
 
 @nb.njit(cache=True)
@@ -95,8 +93,8 @@ def _adhesion_excess(p, adh, q_total, x, v, res, grade, braking):
     """x minus the acceleration (traction) or deceleration (``braking``) that the adhesion
     force at the load transfer of x gives the body against the resistance and the grade."""
     if braking:
-        return x - (adhesion_force(p, adh, q_total, -x, v, True) + res + grade) / p[P_MASS]
-    return x - (adhesion_force(p, adh, q_total, x, v, False) - res - grade) / p[P_MASS]
+        return x - (adhesion_force(p, adh, q_total, -x, v, True) + res + grade) / p[0].mass
+    return x - (adhesion_force(p, adh, q_total, x, v, False) - res - grade) / p[0].mass
 
 
 @nb.njit(cache=True)
@@ -137,7 +135,7 @@ def adhesion_decel_fixed_point(p, adh, q_total, v, factor):
     fc = 0.0
     for _ in range(40):
         fc = factor * axle_adhesion_force(p, adh, q_total, -d, v, True)
-        d_new = 2.0 * fc / p[P_MASS]
+        d_new = 2.0 * fc / p[0].mass
         if abs(d_new - d) < 1e-9:
             break
         d = 0.5 * (d + d_new)
@@ -153,7 +151,7 @@ def lowest_axle_adhesion_force(p, adh, q_total, accel_mps2, v_max, braking):
     point: the acceleration is given (the one the controller plans for)."""
     f = math.inf
     for i in range(17):
-        v = max(v_max * i / 16.0, p[P_VEPS])
+        v = max(v_max * i / 16.0, p[0].veps)
         f = min(f, axle_adhesion_force(p, adh, q_total, accel_mps2, v, braking))
     return f
 
@@ -200,7 +198,7 @@ def next_limit_section(track, after, limit, lower_only):
     """Index of the first section after section ``after`` whose speed limit is below ``limit``
     (``lower_only``) or differs from it; -1 if there is none."""
     for j in range(after + 1, track.shape[0]):
-        lj = track[j, T_LIMIT]
+        lj = track[j].limit
         if lower_only:
             if lj < limit:
                 return j
@@ -213,11 +211,11 @@ def next_limit_section(track, after, limit, lower_only):
 def lower_limit_ahead(track, sec):
     """(start position, limit) of the nearest section ahead with a lower limit than ``sec``;
     (inf, limit of sec) if none."""
-    lim = track[sec, T_LIMIT]
+    lim = track[sec].limit
     j = next_limit_section(track, sec, lim, True)
     if j < 0:
         return math.inf, lim
-    return track[j, T_START], track[j, T_LIMIT]
+    return track[j].start, track[j].limit
 
 
 @nb.njit(cache=True)
@@ -230,10 +228,10 @@ def node_limits(track, xs):
         x = xs[i]
         lim = math.inf
         for j in range(track.shape[0]):
-            if track[j, T_START] - 1e-9 <= x <= track[j, T_END] + 1e-9:
-                lim = min(lim, track[j, T_LIMIT])
+            if track[j].start - 1e-9 <= x <= track[j].end + 1e-9:
+                lim = min(lim, track[j].limit)
         if not math.isfinite(lim):
-            lim = track[section_index(track, x, 0), T_LIMIT]
+            lim = track[section_index(track, x, 0)].limit
         out[i] = lim
     return out
 

@@ -40,7 +40,6 @@ from minerail.control.limits import adhesion_limit_secant, effective_mass, node_
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
-from minerail.physics.params import P_FADE, P_IDEAL, P_RADIUS, P_VEPS
 
 _END_NODES = 64  # geometric grid nodes in the last grid interval before the destination
 _FINE_STEPS = 32  # integration steps per grid interval at low speed (the electric brake's fade)
@@ -55,8 +54,8 @@ def max_acceleration(p, adh, track, sec, v, torque_max_nm):
     (:func:`~minerail.control.limits.adhesion_limit_secant`)."""
     q_total, grade, _, res = track_forces(p, track, sec, v)
     m_eff = effective_mass(p)
-    tq = min(torque_max_nm, traction_limit(p, v / p[P_RADIUS], v, 1.0))
-    a_torque = (2.0 * tq / p[P_RADIUS] - res - grade) / m_eff
+    tq = min(torque_max_nm, traction_limit(p, v / p[0].radius, v, 1.0))
+    a_torque = (2.0 * tq / p[0].radius - res - grade) / m_eff
     return adhesion_limit_secant(p, adh, q_total, v, res, grade, a_torque, False)
 
 
@@ -67,13 +66,13 @@ def max_deceleration(p, adh, track, sec, v, electric_nm, hydraulic_nm, dt_contro
     at standstill) plus ``hydraulic_nm`` of hydraulic brake per axle, within the adhesion."""
     q_total, grade, _, res = track_forces(p, track, sec, v)
     m_eff = effective_mass(p)
-    brake_torque_nm = min(electric_nm, electric_brake_limit(p, v / p[P_RADIUS], dt_control_s))
+    brake_torque_nm = min(electric_nm, electric_brake_limit(p, v / p[0].radius, dt_control_s))
     brake_torque_nm += hydraulic_nm
-    d_torque = (2.0 * brake_torque_nm / p[P_RADIUS] + res + grade) / m_eff
+    d_torque = (2.0 * brake_torque_nm / p[0].radius + res + grade) / m_eff
     # below the creep floor speed v_eps the model's braking creep force fades linearly with v
     # (a creep-model artefact that would make the last millimetre take forever): count the
     # adhesion available at v_eps there
-    v = max(v, p[P_VEPS])
+    v = max(v, p[0].veps)
     return adhesion_limit_secant(p, adh, q_total, v, res, grade, d_torque, True)
 
 
@@ -90,7 +89,7 @@ def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, electric_
     fwd[0] = min(v_start * v_start, ulim[0])
     code = FEASIBLE
     # below this squared speed the electric brake fades: finer steps (none for the ideal source)
-    slow = 0.0 if p[P_IDEAL] != 0.0 else (2.0 * p[P_FADE]) ** 2
+    slow = 0.0 if p[0].ideal != 0.0 else (2.0 * p[0].fade) ** 2
     for i in range(n - 1):
         dx = xs[i + 1] - xs[i]
         sec = section_index(track, 0.5 * (xs[i] + xs[i + 1]), 0)
@@ -213,9 +212,9 @@ def minimum_time_profile(cfg, mu0: float | None = None, use_brake: bool = False,
     m = cfg.mdp
     v = cfg.vehicle
     mu0 = cfg.adhesion.mu0 if mu0 is None else float(mu0)
-    adh = cfg.adhesion.to_array(mu0)
-    p = v.to_array(getattr(cfg, "consist", None))
-    track = cfg.track.to_array()
+    adh = cfg.adhesion.bundle(mu0)
+    p = v.bundle(getattr(cfg, "consist", None))
+    track = cfg.track.bundle()
     tmax = m.torque_max_nm if torque_max_nm is None else float(torque_max_nm)
     tmin = m.torque_min_nm if torque_min_nm is None else float(torque_min_nm)
     if tmax <= 0.0 or tmin >= 0.0:
