@@ -42,9 +42,9 @@ from minerail.physics.dynamics import axle_loads, section_index
 def effective_mass(p):
     """M_eff = M + 2 J / r^2 (kg): the train's mass plus the equivalent mass of the two
     wheelsets' polar inertia J at rolling radius r, the mass a torque accelerates when the wheels
-    roll without slip (docs/model.md section 2, Body and Wheelset: M dv/dt = 2 T / r - R with
-    J domega/dt = T - r F and omega r = v). 1607 kg for the CTY1.5/6 alone (docs/baselines.md
-    section 1)."""
+    roll without slip (docs/model.md section 2: M dv/dt = F_1 + F_2 - R and J domega/dt = T - r F
+    per wheelset; with omega r = v, M_eff dv/dt = 2 T / r - R). 1607 kg for the CTY1.5/6 alone
+    (docs/baselines.md section 1)."""
     return p[0].mass + 2.0 * p[0].inertia / (p[0].radius * p[0].radius)
 
 
@@ -56,7 +56,7 @@ def normal_load(p, cos_grade):
 
 
 def steepest_grade_cos(track) -> float:
-    """The cosine of the steepest grade of a packed track: where the normal load, and with it
+    """The cosine of the steepest grade of a track bundle: where the normal load, and with it
     the adhesion, is lowest."""
     return float(np.min(track["cos"]))
 
