@@ -74,11 +74,11 @@ def test_disk_full_during_the_work_is_one_line_exit_1(tmp_path, capsys, monkeypa
         return real(path, data)
 
     monkeypatch.setattr(qt, "atomic_write", full)
-    monkeypatch.setattr("minerail.experiments.runio.atomic_write", full)
+    monkeypatch.setattr("minerail.io.atomic_write", full)
     code, err = run(["train", "--episodes", "2", "--out", tmp_path / "r", "--quiet",
                      "--set", "mdp.run_time_s=2"], capsys)
     assert code == 1 and "no space left on the device" in one_line(err)
-    monkeypatch.setattr("minerail.experiments.runio.atomic_write", real)
+    monkeypatch.setattr("minerail.io.atomic_write", real)
     code, _ = run(["train", "--episodes", "2", "--out", tmp_path / "r", "--quiet", "--resume",
                    "--set", "mdp.run_time_s=2"], capsys)
     assert code == 0 and (tmp_path / "r" / "manifest.json").exists()  # resume completes it

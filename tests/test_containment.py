@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from minerail import cli
+from minerail import io as mio
 from minerail.config import load_config
 from minerail.errors import ConfigError
 from minerail.experiments import checkpoint as ck
-from minerail.experiments import runio
 from minerail.experiments.reproduce import DONE_MARK, verified_runs
 from minerail.experiments.train import run_status, train_run
 
@@ -35,12 +35,12 @@ def _main(argv, capsys):
 
 
 def test_safe_name_and_inside():
-    assert runio.safe_name("../../../x") == "x"
-    assert runio.safe_name("ieg") == "ieg"
-    assert "/" not in runio.safe_name("a/b\\c") and not runio.safe_name("..").startswith(".")
+    assert mio.safe_name("../../../x") == "x"
+    assert mio.safe_name("ieg") == "ieg"
+    assert "/" not in mio.safe_name("a/b\\c") and not mio.safe_name("..").startswith(".")
     with pytest.raises(ConfigError, match="outside"):
-        runio.inside("/tmp/a", "/tmp/a/../b.png")
-    assert runio.inside("/tmp/a", "/tmp/a/figures/x.png")
+        mio.inside("/tmp/a", "/tmp/a/../b.png")
+    assert mio.inside("/tmp/a", "/tmp/a/figures/x.png")
 
 
 def test_a_linked_checkpoint_folder_is_refused_and_the_users_files_survive(tmp_path, capsys):

@@ -11,10 +11,7 @@ NPZ files are written with fixed zip timestamps, so the same table gives the sam
 from __future__ import annotations
 
 import hashlib
-import io
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -24,68 +21,10 @@ import numpy as np
 from minerail.agents import prng
 from minerail.agents.qlearning import greedy_action, new_tree, tree_build
 from minerail.errors import ConfigError
+from minerail.io import atomic_write, load_npz, npz_bytes
 
 FORMAT = "minerail-qtable"
 VERSION = 1
-_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
-
-
-def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
-    """The bytes of an uncompressed ``.npz`` of ``arrays``, identical for identical arrays
-    (sorted names, fixed timestamps). Readable by :func:`numpy.load` with allow_pickle=False."""
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
-        for name in sorted(arrays):
-            arr = np.asarray(arrays[name])
-            if arr.dtype == object:
-                raise TypeError(f"array {name!r} has dtype object; refusing to pickle it")
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_DATE)
-            info.external_attr = 0o644 << 16
-            member = io.BytesIO()
-            np.lib.format.write_array(member, np.ascontiguousarray(arr), allow_pickle=False)
-            zf.writestr(info, member.getvalue())
-    return buf.getvalue()
-
-
-def _read_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _read_umask()
-
-
-def atomic_write(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically and durably: a temporary file in the same folder,
-    flushed and fsynced, then ``os.replace``, then the folder fsynced."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file normal permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    try:
-        dfd = os.open(path.parent, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
-
-
-def load_npz(path: str | Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
 
 
 def meta_path(path: str | Path) -> Path:

@@ -234,7 +234,8 @@ def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
     import torch
 
     from minerail.analysis.metrics import summarize
-    from minerail.experiments.runio import environment_record, write_json, write_parquet
+    from minerail.experiments.runio import environment_record
+    from minerail.io import write_json, write_parquet
 
     cls = algo_class(algo)
     steps = default_timesteps(algo) if timesteps is None else int(timesteps)
@@ -423,7 +424,7 @@ def load_agent(run_dir: str | Path):
     import torch
 
     from minerail.config import from_mapping
-    from minerail.experiments.runio import read_manifest
+    from minerail.io import read_manifest
 
     run = Path(run_dir)
     mpath = run / MANIFEST

@@ -61,7 +61,7 @@ def _load(run: Path):
     manifest_path = run / "manifest.json"
     if not manifest_path.exists():
         raise ConfigError(f"RUN {str(run)!r} has no manifest.json; is it a run folder?")
-    from minerail.experiments.runio import read_manifest, read_table
+    from minerail.io import read_manifest, read_table
 
     manifest = read_manifest(run) or {}
     raw = manifest.get("config_raw") or manifest.get("config")
@@ -125,7 +125,7 @@ def animate_episode(run: Path, episode: int, schedule: str | None, seed: int | N
         frames.append(Image.fromarray(renderer.frame(view, history, STATE_NAMES[int(row.state)],
                                                      end, float(row.torque_nm))))
     if out is None:
-        from minerail.experiments.runio import safe_name
+        from minerail.io import safe_name
 
         out = Path(run) / f"episode-{episode}-{safe_name(schedule)}-seed{seed}.gif"
     if out.suffix.lower() != ".gif":

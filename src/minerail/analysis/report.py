@@ -20,7 +20,7 @@ import pandas as pd
 from minerail.analysis import figures as figs
 from minerail.analysis.stats import bootstrap_mean_band, compare_paired, seeds_needed
 from minerail.errors import ConfigError
-from minerail.experiments.manifest import atomic_save_figure, atomic_write_json, atomic_write_text
+from minerail.io import atomic_save_figure, atomic_write_json, atomic_write_text
 
 REWARD_COL = "return"
 SAFETY_COL = "safety_index_m"
@@ -90,7 +90,7 @@ def load_records(run_dir: Path, all_traces: bool = False) -> tuple[pd.DataFrame,
     if not mpath.exists():
         raise ConfigError(f"RUN {str(run_dir)!r} has no metrics.parquet; is it a finished "
                           "'minerail reproduce' run folder?")
-    from minerail.experiments.runio import read_manifest, read_table
+    from minerail.io import read_manifest, read_table
 
     metrics = read_table(mpath)
     for col in ("schedule", "seed", "episode"):
@@ -262,7 +262,7 @@ def build_figures(metrics: pd.DataFrame, traces: pd.DataFrame, cfg, episodes: in
                   out_dir: Path, greedy: pd.DataFrame | None = None) -> dict[str, Path]:
     import matplotlib.pyplot as plt
 
-    from minerail.experiments.runio import check_folder, safe_name
+    from minerail.io import check_folder, safe_name
 
     check_folder(out_dir)  # a link here would write the figures elsewhere
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -74,7 +74,7 @@ def _check_writable(path: Path, option: str) -> None:
 
 def write_trace(frame: pd.DataFrame, path: str | Path) -> Path:
     """Write the trace as CSV or Parquet (by suffix), atomically: readers never see a part."""
-    from minerail.experiments.manifest import atomic_write_bytes, atomic_write_parquet
+    from minerail.io import atomic_write_bytes, atomic_write_parquet
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -188,7 +188,7 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     """Save a figure as PNG atomically and close it."""
     import io
 
-    from minerail.experiments.manifest import atomic_write_bytes
+    from minerail.io import atomic_write_bytes
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)

@@ -45,7 +45,7 @@ def print_json(data: Any) -> None:
 
 
 def _json_default(obj: Any) -> Any:
-    from minerail.experiments.manifest import json_default
+    from minerail.io import json_default
 
     return json_default(obj)
 

@@ -85,7 +85,7 @@ def _run(args: argparse.Namespace) -> int:
     res = braking_distance(cfg, args.speed, args.grade, args.mu0, args.load)
     if out is not None:
         from minerail.analysis.traces import save_figure
-        from minerail.experiments.manifest import atomic_write_bytes
+        from minerail.io import atomic_write_bytes
 
         out.mkdir(parents=True, exist_ok=True)
         table = braking_sweep(cfg)

@@ -81,7 +81,7 @@ def _run(args: argparse.Namespace) -> int:
     frame, notes = evaluate_qtable(cfg, args.qtable, args.episodes, args.seed, args.path,
                                    args.scenario_kind, args.mu0, args.shield)
     if args.out:
-        from minerail.experiments.runio import write_parquet
+        from minerail.io import write_parquet
 
         write_parquet(args.out, frame)
     summary = evaluation_summary(frame)

@@ -140,8 +140,7 @@ def export_workbook(run_dir: Path, out: Path) -> dict[str, Any]:
 
     from minerail.analysis.report import GREEDY_FILE
     from minerail.errors import ConfigError
-    from minerail.experiments.manifest import atomic_write_bytes
-    from minerail.experiments.runio import read_manifest
+    from minerail.io import atomic_write_bytes, read_manifest
 
     run_dir = Path(run_dir)
     if not (run_dir / "metrics.parquet").exists():

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from minerail.agents.qtable import atomic_write, load_npz, npz_bytes
 from minerail.errors import ConfigError
+from minerail.io import atomic_write, atomic_write_json, check_folder, load_npz, npz_bytes
 
 DIRNAME = "checkpoint"
 STATE_JSON = "checkpoint.json"
@@ -43,8 +43,6 @@ MAX_STATE_BYTES = 2**20
 def checkpoint_dir(run_dir: str | Path) -> Path:
     """The run's checkpoint folder; a link or a file there is refused (ConfigError), so that
     nothing is written or deleted outside the run folder."""
-    from minerail.experiments.runio import check_folder
-
     return check_folder(Path(run_dir) / DIRNAME, "checkpoint folder")
 
 
@@ -64,7 +62,7 @@ def save_checkpoint(run_dir: str | Path, state: dict[str, Any],
     atomic_write(ck / name, blob)
     doc = {"format": FORMAT, "version": VERSION, **state, "npz_file": name,
            "npz_sha256": hashlib.sha256(blob).hexdigest()}
-    atomic_write(ck / STATE_JSON, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
+    atomic_write_json(ck / STATE_JSON, doc, indent=1)
     for old in ck.glob("state-*.npz"):
         if old.name != name and _ours(old.name):
             old.unlink(missing_ok=True)

@@ -1,15 +1,14 @@
-"""Run manifests and atomic file writes shared by every command that writes a run folder."""
+"""What a run manifest records of the machine: package versions, the git commit, the command
+line (the files themselves are written by :mod:`minerail.io`)."""
 
 from __future__ import annotations
 
 import functools
-import json
 import platform
 import subprocess
 import sys
 from importlib import metadata
 from pathlib import Path
-from typing import Any
 
 PACKAGES = ("minerail", "numpy", "numba", "gymnasium", "pandas", "pyarrow", "matplotlib",
             "ray", "fmpy", "stable-baselines3", "torch")
@@ -46,49 +45,6 @@ def git_commit() -> str | None:
         return res.stdout.strip() + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return None
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old or the new file, never a part
-    (the one implementation: :func:`minerail.agents.qtable.atomic_write`)."""
-    from minerail.agents.qtable import atomic_write
-
-    atomic_write(path, data)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def atomic_write_json(path: Path, data: Any) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True, default=json_default) + "\n")
-
-
-def atomic_write_parquet(path: Path, frame) -> None:
-    import io
-
-    buf = io.BytesIO()
-    frame.to_parquet(buf, index=False)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def atomic_save_figure(path: Path, fig) -> None:
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def json_default(obj: Any) -> Any:
-    """JSON for numpy scalars and arrays and paths (``json.dumps(default=...)``)."""
-    import numpy as np
-
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)
 
 
 def command_line() -> str:

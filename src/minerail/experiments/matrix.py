@@ -496,7 +496,8 @@ def run_matrix(opts: dict[str, Any]) -> dict[str, Any]:
 
     from minerail.control.min_time import profiles_figure
     from minerail.experiments.parallel import Job, run_jobs
-    from minerail.experiments.runio import environment_record, write_json, write_parquet
+    from minerail.experiments.runio import environment_record
+    from minerail.io import write_json, write_parquet
 
     out: Path = opts["out"]
     out.mkdir(parents=True, exist_ok=True)

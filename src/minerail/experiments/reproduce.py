@@ -27,14 +27,10 @@ from typing import Any
 import pandas as pd
 
 from minerail.errors import ConfigError
-from minerail.experiments.manifest import (
-    atomic_write_json,
-    atomic_write_parquet,
-    command_line,
-    git_commit,
-    package_versions,
-)
+from minerail.experiments import runio
+from minerail.experiments.manifest import command_line, git_commit, package_versions
 from minerail.experiments.parallel import Job, default_workers, run_jobs
+from minerail.io import atomic_write_json, atomic_write_parquet, check_folder, read_manifest
 
 DONE_MARK = "done.json"
 
@@ -184,14 +180,12 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     out = Path(out)
     manifest_path = out / "manifest.json"
     seeds = list(range(opts.first_seed, opts.first_seed + opts.seeds))
-    from minerail.experiments import runio
-
-    runio.check_folder(out, "--out")
+    check_folder(out, "--out")
     if manifest_path.exists() or manifest_path.is_symlink():
         if not opts.resume:
             raise ConfigError(f"--out {str(out)!r} already holds a run; pass --resume to "
                               "continue it or choose another --out.")
-        old = runio.read_manifest(out) or {}
+        old = read_manifest(out) or {}
         if "seeds" not in old or "schedules" not in old:
             raise ConfigError(f"--resume: {str(out)!r} does not hold a 'minerail reproduce' "
                               "run; choose another --out.")
@@ -199,11 +193,11 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
             raise ConfigError(f"--resume: the run in {str(out)!r} used another config or "
                               "episode count; resume it with the same --config/--set/--episodes.")
     spec = greedy_spec_of(cfg, opts)
-    if manifest_path.exists() and (runio.read_manifest(out) or {}).get("greedy") != spec:
+    if manifest_path.exists() and (read_manifest(out) or {}).get("greedy") != spec:
         raise ConfigError(f"--resume: the run in {str(out)!r} used another greedy evaluation; "
                           "resume it with the same --greedy-every/--greedy-scenarios.")
     for sub in ("runs", "figures"):
-        runio.check_folder(out / sub)
+        check_folder(out / sub)
     pending_runs = _verified_runs(cfg, opts, out, seeds)
     out.mkdir(parents=True, exist_ok=True)
     manifest: dict[str, Any] = {
@@ -319,14 +313,13 @@ def verified_runs(runs: list[tuple[Any, str, int, Path]], episodes: int, quiet: 
     pending [(schedule, seed, dir)], indices of the pending runs)."""
     import sys
 
-    from minerail.experiments import runio
     from minerail.experiments.train import run_status
 
     done: dict[str, Any] = {}
     pending: list[tuple[str, int, Path]] = []
     index: list[int] = []
     for i, (cfg, schedule, seed, run_dir) in enumerate(runs):
-        runio.check_folder(run_dir, "run folder")
+        check_folder(run_dir, "run folder")
         status, why = run_status(cfg, schedule, episodes, seed, run_dir)
         if status == "other":
             raise ConfigError(f"{where}: the run folder {str(run_dir)!r} holds a run of other "

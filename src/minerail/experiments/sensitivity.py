@@ -334,7 +334,7 @@ def forest_figure(result: dict[str, Any]):
 def write_outputs(result: dict[str, Any], out: Path) -> None:
     import matplotlib.pyplot as plt
 
-    from minerail.experiments.manifest import (
+    from minerail.io import (
         atomic_save_figure,
         atomic_write_bytes,
         atomic_write_json,

@@ -24,18 +24,17 @@ from minerail.analysis.report import MET_COL, REWARD_COL, SAFETY_COL, paper_wind
 from minerail.analysis.stats import mean_band
 from minerail.config import _set_path, from_mapping, parse_override
 from minerail.errors import ConfigError
-from minerail.experiments import runio
-from minerail.experiments.manifest import (
+from minerail.experiments.manifest import command_line, git_commit, package_versions
+from minerail.experiments.parallel import Job, default_workers, run_jobs
+from minerail.experiments.reproduce import training_jobs, verified_runs, warm_up
+from minerail.io import (
     atomic_save_figure,
     atomic_write_json,
     atomic_write_parquet,
     atomic_write_text,
-    command_line,
-    git_commit,
-    package_versions,
+    check_folder,
+    read_manifest,
 )
-from minerail.experiments.parallel import Job, default_workers, run_jobs
-from minerail.experiments.reproduce import training_jobs, verified_runs, warm_up
 
 SHORTCUTS = {
     "alpha": "training.alpha",
@@ -131,15 +130,15 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
                           f"{n_cells * len(seeds):,} runs; allowed at most {MAX_SWEEP_RUNS:,}.")
     grid_cells = cells(base_cfg.raw, grid)
     out = Path(out)
-    runio.check_folder(out, "--out")
-    old = runio.read_manifest(out)
+    check_folder(out, "--out")
+    old = read_manifest(out)
     if old is not None and "grid" not in old:
         raise ConfigError(f"--out {str(out)!r} holds something other than a sweep; choose "
                           "another --out.")
-    runio.check_folder(out / "runs")
+    check_folder(out / "runs")
     runs = []
     for overrides, cfg in grid_cells:
-        runio.check_folder(out / "runs" / cell_name(overrides), "cell folder")
+        check_folder(out / "runs" / cell_name(overrides), "cell folder")
         runs += [(cfg, cfg.training.schedule, seed, out / "runs" / cell_name(overrides) /
                   f"seed{seed}") for seed in seeds]
     _, verified, _ = verified_runs(runs, episodes, quiet, "sweep")  # before any work

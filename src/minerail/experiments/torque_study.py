@@ -584,7 +584,7 @@ def write_study(out_dir: Path, table: pd.DataFrame, traces: pd.DataFrame, claims
     with ``ideal`` = (table, claims) of the paper-ideal vehicle also table_paper_ideal.csv and
     its claims, with ``sens`` the sensitivity table (sensitivity.csv)."""
     from minerail.analysis.traces import save_figure
-    from minerail.experiments.manifest import (
+    from minerail.io import (
         atomic_write_bytes,
         atomic_write_json,
         atomic_write_parquet,

@@ -37,6 +37,7 @@ from minerail.errors import ConfigError
 from minerail.experiments import checkpoint as ck
 from minerail.experiments import runio
 from minerail.experiments.fused import N_TRACE, TRACE_FIELDS, FusedTrainer
+from minerail.io import check_folder, file_record, read_manifest, write_json, write_parquet
 
 ALGOS = ("qlearning", "dqn", "ppo", "sac")
 
@@ -176,8 +177,8 @@ def effective_config(cfg, schedule: str | None, episodes: int | None, seed: int 
 
 
 def _check_out_dir(out: Path, resume: bool) -> dict[str, Any] | None:
-    runio.check_folder(out, "--out")
-    manifest = runio.read_manifest(out)
+    check_folder(out, "--out")
+    manifest = read_manifest(out)
     has_ck = (ck.checkpoint_dir(out) / ck.STATE_JSON).exists()
     if not resume and (manifest is not None or has_ck):
         what = "a finished run" if manifest is not None else "an unfinished run"
@@ -211,7 +212,7 @@ def run_status(cfg, schedule: str, episodes: int, seed: int, out: str | Path,
     run_cfg = effective_config(resolve_config(cfg), schedule, episodes, seed)
     t = run_cfg.training
     try:
-        manifest = runio.read_manifest(out)
+        manifest = read_manifest(out)
     except ConfigError as exc:
         return "damaged", str(exc)
     if manifest is None:
@@ -581,7 +582,7 @@ def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict
     t = cfg.training
     const = {"schedule": t.schedule, "seed": t.seed}
     metrics = run.store.frame(**const)
-    records = {runio.METRICS: runio.write_parquet(out / runio.METRICS, metrics)}
+    records = {runio.METRICS: write_parquet(out / runio.METRICS, metrics)}
     parts = []
     for episode in run.traced:
         part = ck.load_trace_part(out, episode)
@@ -596,12 +597,12 @@ def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict
               pd.DataFrame(columns=["episode", *TRACE_FIELDS, "mu0"]))
     traces.insert(0, "seed", t.seed)
     traces.insert(0, "schedule", t.schedule)
-    records[runio.TRACES] = runio.write_parquet(out / runio.TRACES, traces)
+    records[runio.TRACES] = write_parquet(out / runio.TRACES, traces)
     grid = task_cfg.mdp.action_grid()
     save_qtable(out / runio.QTABLE, run.agent.q, qtable_meta(cfg, task_cfg, t.schedule, t.seed,
                                                               t.episodes), actions_nm=grid)
     for name in (runio.QTABLE, runio.QTABLE_META):
-        records[name] = runio.file_record(out / name)
+        records[name] = file_record(out / name)
     summary = summarize(metrics)
     manifest = {
         **ident,
@@ -620,7 +621,7 @@ def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict
         "created_unix": time.time(),
         **runio.environment_record(),
     }
-    runio.write_json(out / runio.MANIFEST, manifest)
+    write_json(out / runio.MANIFEST, manifest)
     ck.remove_checkpoint(out)
     return _result(manifest, out)
 
