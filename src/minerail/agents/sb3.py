@@ -365,11 +365,9 @@ def _budget_callback(venv, budget: int, every: float, point, ends: dict[str, int
 
 def curve_figure(frame, path: str | Path, title: str) -> None:
     """Greedy arrival and collision rates and the mean return against environment steps."""
-    import matplotlib
+    from minerail.io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
     x = frame["env_steps"] / 1e6
     a1.plot(x, 100 * frame["arrival_rate"], "o-", label="arrival")

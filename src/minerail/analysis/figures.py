@@ -11,19 +11,11 @@ import numpy as np
 import pandas as pd
 
 from minerail.analysis.stats import bootstrap_mean_band
+from minerail.io import pyplot
 
 COLORS = {"ieg": "#d62728", "linear": "#1f77b4", "constant": "#2ca02c", "exponential": "#9467bd"}
 LABELS = {"ieg": "IEG", "linear": "linear epsilon", "constant": "constant epsilon",
           "exponential": "exponential epsilon"}
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _per_episode_matrix(metrics: pd.DataFrame, schedule: str, column: str) -> tuple[np.ndarray,
@@ -59,7 +51,7 @@ def band_figure(metrics: pd.DataFrame, column: str, ylabel: str, title: str,
                 smooth: int = 1, scaled: bool = False):
     """Mean over seeds and its 95 % percentile-bootstrap band per schedule against the
     episode (the band is an interval of the mean: it stays inside the data's range)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(10, 4.5), dpi=120)
     _draw_bands(ax, metrics, column, smooth)
     _window(ax, window, scaled)
@@ -79,7 +71,7 @@ def family_band_figure(metrics: pd.DataFrame, column: str, ylabel: str, title: s
                        scaled: bool = False, family_col: str = "scenario_kind"):
     """:func:`band_figure` with one panel per obstacle family present in ``metrics`` (rows
     whose ``column`` is NaN are left out before the families are found)."""
-    plt = _plt()
+    plt = pyplot()
     data = metrics[np.isfinite(metrics[column].to_numpy(float))]
     families = sorted(data[family_col].astype(str).unique()) if family_col in data else []
     families = families or ["all"]
@@ -109,7 +101,7 @@ def speed_position_figure(traces: pd.DataFrame, track, schedule: str, seed: int,
     speed limits and where the obstacle appeared (``ends``: episode -> how it ended, shown in
     the legend). The speed axis spans the limits with a margin; traces that leave it (a fast
     reversal, say) are clipped at the frame and counted in the title."""
-    plt = _plt()
+    plt = pyplot()
     sub = traces[(traces["schedule"] == schedule) & (traces["seed"] == seed)]
     episodes = sorted(sub["episode"].unique())
     fig, ax = plt.subplots(figsize=(11.5, 5.0), dpi=120)

@@ -20,7 +20,7 @@ import pandas as pd
 from minerail.analysis import figures as figs
 from minerail.analysis.stats import bootstrap_mean_band, compare_paired, seeds_needed
 from minerail.errors import ConfigError
-from minerail.io import atomic_save_figure, atomic_write_json, atomic_write_text
+from minerail.io import atomic_save_figure, atomic_write_json, atomic_write_text, pyplot
 
 REWARD_COL = "return"
 SAFETY_COL = "safety_index_m"
@@ -322,7 +322,7 @@ def _ends(metrics: pd.DataFrame) -> dict[tuple[str, int], dict[int, str]]:
 
 
 def greedy_figure(curves: pd.DataFrame):
-    plt = figs._plt()
+    plt = pyplot()
     panels = [(c, label) for c, label in (("destination_reached", "arrival (share)"),
                                           ("collision", "collision (share)"),
                                           ("trip_ratio", "trip time / T_min (arrivals)"),

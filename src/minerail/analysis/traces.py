@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from minerail.errors import ConfigError
+from minerail.io import pyplot
 from minerail.physics import dynamics as dyn
 from minerail.physics.track import T_LIMIT
 
@@ -94,20 +95,11 @@ def read_trace(path: str | Path) -> pd.DataFrame:
     return pd.read_csv(path)
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def trace_figure(frame: pd.DataFrame, title: str = ""):
     """Speed (body and wheels, with the section's limit), the torques the envelope and the
     brake applied (dotted: the commands, where they differ), and creep against time: the
     figure of ``minerail simulate --plot``."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True,
                              gridspec_kw={"height_ratios": [3, 1.2, 1.2]})
     t = frame["time_s"]
@@ -192,6 +184,6 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
-    _plt().close(fig)
+    pyplot().close(fig)
     atomic_write_bytes(Path(path), buf.getvalue())
     return Path(path)

@@ -275,10 +275,10 @@ OFF_SCALE = 300.0  # per cent: relative differences beyond it are drawn at the a
 
 
 def forest_figure(result: dict[str, Any]):
-    from minerail.analysis.figures import _plt
     from minerail.analysis.report import PAPER_REWARD_GAIN
+    from minerail.io import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     rows = result["rows"]
     fig, ax = plt.subplots(figsize=(11, 0.42 * len(rows) + 1.6), dpi=120)
     colors = {"base": "k", "window": "#1f77b4", "seeds": "#7f7f7f", "episodes": "#2ca02c",

@@ -33,6 +33,7 @@ from minerail.io import (
     atomic_write_parquet,
     atomic_write_text,
     check_folder,
+    pyplot,
     read_manifest,
 )
 
@@ -224,11 +225,7 @@ def summarise(results: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
 def sweep_figure(results: pd.DataFrame, keys: list[str]):
     """One panel per swept key: final reward (mean and 95 % CI over seeds and the other keys'
     values) against the key's values."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), dpi=120,
                              squeeze=False)
     for ax, key in zip(axes[0], keys, strict=True):

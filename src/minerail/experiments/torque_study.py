@@ -502,7 +502,8 @@ def _curve(traces: pd.DataFrame, track: str, mu0: float, torque: float):
 def fig5(traces: pd.DataFrame, mu0: float = REFERENCE_MU0):
     """Like the paper's Fig. 5: speed against time at one mu0, straight (top) and curve
     (bottom): (a) small and (b) large driving torques, (c) small and (d) large braking."""
-    from minerail.analysis.traces import _plt, speed_time_axes
+    from minerail.analysis.traces import speed_time_axes
+    from minerail.io import pyplot as _plt
 
     plt = _plt()
     groups = [((18.5, 100.0, 200.0), (0, 80)), ((300.0, 388.0), (0, 12)),
@@ -527,7 +528,8 @@ def fig5(traces: pd.DataFrame, mu0: float = REFERENCE_MU0):
 
 def fig4(traces: pd.DataFrame):
     """Like the paper's Fig. 4: the large torques at mu0 0.2 (dashed) and 0.4 (solid)."""
-    from minerail.analysis.traces import _plt, speed_time_axes
+    from minerail.analysis.traces import speed_time_axes
+    from minerail.io import pyplot as _plt
 
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(12, 8), sharey="row")
@@ -551,7 +553,7 @@ def fig4(traces: pd.DataFrame):
 def adhesion_figure(speed_mps: float = 2.0):
     """Polach's adhesion curves at mu0 0.2 and 0.4 with the adhesion each study torque needs
     on a statically loaded axle."""
-    from minerail.analysis.traces import _plt
+    from minerail.io import pyplot as _plt
     from minerail.physics.adhesion import creep_curve
     from minerail.physics.params import GRAVITY_MPS2, VehicleParams, polach_coefficients
 

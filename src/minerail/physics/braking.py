@@ -161,7 +161,7 @@ def braking_sweep(cfg, speeds=(1.0, 2.0, 2.83), grades=(0.0, -5.0, -10.0),
 def sweep_figure(table):
     """Braking distance against speed for each car count and mu0 (columns: grade), with the
     regulation's limits."""
-    from minerail.analysis.traces import _plt
+    from minerail.io import pyplot as _plt
 
     plt = _plt()
     grades = sorted(table.grade_permille.unique(), reverse=True)

@@ -203,7 +203,7 @@ def envelope_figure(vehicle=None):
     tractive force, hourly rating, maximum speed)."""
     import numpy as np
 
-    from minerail.analysis.traces import _plt
+    from minerail.io import pyplot as _plt
     from minerail.physics.params import VehicleParams
 
     v = vehicle or VehicleParams()
