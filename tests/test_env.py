@@ -215,7 +215,7 @@ def test_continuous_action_is_smoothed_and_reported():
 # --- episode ends -----------------------------------------------------------------------------
 
 def test_end_destination():
-    env = MineLocoEnv(config=menvs.mine_loco.load_config(
+    env = MineLocoEnv(config=load_config(
         "clear", ["mdp.initial_position_m=149.8"]))
     obs, info = env.reset(seed=0)
     assert info["state_name"] == "to_the_end"
@@ -254,7 +254,7 @@ def test_end_destination_over_the_whole_route():
 
 def test_end_rollback():
     # the ideal reversible torque source (paper-ideal): -300 Nm from rest drives backwards
-    env = MineLocoEnv(config=menvs.mine_loco.load_config("clear", ["vehicle.model='ideal'"]))
+    env = MineLocoEnv(config=load_config("clear", ["vehicle.model='ideal'"]))
     env.reset(seed=0)
     for _ in range(1000):
         obs, r, term, trunc, info = env.step(0)

@@ -1,9 +1,16 @@
 """The resolved configuration of a run: presets, TOML files and ``--set key=value`` overrides.
 
 A scenario file (``configs/*.toml``) has tables ``[vehicle]``, ``[adhesion]``, ``[integrator]``,
-``[track]`` (with ``[[track.sections]]``), ``[mdp]``, ``[reward]``, ``[scenario]``,
-``[training]`` and ``[backend]``. Every table is optional and defaults to the paper's values;
-unknown keys are rejected by name. A file may start from another preset with ``base = "paper"``.
+``[consist]``, ``[track]`` (with ``[[track.sections]]``), ``[mdp]``, ``[reward]``,
+``[scenario]``, ``[training]`` and ``[backend]``. Every table is optional and defaults to the
+paper's values; unknown keys are rejected by name. A file may start from another preset with
+``base = "paper"``.
+
+The configuration sits above the layers whose parameters it composes (physics, scenarios,
+co-simulation backends, the control task) and below the environments, agents, experiments and
+commands that read it: each table is the typed record its layer defines, and a :class:`Config`
+holds one of each as a typed field. A command resolves it once (:func:`resolve`, from
+``--config`` and ``--set``) and passes the :class:`Config` down.
 """
 
 from __future__ import annotations
@@ -13,11 +20,14 @@ import dataclasses
 import hashlib
 import json
 import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from minerail.control.task import MDPParams, RewardParams
+from minerail.cosim.backend import BackendParams
 from minerail.errors import ConfigError
 from minerail.physics.params import (
     AdhesionParams,
@@ -26,43 +36,80 @@ from minerail.physics.params import (
     VehicleParams,
 )
 from minerail.physics.track import Track
-from minerail.records import build
+from minerail.records import build, param
+from minerail.scenarios.obstacles import ScenarioParams
 
-SECTION_TYPES: dict[str, type] = {
+#: exploration schedules (docs/learning.md; the paper's eqs. 4 to 6 and two for comparison)
+SCHEDULES = ("ieg", "linear", "constant", "exponential")
+#: the training loops: the fused compiled loop, the Gymnasium env, or auto
+TRAINING_PATHS = ("auto", "fused", "gym")
+
+
+@dataclass(frozen=True)
+class TrainingParams:
+    """Tabular Q-learning settings (``[training]``, paper Table 5); the CLI's options override
+    them."""
+
+    schedule: str = param("ieg", choices=SCHEDULES, doc="exploration schedule (paper eqs. 4 "
+                          "to 6; docs/learning.md)")
+    episodes: int = param(500, 1, 10_000_000, "episodes per run (paper: 500)")
+    seed: int = param(0, 0, 2**63 - 1, "run seed: scenarios and the agent's draws")
+    alpha: float = param(0.2, 0.0, 1.0, "learning rate (paper: 0.2)", lo_open=True)
+    gamma: float = param(0.8, 0.0, 1.0, "discount factor (paper: 0.8)")
+    eps_initial: float = param(0.01, 0.0, 1.0, "paper's initial_epsilon (an exploitation "
+                               "probability in our reading)")
+    eps_final: float = param(1.0, 0.0, 1.0, "paper's final_epsilon")
+    eps_constant_level: float = param(0.5, 0.0, 1.0, "constant schedule: g(x)")
+    eps_decay_rate: float = param(5.0, 0.0, 1000.0, "exponential schedule: g = exp(-rate x)")
+    bootstrap_on_terminal: bool = param(False, doc="bootstrap from the state after a "
+                                        "termination too (off: Q(terminal) = 0)")
+    extreme_reward: float = param(1e6, 0.0, 1e300, "a step reward beyond +-this marks the "
+                                  "episode failed (Algorithm 2's extreme values)", lo_open=True)
+    checkpoint_every: int = param(25, 0, 10_000_000, "episodes between checkpoints (0: only "
+                                  "at the end)")
+    trace_every: int = param(50, 0, 10_000_000, "keep the per-step trace of every Nth "
+                             "episode (0: none)")
+    trace_last: bool = param(True, doc="also keep the last episode's trace")
+    path: str = param("auto", choices=TRAINING_PATHS, doc="fused compiled loop, Gymnasium "
+                      "env, or auto (fused for the built-in backend)")
+
+
+#: every table of a scenario file and the record it builds (the typed fields of Config)
+SECTIONS: dict[str, type] = {
     "vehicle": VehicleParams,
     "adhesion": AdhesionParams,
     "integrator": IntegratorParams,
     "consist": ConsistParams,
+    "mdp": MDPParams,
+    "reward": RewardParams,
+    "scenario": ScenarioParams,
+    "training": TrainingParams,
+    "backend": BackendParams,
 }
-
-
-def _extra_sections() -> dict[str, type]:
-    """Tables defined by higher layers (the MDP, scenarios, training, co-simulation), imported
-    here lazily so that the physics can be used alone. Add a new table here."""
-    from minerail.control.task import MDPParams, RewardParams
-    from minerail.cosim.backend import BackendParams
-    from minerail.experiments.settings import TrainingParams
-    from minerail.scenarios.obstacles import ScenarioParams
-
-    return {"mdp": MDPParams, "reward": RewardParams, "scenario": ScenarioParams,
-            "training": TrainingParams, "backend": BackendParams}
 
 
 @dataclass(frozen=True)
 class Config:
-    """A whole scenario: every section built and validated."""
+    """A whole scenario: every table built and validated, each a typed field."""
 
     name: str
     description: str
     track: Track
-    sections: dict[str, Any] = field(default_factory=dict)
+    vehicle: VehicleParams
+    adhesion: AdhesionParams
+    integrator: IntegratorParams
+    consist: ConsistParams
+    mdp: MDPParams
+    reward: RewardParams
+    scenario: ScenarioParams
+    training: TrainingParams
+    backend: BackendParams
     raw: dict[str, Any] = field(default_factory=dict)
 
-    def __getattr__(self, item: str) -> Any:
-        sections = object.__getattribute__(self, "sections")
-        if item in sections:
-            return sections[item]
-        raise AttributeError(item)
+    @property
+    def sections(self) -> dict[str, Any]:
+        """The tables' records by table name (in :data:`SECTIONS` order)."""
+        return {key: getattr(self, key) for key in SECTIONS}
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"name": self.name, "description": self.description}
@@ -81,6 +128,16 @@ class Config:
         for key, value in overrides.items():
             _set_path(raw, key.replace("__", "."), value)
         return from_mapping(raw, name=self.name)
+
+    def with_track(self, track: Mapping[str, Any]) -> Config:
+        """A new config with the ``[track]`` table ``track`` (validated like a file's)."""
+        raw = copy.deepcopy(self.raw)
+        raw["track"] = copy.deepcopy(dict(track))
+        return from_mapping(raw, name=self.name)
+
+
+#: what :func:`resolve` accepts
+ConfigSource = Config | str | Path | Mapping[str, Any] | None
 
 
 def preset_names() -> list[str]:
@@ -205,8 +262,7 @@ def from_mapping(raw: dict[str, Any], name: str | None = None) -> Config:
     if not isinstance(track_raw, dict):
         raise ConfigError("track must be a table with [[track.sections]].")
     track = Track.from_mapping(track_raw, "track", name=name)
-    types = dict(SECTION_TYPES)
-    types.update(_extra_sections())
+    types = SECTIONS
     unknown = sorted(set(raw) - set(types))
     if unknown:
         allowed = ", ".join(["description", "track", *sorted(types)])
@@ -215,7 +271,7 @@ def from_mapping(raw: dict[str, Any], name: str | None = None) -> Config:
         if key in raw and not isinstance(raw[key], dict):
             raise ConfigError(f"[{key}] must be a table of keys, not {raw[key]!r}.")
     sections = {key: build(cls, raw.get(key), key) for key, cls in types.items()}
-    cfg = Config(name=name, description=description, track=track, sections=sections, raw=keep)
+    cfg = Config(name=name, description=description, track=track, raw=keep, **sections)
     for rec in sections.values():
         check = getattr(rec, "check_against", None)
         if check is not None:
@@ -226,25 +282,40 @@ def from_mapping(raw: dict[str, Any], name: str | None = None) -> Config:
 
 def _check_sizes(cfg: Config) -> None:
     """Sizes that must fit in memory, refused before any array is made."""
-    m = cfg.sections.get("mdp")
-    if m is not None:
-        n = (m.torque_max_nm - m.torque_min_nm) / m.torque_step_nm + 1
-        if n > MAX_ACTIONS:
-            raise ConfigError(f"mdp.torque_step_nm = {m.torque_step_nm:g} makes {n:,.0f} torque "
-                              f"actions over [{m.torque_min_nm:g}, {m.torque_max_nm:g}] N m; "
-                              f"allowed at most {MAX_ACTIONS:,} (a step of at least "
-                              f"{(m.torque_max_nm - m.torque_min_nm) / (MAX_ACTIONS - 1):.3g}).")
+    m = cfg.mdp
+    n = (m.torque_max_nm - m.torque_min_nm) / m.torque_step_nm + 1
+    if n > MAX_ACTIONS:
+        raise ConfigError(f"mdp.torque_step_nm = {m.torque_step_nm:g} makes {n:,.0f} torque "
+                          f"actions over [{m.torque_min_nm:g}, {m.torque_max_nm:g}] N m; "
+                          f"allowed at most {MAX_ACTIONS:,} (a step of at least "
+                          f"{(m.torque_max_nm - m.torque_min_nm) / (MAX_ACTIONS - 1):.3g}).")
 
 
-def load_config(
-    source: str | Path | None = "paper", overrides: list[str] | tuple[str, ...] = ()
-) -> Config:
+def load_config(source: str | Path | None = "paper", overrides: Sequence[str] = ()) -> Config:
     """Resolve a preset name or TOML file plus ``key=value`` overrides into a validated Config."""
     raw = load_raw(source if source is not None else "paper")
     for text in overrides:
         key, value = parse_override(text)
         _set_path(raw, key, value)
     return from_mapping(raw)
+
+
+def resolve(config: ConfigSource = "paper", overrides: Sequence[str] = ()) -> Config:
+    """The one resolver: a Config from a Config, a preset name, a TOML file or a raw mapping
+    (None: ``paper``), with ``key=value`` overrides (``--set``) applied. Commands call it once
+    with ``--config`` and ``--set``; everything below takes the Config it returns."""
+    if isinstance(config, Config):
+        return config.replace(**dict(parse_override(t) for t in overrides)) if overrides \
+            else config
+    if config is None or isinstance(config, str | Path):
+        return load_config(config, overrides)
+    if isinstance(config, Mapping):
+        raw = copy.deepcopy(dict(config))
+        for text in overrides:
+            _set_path(raw, *parse_override(text))
+        return from_mapping(raw)
+    raise ConfigError(f"config = {config!r} must be a preset name, a TOML file, a mapping or a "
+                      "Config.")
 
 
 def track_from(source: str | Path) -> Track:

@@ -19,6 +19,7 @@ import hashlib
 import json
 import os
 import re
+import sys
 import tempfile
 import zipfile
 from io import BytesIO
@@ -91,6 +92,11 @@ def json_default(obj: Any) -> Any:
 def json_text(data: Any, indent: int = 2) -> str:
     """``data`` as JSON text: sorted keys, NumPy values as plain numbers, a final newline."""
     return json.dumps(data, indent=indent, sort_keys=True, default=json_default) + "\n"
+
+
+def print_json(data: Any) -> None:
+    """``data`` as JSON text on standard output."""
+    sys.stdout.write(json_text(data))
 
 
 def atomic_write_json(path: str | Path, data: Any, indent: int = 2) -> None:

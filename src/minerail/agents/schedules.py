@@ -25,9 +25,8 @@ import math
 
 import numpy as np
 
+from minerail.config import SCHEDULES as KINDS
 from minerail.errors import ConfigError
-
-KINDS = ("ieg", "linear", "constant", "exponential")
 
 
 def shape(kind: str, x: float, constant_level: float = 0.5, decay_rate: float = 5.0) -> float:

@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import sys
 import tempfile
 from pathlib import Path
-from typing import Any
 
 from minerail.errors import ConfigError
 
@@ -27,27 +24,10 @@ def add_quiet(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
 
-def resolve_config(args: argparse.Namespace):
-    from minerail.config import load_config
-
-    return load_config(args.config, args.overrides)
-
-
 def subparser(sub, name: str, help_text: str, examples: str) -> argparse.ArgumentParser:
     return sub.add_parser(name, help=help_text, description=help_text,
                           epilog="examples:\n" + examples,
                           formatter_class=argparse.RawDescriptionHelpFormatter)
-
-
-def print_json(data: Any) -> None:
-    json.dump(data, sys.stdout, indent=2, sort_keys=True, default=_json_default)
-    sys.stdout.write("\n")
-
-
-def _json_default(obj: Any) -> Any:
-    from minerail.io import json_default
-
-    return json_default(obj)
 
 
 #: positional and renamed arguments, for messages

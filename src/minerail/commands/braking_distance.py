@@ -6,8 +6,9 @@ import argparse
 import math
 from pathlib import Path
 
-from minerail.commands._common import add_config_options, add_quiet, print_json, subparser
+from minerail.commands._common import add_config_options, add_quiet, subparser
 from minerail.errors import ConfigError
+from minerail.io import print_json
 
 MAX_SPEED_MPS = 20.0
 MAX_GRADE_PERMILLE = 100.0
@@ -51,7 +52,7 @@ def register(sub) -> None:
 def _prepare(args: argparse.Namespace):
     import dataclasses
 
-    from minerail.config import load_config
+    from minerail.config import resolve
     from minerail.physics.params import AdhesionParams
     from minerail.records import check_value
 
@@ -60,7 +61,7 @@ def _prepare(args: argparse.Namespace):
         if not 0 <= args.cars <= 60:
             raise ConfigError(f"--cars = {args.cars} is out of range; allowed [0, 60].")
         overrides.append(f"consist.cars={int(args.cars)}")
-    cfg = load_config(args.config, overrides)
+    cfg = resolve(args.config, overrides)
     if not math.isfinite(args.speed) or not 0.0 < args.speed <= MAX_SPEED_MPS:
         raise ConfigError(f"--speed = {args.speed!r} is out of range; allowed (0, "
                           f"{MAX_SPEED_MPS:g}] m/s.")

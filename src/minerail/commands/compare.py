@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from minerail.commands._common import print_json, subparser
+from minerail.commands._common import subparser
+from minerail.io import print_json
 
 
 def register(sub) -> None:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from minerail.commands._common import add_config_options, print_json, subparser
+from minerail.commands._common import add_config_options, subparser
+from minerail.io import print_json
 
 
 def register(sub) -> None:
@@ -21,9 +22,9 @@ def register(sub) -> None:
 
 
 def _show(args) -> int:
-    from minerail.config import load_config
+    from minerail.config import resolve
 
-    cfg = load_config(args.preset or args.config, args.overrides)
+    cfg = resolve(args.preset or args.config, args.overrides)
     out = cfg.to_dict()
     out["config_hash"] = cfg.hash()
     print_json(out)

@@ -6,7 +6,8 @@ import argparse
 import importlib
 import importlib.util
 
-from minerail.commands._common import add_config_options, add_quiet, print_json, subparser
+from minerail.commands._common import add_config_options, add_quiet, subparser
+from minerail.io import print_json
 
 MATRIX = "minerail.experiments.matrix"
 
@@ -74,10 +75,10 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--qtable FILE is required (or --matrix).")
     if args.episodes < 1:
         raise ConfigError(f"--episodes = {args.episodes} must be at least 1.")
-    from minerail.commands._common import resolve_config
+    from minerail.config import resolve
     from minerail.experiments.train import evaluate_qtable
 
-    cfg = resolve_config(args)
+    cfg = resolve(args.config, args.overrides)
     frame, notes = evaluate_qtable(cfg, args.qtable, args.episodes, args.seed, args.path,
                                    args.scenario_kind, args.mu0, args.shield)
     if args.out:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from minerail.commands._common import add_config_options, print_json, subparser
+from minerail.commands._common import add_config_options, subparser
+from minerail.io import print_json
 
 
 def register(sub) -> None:
@@ -44,11 +45,12 @@ def register(sub) -> None:
 
 
 def _export(args) -> int:
-    from minerail.commands._common import check_out_file, resolve_config
+    from minerail.commands._common import check_out_file
+    from minerail.config import resolve
     from minerail.cosim.export import export_fmu
 
     check_out_file(args.file, "FILE", (".fmu",))
-    cfg = resolve_config(args)
+    cfg = resolve(args.config, args.overrides)
     path = export_fmu(cfg, args.file, bundle_sources=not args.no_sources)
     print(f"wrote {path} (config {cfg.name}, FMI 2.0 co-simulation, "
           f"physics step {cfg.integrator.dt_physics_s:g} s)")
@@ -57,7 +59,7 @@ def _export(args) -> int:
 
 def _check(args) -> int:
     from minerail.commands._common import check_count
-    from minerail.config import load_config
+    from minerail.config import resolve
     from minerail.cosim.fmu import FMUBackend
     from minerail.cosim.validate import plan_from_config
     from minerail.errors import ConfigError, SimulationError
@@ -65,7 +67,7 @@ def _check(args) -> int:
     if args.steps < 1:
         raise ConfigError(f"--steps {args.steps} must be at least 1.")
     check_count("--steps", args.steps, 1, 10_000_000)
-    cfg = load_config(args.config, [*args.overrides, 'backend.kind="fmu"',
+    cfg = resolve(args.config, [*args.overrides, 'backend.kind="fmu"',
                                     f"backend.fmu_path={_toml_string(args.file)}"])
     plan = plan_from_config(cfg)
     m = cfg.mdp

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from minerail.commands._common import add_config_options, add_quiet, resolve_config, subparser
+from minerail.commands._common import add_config_options, add_quiet, subparser
 
 
 def register(sub) -> None:
@@ -47,6 +47,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from minerail.commands._common import check_training_grid
+    from minerail.config import resolve
     from minerail.experiments.reproduce import ReproduceOptions, reproduce
 
     check_training_grid(args, min_seeds=2)
@@ -56,7 +57,7 @@ def run(args) -> int:
 
         raise ConfigError(f"--schedules = {args.schedules!r} must name one or more different "
                           "schedules, e.g. linear,ieg.")
-    cfg = resolve_config(args)
+    cfg = resolve(args.config, args.overrides)
     opts = ReproduceOptions(seeds=args.seeds, first_seed=args.first_seed,
                             episodes=args.episodes,
                             schedules=tuple(s.strip() for s in args.schedules.split(",") if s),

@@ -68,11 +68,8 @@ def _list(text: str, kind, option: str):
 def run(args) -> int:
     from pathlib import Path
 
-    from minerail.experiments.sensitivity import (
-        SensitivityOptions,
-        markdown_table,
-        run_sensitivity,
-    )
+    from minerail.analysis.report import sensitivity_markdown
+    from minerail.experiments.sensitivity import SensitivityOptions, run_sensitivity
 
     opts = SensitivityOptions(
         config=args.config, overrides=tuple(args.overrides), seeds=args.seeds,
@@ -83,6 +80,6 @@ def run(args) -> int:
         action_steps=_list(args.action_steps, float, "--action-steps"),
         seed_blocks=args.seed_blocks, workers=args.workers, lanes=args.lanes, quiet=args.quiet)
     result = run_sensitivity(opts, Path(args.out))
-    print(markdown_table(result))
+    print(sensitivity_markdown(result))
     print(f"\nwrote {args.out}/sensitivity.json, .csv, .md, .png ({result['wall_s']:.0f} s)")
     return 0

@@ -6,8 +6,9 @@ import argparse
 import math
 from pathlib import Path
 
-from minerail.commands._common import add_config_options, add_quiet, print_json, subparser
+from minerail.commands._common import add_config_options, add_quiet, subparser
 from minerail.errors import ConfigError
+from minerail.io import print_json
 
 MAX_DURATION_S = 86400.0
 MAX_TRACE_ROWS = 5_000_000
@@ -172,12 +173,12 @@ def _prepare(args: argparse.Namespace) -> dict:
     import numpy as np
 
     from minerail.analysis.traces import check_png_path, check_trace_path
-    from minerail.config import load_config, track_from
+    from minerail.config import resolve, track_from
     from minerail.physics.params import AdhesionParams, IntegratorParams
     from minerail.physics.stepper import trace_rows
     from minerail.records import build, check_value
 
-    cfg = load_config(args.config, args.overrides)
+    cfg = resolve(args.config, args.overrides)
     track = cfg.track
     if args.track is not None:
         try:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from minerail.commands._common import add_config_options, add_quiet, resolve_config, subparser
+from minerail.commands._common import add_config_options, add_quiet, subparser
 
 
 def register(sub) -> None:
@@ -38,10 +38,11 @@ def run(args) -> int:
     from pathlib import Path
 
     from minerail.commands._common import check_training_grid
+    from minerail.config import resolve
     from minerail.experiments.sweep import parse_grid, run_sweep
 
     check_training_grid(args, min_seeds=1)
-    cfg = resolve_config(args)
+    cfg = resolve(args.config, args.overrides)
     items = list(args.grid)
     for name in ("alpha", "gamma", "schedule", "smoothing", "mu0", "action_step"):
         value = getattr(args, name)

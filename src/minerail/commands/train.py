@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from minerail.commands._common import add_config_options, add_quiet, print_json, subparser
+from minerail.commands._common import add_config_options, add_quiet, subparser
+from minerail.io import print_json
 
 
 def register(sub) -> None:
@@ -50,8 +51,8 @@ def _run(args: argparse.Namespace) -> int:
         MAX_EPISODES,
         check_count,
         check_out_dir,
-        resolve_config,
     )
+    from minerail.config import resolve
     from minerail.errors import ConfigError
     from minerail.experiments.train import train_run
 
@@ -69,7 +70,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.trace_every is not None:
         overrides.append(f"training.trace_every={args.trace_every}")
     args.overrides = overrides
-    cfg = resolve_config(args)
+    cfg = resolve(args.config, args.overrides)
     t = cfg.training
     schedule = args.schedule or t.schedule
     seed = t.seed if args.seed is None else args.seed

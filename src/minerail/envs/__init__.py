@@ -35,9 +35,10 @@ def register_envs() -> None:
 
 def max_episode_steps(config: Any = "paper") -> int:
     """The time limit in steps for a config: ceil(run_time_s / dt_control_s)."""
-    from minerail.envs.mine_loco import episode_steps, resolve_config
+    from minerail.config import resolve
+    from minerail.envs.mine_loco import episode_steps
 
-    return episode_steps(resolve_config(config))
+    return episode_steps(resolve(config))
 
 
 def make(config: Any = "paper", **kwargs: Any):

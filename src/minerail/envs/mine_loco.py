@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from minerail.config import Config, load_config
+from minerail.config import Config, resolve
 from minerail.control import rewards as rw
 from minerail.control import states as st
 from minerail.control.sim import TaskSim
@@ -31,15 +31,6 @@ from minerail.records import check_value
 OBSERVATION_MODES = ("paper", "continuous")
 ACTION_MODES = ("paper", "continuous", "an integer grid step in Nm")
 _MU0_META = {f.name: f for f in dataclasses.fields(AdhesionParams)}["mu0"].metadata
-
-
-def resolve_config(config: str | Path | Config | None) -> Config:
-    """A Config from a preset name, a TOML path or a Config."""
-    if isinstance(config, Config):
-        return config
-    if config is None or isinstance(config, str | Path):
-        return load_config("paper" if config is None else config)
-    raise ConfigError(f"config = {config!r} must be a preset name, a TOML file path or a Config.")
 
 
 def check_mu0(mu0: Any, where: str = "mu0") -> float:
@@ -179,7 +170,7 @@ class MineLocoEnv(gym.Env):
         smoothing_threshold_nm: float | None = None,
         backend=None,
     ):
-        cfg = resolve_config(config)
+        cfg = resolve(config)
         if observation not in OBSERVATION_MODES:
             raise ConfigError(f"observation = {observation!r} is not allowed; choose one of "
                               f"{', '.join(map(repr, OBSERVATION_MODES))}.")

@@ -40,7 +40,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from minerail.config import Config
+from minerail.config import Config, resolve
 from minerail.control import rewards as rw
 from minerail.control.shield import (
     N_COUNTERS,
@@ -60,7 +60,7 @@ from minerail.control.task import (
     task_pre,
 )
 from minerail.envs.features import N_FEATURES, features
-from minerail.envs.mine_loco import MineLocoEnv, episode_steps, reset_options, resolve_config
+from minerail.envs.mine_loco import MineLocoEnv, episode_steps, reset_options
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, integrate_rows, lane_scratch
 
@@ -204,7 +204,7 @@ class MineLocoVectorEnv(VectorEnv):
         elif not isinstance(autoreset_mode, AutoresetMode):
             raise ConfigError(f"autoreset_mode = {autoreset_mode!r} is not allowed; choose "
                               f"one of {', '.join(_AUTORESET)}.")
-        cfg = resolve_config(config)
+        cfg = resolve(config)
         if cfg.backend.kind != "builtin":
             raise ConfigError(f"backend.kind = {cfg.backend.kind!r}: the vector env steps the "
                               "built-in physics only; use gymnasium.vector.SyncVectorEnv over "

@@ -19,7 +19,7 @@ import importlib
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ from minerail.agents.qlearning import QLearningAgent, run_episode
 from minerail.agents.qtable import save_qtable
 from minerail.agents.schedules import KINDS, exploration
 from minerail.analysis.metrics import MetricsStore, episode_metrics, summarize
+from minerail.config import resolve
 from minerail.control import rewards as rw
 from minerail.control import states as st
 from minerail.control.task import END_NAMES, END_SIM_ERROR, END_TIME_LIMIT
@@ -115,20 +116,6 @@ def _shield_module():
     return mod
 
 
-def resolve_config(cfg) -> Any:
-    """A Config from a Config, a preset name, a TOML path or a raw mapping."""
-    from minerail.config import Config, from_mapping, load_config
-
-    if isinstance(cfg, Config):
-        return cfg
-    if cfg is None or isinstance(cfg, str | Path):
-        return load_config(cfg or "paper")
-    if isinstance(cfg, Mapping):
-        return from_mapping(dict(cfg))
-    raise ConfigError(f"config {cfg!r} must be a Config, a preset name, a TOML file or a "
-                      "mapping.")
-
-
 def choose_path(cfg, requested: str | None, shield: bool) -> str:
     path = requested or cfg.training.path
     if path not in ("auto", "fused", "gym"):
@@ -209,7 +196,7 @@ def run_status(cfg, schedule: str, episodes: int, seed: int, out: str | Path,
     match their recorded hashes or rows (train it again after :func:`runio.clear_run`);
     ("other", why) a run of other settings (refuse to reuse the folder)."""
     out = Path(out)
-    run_cfg = effective_config(resolve_config(cfg), schedule, episodes, seed)
+    run_cfg = effective_config(resolve(cfg), schedule, episodes, seed)
     t = run_cfg.training
     try:
         manifest = read_manifest(out)
@@ -245,7 +232,7 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
     """
     if algo not in ALGOS:
         raise ConfigError(f"--algo {algo!r} is not allowed; choose one of {', '.join(ALGOS)}.")
-    cfg = effective_config(resolve_config(cfg), schedule, episodes, seed)
+    cfg = effective_config(resolve(cfg), schedule, episodes, seed)
     t = cfg.training
     out = Path(out_dir)
     if algo != "qlearning":
@@ -287,7 +274,7 @@ def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
     config that the fused trainer cannot run (an external backend, ``training.path = "gym"``)
     trains the runs one after the other with :func:`train_run`. Returns the runs' records in
     the order given; ``on_run_done(record)`` is called as each finishes."""
-    base = effective_config(resolve_config(cfg), None, episodes, None)
+    base = effective_config(resolve(cfg), None, episodes, None)
     keys = [(str(sched), int(seed)) for sched, seed, _ in runs]
     if len(set(keys)) != len(keys):
         raise ConfigError("train_group: a (schedule, seed) pair is given twice.")
@@ -637,11 +624,11 @@ def _result(manifest: dict[str, Any], out: Path) -> dict[str, Any]:
 def _train_deep(cfg, algo: str, seed: int, out: Path, timesteps: int | None,
                 quiet: bool, shield: bool = False) -> dict[str, Any]:
     try:
-        sb3 = importlib.import_module("minerail.agents.sb3")
+        deep = importlib.import_module("minerail.experiments.deep")
     except ModuleNotFoundError as exc:
-        raise ConfigError(f"--algo {algo} needs minerail.agents.sb3 and the 'deep' extra "
+        raise ConfigError(f"--algo {algo} needs minerail.experiments.deep and the 'deep' extra "
                           f"(pip install 'minerail[deep]'); missing: {exc.name}.") from None
-    return sb3.train_sb3(cfg, algo, seed, out, timesteps, quiet, shield=shield)
+    return deep.train_sb3(cfg, algo, seed, out, timesteps, quiet, shield=shield)
 
 
 # --- evaluation of a saved Q-table ---------------------------------------------------------
@@ -655,7 +642,7 @@ def evaluate_qtable(cfg, qtable: str | Path, episodes: int = 10, seed: int = 0,
 
     if episodes < 1:
         raise ConfigError(f"--episodes = {episodes} must be at least 1.")
-    cfg = resolve_config(cfg)
+    cfg = resolve(cfg)
     q, meta = load_qtable(qtable)
     run_path = choose_path(cfg, path, shield)
     trainer = make_trainer(cfg, run_path, shield, mu0=mu0)

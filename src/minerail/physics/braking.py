@@ -148,9 +148,7 @@ def braking_sweep(cfg, speeds=(1.0, 2.0, 2.83), grades=(0.0, -5.0, -10.0),
 
     rows = []
     for n in cars:
-        c = dataclasses.replace(cfg, sections={**cfg.sections,
-                                               "consist": dataclasses.replace(cfg.consist,
-                                                                              cars=int(n))})
+        c = dataclasses.replace(cfg, consist=dataclasses.replace(cfg.consist, cars=int(n)))
         for mu in mus:
             for g in grades:
                 for v in speeds:
