@@ -9,7 +9,7 @@ is why it is not the default."""
 import pytest
 
 from minerail.config import load_config, preset_names
-from minerail.control.scripted import scripted_returns
+from minerail.experiments.ranking import scripted_returns
 
 SEEDS = (0, 1)
 PRESETS = [p for p in preset_names() if p != "paper-literal"]

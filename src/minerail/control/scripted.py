@@ -21,24 +21,20 @@ idle, and idle above full_throttle and reverser; stop_midway lies between pi and
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping
 from typing import Any
 
-from minerail.control.baselines import PIController, run_policy
+from minerail.control.baselines import PIController
 from minerail.errors import ConfigError
 
 SCRIPTED = ("pi", "timid", "stop_midway", "idle", "full_throttle", "reverser")
 
 
 def _half_limits(cfg):
-    from minerail.config import from_mapping
-
-    raw = copy.deepcopy(cfg.raw)
-    raw["track"] = cfg.track.to_mapping()
-    for sec in raw["track"]["sections"]:
+    track = cfg.track.to_mapping()
+    for sec in track["sections"]:
         sec["speed_limit_mps"] = 0.5 * float(sec["speed_limit_mps"])
-    return from_mapping(raw, name=cfg.name)
+    return cfg.with_track(track)
 
 
 class ConstantTorque:
@@ -107,31 +103,3 @@ def make_scripted(name: str, cfg, mu0: float | None = None):
         return Reverser(cfg, mu0)
     raise ConfigError(f"scripted controller {name!r} is not known; choose one of "
                       f"{', '.join(SCRIPTED)}.")
-
-
-def scripted_returns(cfg, names=SCRIPTED, seeds=(0, 1, 2), scenario: str | None = None,
-                     mu0: float | None = None, observation: str = "paper",
-                     action: str = "paper") -> dict[str, dict[str, Any]]:
-    """Mean return and end reasons of each scripted controller over the seeded episodes of
-    the environment made from ``cfg`` (``reset(seed=s)`` for each seed; ``scenario`` fixes
-    the obstacle family)."""
-    from minerail.envs import make
-
-    out: dict[str, dict[str, Any]] = {}
-    env = make(cfg, observation=observation, action=action, mu0=mu0)
-    try:
-        for name in names:
-            policy = make_scripted(name, cfg, mu0)
-            if hasattr(policy, "bind"):
-                policy.bind(env)
-            returns, ends = [], []
-            for s in seeds:
-                options = {"scenario": scenario} if scenario is not None else None
-                res = run_policy(env, policy, seed=int(s), options=options)
-                returns.append(float(res["return"]))
-                ends.append(str(res["end_reason"]))
-            out[name] = {"mean_return": sum(returns) / len(returns), "returns": returns,
-                         "ends": ends}
-    finally:
-        env.close()
-    return out
