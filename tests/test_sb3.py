@@ -17,6 +17,7 @@ from minerail.analysis.metrics import COLUMN_NAMES  # noqa: E402
 from minerail.cli import main as cli  # noqa: E402
 from minerail.config import load_config  # noqa: E402
 from minerail.errors import ConfigError  # noqa: E402
+from minerail.experiments.deep import evaluate_batch, train_sb3  # noqa: E402
 
 
 @pytest.mark.parametrize("algo", deep.ALGOS)
@@ -54,7 +55,7 @@ def test_action_repeat_sums_rewards_and_stops_at_the_end():
 @pytest.mark.parametrize("algo", deep.ALGOS)
 def test_tiny_training_saves_and_evaluates(algo, tmp_path):
     cfg = load_config("paper")
-    res = deep.train_sb3(cfg, algo, seed=1, out_dir=tmp_path / algo, timesteps=300,
+    res = train_sb3(cfg, algo, seed=1, out_dir=tmp_path / algo, timesteps=300,
                          quiet=True, eval_episodes=2)
     run = tmp_path / algo
     assert (run / "model.zip").exists() and res["files"]["model"].endswith("model.zip")
@@ -65,14 +66,14 @@ def test_tiny_training_saves_and_evaluates(algo, tmp_path):
                                      "sac": "SACPolicy"}[algo]
     assert manifest["files"]["policy_sha256"]
     rngs = [np.random.default_rng(s) for s in (5, 6)]
-    rows = deep.evaluate_batch(run, cfg, rngs, "standing", 0.3)
+    rows = evaluate_batch(run, cfg, rngs, "standing", 0.3)
     assert len(rows) == 2
     for row, shield in rows:
         assert shield is None
         assert set(COLUMN_NAMES) <= set(row)
         assert row["mu0"] == 0.3 and row["steps"] > 0
     # the same scenarios and weights give the same episodes
-    again = deep.evaluate_batch(run, cfg, [np.random.default_rng(s) for s in (5, 6)],
+    again = evaluate_batch(run, cfg, [np.random.default_rng(s) for s in (5, 6)],
                                 "standing", 0.3)
     assert [r for r, _ in rows] == [r for r, _ in again]
 
@@ -83,7 +84,7 @@ def test_same_seed_same_weights(tmp_path):
 
     cfg = load_config("paper")
     for name in ("a", "b"):
-        deep.train_sb3(cfg, "ppo", seed=4, out_dir=tmp_path / name, timesteps=256, quiet=True,
+        train_sb3(cfg, "ppo", seed=4, out_dir=tmp_path / name, timesteps=256, quiet=True,
                        eval_episodes=1)
     ma, _ = deep.load_agent(tmp_path / "a")
     mb, _ = deep.load_agent(tmp_path / "b")
@@ -98,7 +99,7 @@ def test_loading_is_weights_only_and_refuses_foreign_folders(tmp_path, monkeypat
 
     cfg = load_config("paper")
     run = tmp_path / "run"
-    deep.train_sb3(cfg, "ppo", seed=2, out_dir=run, timesteps=256, quiet=True,
+    train_sb3(cfg, "ppo", seed=2, out_dir=run, timesteps=256, quiet=True,
                    eval_episodes=1, hyper={"policy_kwargs": {"net_arch": [16, 16]}})
     sb3_model = PPO.load(run / "model.zip", device="cpu")  # the reference: SB3's own loader
     (run / "model.zip").unlink()  # never needed to load a run
@@ -143,7 +144,7 @@ def test_bad_input(tmp_path):
     with pytest.raises(ConfigError, match="algo"):
         deep.make_env(cfg, "a2c")
     with pytest.raises(ConfigError, match="timesteps"):
-        deep.train_sb3(cfg, "ppo", out_dir=tmp_path / "x", timesteps=0)
+        train_sb3(cfg, "ppo", out_dir=tmp_path / "x", timesteps=0)
     with pytest.raises(ConfigError, match="not a deep RL run"):
         deep.load_agent(tmp_path)
 
@@ -201,7 +202,7 @@ def test_crafted_files_never_run_their_code(tmp_path):
     import shutil
 
     run = tmp_path / "run"
-    deep.train_sb3(load_config("paper"), "ppo", seed=2, out_dir=run, timesteps=128, quiet=True,
+    train_sb3(load_config("paper"), "ppo", seed=2, out_dir=run, timesteps=128, quiet=True,
                    eval_episodes=1, hyper={"policy_kwargs": {"net_arch": [8]}})
     marker = tmp_path / "payload-ran"
     crafted = tmp_path / "crafted"

@@ -210,8 +210,8 @@ def run_sb3_cell(raw_config: dict, model_dir: str, mu0: float, family: str, scen
                  seed: int, t_min_s: float, progress=None) -> list[dict[str, Any]]:
     """The episodes of one cell for a saved Stable-Baselines3 agent, stepped in lockstep so
     that one network call serves every scenario of the cell."""
-    from minerail.agents.sb3 import evaluate_batch
     from minerail.config import from_mapping
+    from minerail.experiments.deep import evaluate_batch
     from minerail.scenarios.obstacles import KINDS
 
     cfg = from_mapping(raw_config)
@@ -386,10 +386,10 @@ def _list(text: str | None, default, kind, what: str, allowed=None):
 
 
 def _resolve_args(args) -> dict[str, Any]:
-    from minerail.commands._common import resolve_config
+    from minerail.config import resolve
     from minerail.envs.mine_loco import check_mu0
 
-    cfg = resolve_config(args)
+    cfg = resolve(args.config, args.overrides)
     allowed = (*DEFAULT_CONTROLLERS, "pi+shield", "car_following+shield")
     controllers = _list(getattr(args, "controllers", None), DEFAULT_CONTROLLERS, str,
                         "controllers", allowed)
@@ -578,7 +578,7 @@ def main(args: argparse.Namespace) -> int:
     opts = _resolve_args(args)
     res = run_matrix(opts)
     if getattr(args, "json", False):
-        from minerail.commands._common import print_json
+        from minerail.io import print_json
 
         print_json({"out_dir": res["out_dir"], "episodes": res["episodes"],
                     "summary": res["summary"].to_dict(orient="records")})

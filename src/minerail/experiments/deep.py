@@ -1,0 +1,279 @@
+"""Training and evaluation runs of the Stable-Baselines3 agents of :mod:`minerail.agents.sb3`
+(the optional ``deep`` extra): a run folder with the policy's weights, the learning curve,
+the greedy evaluation's metrics and a ``manifest.json``. Evaluation uses the task's
+per-episode metrics (:func:`minerail.analysis.metrics.episode_metrics`), the same as every
+other controller's."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from minerail.agents.sb3 import (
+    DQN_GRID_NM,
+    MANIFEST,
+    MODEL_FILE,
+    POLICY_FILE,
+    algo_class,
+    default_action_repeat,
+    default_reward_scale,
+    default_timesteps,
+    hyperparameters,
+    load_agent,
+    make_vec_env,
+    save_policy,
+)
+from minerail.analysis.metrics import CODES, episode_metrics, summarize
+from minerail.control.rewards import N_TERMS
+from minerail.envs.mine_loco import episode_steps
+from minerail.envs.vector import MineLocoVectorEnv
+from minerail.errors import ConfigError
+from minerail.experiments.runio import environment_record
+from minerail.io import file_sha256, pyplot, write_json, write_parquet
+
+EVAL_EPISODES = 5
+METRICS = "metrics.parquet"
+CURVE = "learning_curve.parquet"
+CURVE_PNG = "learning_curve.png"
+CURVE_SCENARIOS = 10
+
+
+def _curve_point(model, cfg, manifest, rngs, env_steps: int, wall_s: float) -> dict[str, Any]:
+    """Greedy outcomes of ``model`` on the fixed curve scenarios (one per generator), behind
+    the shield if it was trained behind it (the controller it learned to be)."""
+    rows = [r for r, _ in evaluate_model(model, manifest, cfg, rngs,
+                                         shield=bool(manifest["shield"]))]
+    arrived = [r for r in rows if r["destination_reached"]]
+    return {"env_steps": int(env_steps), "wall_s": float(wall_s),
+            "arrival_rate": len(arrived) / len(rows),
+            "collision_rate": sum(r["collisions"] > 0 for r in rows) / len(rows),
+            "mean_return": float(np.mean([r["return"] for r in rows])),
+            "mean_trip_time_s": (float(np.mean([r["trip_time_s"] for r in arrived]))
+                                 if arrived else math.nan),
+            "episodes": len(rows)}
+
+
+def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
+              timesteps: int | None = None, quiet: bool = False,
+              action_repeat: int | None = None,
+              eval_episodes: int = EVAL_EPISODES, shield: bool = False,
+              n_envs: int | None = None, curve_points: int = 10,
+              curve_scenarios: int = CURVE_SCENARIOS,
+              hyper: dict[str, Any] | None = None,
+              reward_scale: float | None = None, near: bool = True) -> dict[str, Any]:
+    """Train ``algo`` on ``cfg``'s task for ``timesteps`` environment steps (10 ms control
+    steps, summed over the lanes; each decision of the agent is ``action_repeat`` of them) on
+    the native vector env, behind the shield if ``shield``; write ``model.zip``,
+    ``learning_curve.parquet`` and ``.png`` (greedy outcomes on ``curve_scenarios`` fixed
+    scenarios at ``curve_points`` points of the training), ``metrics.parquet`` (greedy
+    evaluation on ``eval_episodes`` new scenarios) and ``manifest.json`` into ``out_dir``."""
+    import torch
+
+    cls = algo_class(algo)
+    steps = default_timesteps(algo) if timesteps is None else int(timesteps)
+    if action_repeat is None:
+        action_repeat = default_action_repeat(algo)
+    if steps < 1:
+        raise ConfigError(f"--timesteps = {steps} must be at least 1.")
+    if curve_points < 0 or curve_scenarios < 1:
+        raise ConfigError("curve_points must be >= 0 and curve_scenarios >= 1.")
+    out = Path(out_dir)
+    if (out / MANIFEST).exists():
+        raise ConfigError(f"--out {str(out)!r} already holds a run; choose another --out.")
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)  # one core per run: runs are parallel, not threads
+    scale = default_reward_scale(algo) if reward_scale is None else float(reward_scale)
+    venv = make_vec_env(cfg, algo, n_envs, action_repeat=action_repeat, shield=shield,
+                        reward_scale=scale, near=near)
+    venv.seed(int(seed))
+    venv.action_space.seed(int(seed))
+    hyper = {**hyperparameters(algo), **(hyper or {})}
+    model = cls("MlpPolicy", venv, seed=int(seed), device="cpu", verbose=0, **hyper)
+    manifest = {
+        "kind": "minerail-sb3", "complete": False, "algo": algo, "seed": int(seed),
+        "timesteps": steps, "timesteps_unit": "environment steps (10 ms control steps)",
+        "action_repeat": int(action_repeat), "n_envs": venv.num_envs, "shield": bool(shield),
+        "reward_scale": scale,
+        "action": "grid" if algo == "dqn" else "continuous",
+        "dqn_grid_nm": DQN_GRID_NM if algo == "dqn" else None,
+        "observation": "continuous, scaled to [-1, 1] from the feature bounds",
+        "near_features": bool(near),
+        "hyperparameters": hyper, "config": cfg.to_dict(), "config_hash": cfg.hash(),
+        "files": {"model": MODEL_FILE, "metrics": METRICS, "learning_curve": CURVE},
+        "created_unix": time.time(), **environment_record(),
+    }
+    curve_rng = np.random.default_rng(int(seed) + 2 * 10**6)
+    curve_seeds = [int(curve_rng.integers(2**63)) for _ in range(curve_scenarios)]
+    curve: list[dict[str, Any]] = []
+    every = steps / curve_points if curve_points else math.inf
+    t0 = time.perf_counter()
+
+    ends: dict[str, int] = {}  # training episodes' ends since the last curve point
+
+    def point() -> None:
+        rngs = [np.random.default_rng(s) for s in curve_seeds]
+        curve.append(_curve_point(model, cfg, manifest, rngs, venv.venv.env_steps,
+                                  time.perf_counter() - t0))
+        done = sum(ends.values())
+        curve[-1]["train_episodes"] = done
+        curve[-1]["train_arrival_rate"] = ends.get("destination", 0) / done if done else math.nan
+        curve[-1]["train_ends"] = json.dumps(dict(sorted(ends.items())))
+        ends.clear()
+        if not quiet:
+            c = curve[-1]
+            print(f"{algo}: {c['env_steps']:,} env steps, {c['wall_s']:.0f} s: greedy arrival "
+                  f"{c['arrival_rate']:.0%}, collisions {c['collision_rate']:.0%}, return "
+                  f"{c['mean_return']:.1f}; training episodes {c['train_ends']}",
+                  file=sys.stderr)
+
+    callback = _budget_callback(venv.venv, steps, every, point, ends)
+    model.learn(total_timesteps=steps, progress_bar=False, callback=callback)
+    if curve_points and (not curve or curve[-1]["env_steps"] != venv.venv.env_steps):
+        point()
+    train_s = time.perf_counter() - t0
+    model.save(out / MODEL_FILE)  # SB3's format, to resume with SB3; never loaded here
+    save_policy(model, out / POLICY_FILE)
+    manifest["files"]["policy"] = POLICY_FILE
+    manifest["files"]["policy_sha256"] = file_sha256(out / POLICY_FILE)
+    import pandas as pd
+
+    write_parquet(out / CURVE, pd.DataFrame(curve))
+    if curve:
+        curve_figure(pd.DataFrame(curve), out / CURVE_PNG, f"{algo.upper()} seed {seed}"
+                     + (" (shield)" if shield else ""))
+    manifest["complete"] = True
+    manifest["env_steps"] = int(venv.venv.env_steps)
+    manifest["timings"] = {"train_s": train_s}
+    write_json(out / MANIFEST, manifest)  # evaluation below loads the run through it
+    rng = np.random.default_rng(int(seed) + 10**6)  # scenarios not seen in training
+    rngs = [np.random.default_rng(rng.integers(2**63)) for _ in range(eval_episodes)]
+    results = evaluate_batch(out, cfg, rngs, shield=shield)
+    frame = pd.DataFrame([r for r, _ in results])
+    for name, labels in CODES.items():
+        frame[name] = [labels[i] for i in frame[name]]
+    write_parquet(out / METRICS, frame)
+    summary = summarize(frame, last=len(frame))
+    manifest["summary"] = summary
+    manifest["timings"]["wall_s"] = time.perf_counter() - t0
+    write_json(out / MANIFEST, manifest)
+    venv.close()
+    if not quiet:
+        print(f"{algo}: {venv.venv.env_steps:,} environment steps in {train_s:.0f} s; greedy "
+              f"evaluation on {eval_episodes} new scenarios: destination reached "
+              f"{frame['destination_reached'].mean():.0%}, collisions "
+              f"{int(frame['collisions'].sum())}", file=sys.stderr)
+    return {"out_dir": str(out), "schedule": algo, "seed": int(seed),
+            "episodes": eval_episodes, "path": "sb3", "summary": summary,
+            "timings": manifest["timings"],
+            "files": {"model": str(out / MODEL_FILE), "metrics": str(out / METRICS),
+                      "learning_curve": str(out / CURVE), "manifest": str(out / MANIFEST)}}
+
+
+def _budget_callback(venv, budget: int, every: float, point, ends: dict[str, int]):
+    """An SB3 callback that stops training once the vector env has taken ``budget`` control
+    steps, calls ``point()`` each time another ``every`` of them have passed and counts the
+    training episodes' end reasons into ``ends``."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Budget(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.next_point = every
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", ()):
+                if "end_reason" in info:
+                    ends[info["end_reason"]] = ends.get(info["end_reason"], 0) + 1
+            if venv.env_steps >= self.next_point and venv.env_steps < budget:
+                point()
+                while self.next_point <= venv.env_steps:
+                    self.next_point += every
+            return venv.env_steps < budget
+
+    return Budget()
+
+
+def curve_figure(frame, path: str | Path, title: str) -> None:
+    """Greedy arrival and collision rates and the mean return against environment steps."""
+    plt = pyplot()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
+    x = frame["env_steps"] / 1e6
+    a1.plot(x, 100 * frame["arrival_rate"], "o-", label="arrival")
+    a1.plot(x, 100 * frame["collision_rate"], "s-", label="collision")
+    a1.set(xlabel="environment steps (millions)", ylabel="% of greedy episodes", ylim=(-3, 103),
+           title=title)
+    a1.legend(loc="center right")
+    a2.plot(x, frame["mean_return"], "o-", color="C2")
+    a2.set(xlabel="environment steps (millions)", ylabel="mean return (greedy)",
+           title=f"{int(frame['episodes'].iloc[0])} fixed scenarios")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def evaluate_batch(run_dir: str | Path, cfg, rngs: Sequence[np.random.Generator],
+                   scenario: str | None = None, mu0: float | None = None,
+                   shield: bool | None = None
+                   ) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
+    """Greedy episodes of a saved agent, one per generator in ``rngs`` (each draws its
+    scenario), behind the shield if ``shield`` (None: if the agent was trained behind it).
+    Returns (metrics row, shield summary or None) per episode."""
+    model, manifest = load_agent(run_dir)
+    if shield is None:
+        shield = bool(manifest.get("shield", False))
+    return evaluate_model(model, manifest, cfg, rngs, scenario, mu0, shield)
+
+
+def evaluate_model(model, manifest: dict[str, Any], cfg, rngs: Sequence[np.random.Generator],
+                   scenario: str | None = None, mu0: float | None = None,
+                   shield: bool = False) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
+    """Greedy episodes of ``model`` (trained as ``manifest`` says), one per generator, all
+    stepped together as lanes of the native vector env so that one network call per decision
+    serves every scenario; each lane's metrics are taken the step its episode ends."""
+    import torch
+
+    torch.set_num_threads(1)
+    n = len(rngs)
+    if n == 0:
+        return []
+    algo = manifest["algo"]
+    action = DQN_GRID_NM if algo == "dqn" else "continuous"
+    venv = MineLocoVectorEnv(n, cfg, observation="continuous", action=action,
+                             action_repeat=int(manifest["action_repeat"]),
+                             scale_observation=True, shield=shield,
+                             max_episode_steps=episode_steps(cfg))
+    for env, rng in zip(venv.envs, rngs, strict=True):
+        env.np_random = rng
+    options = {k: v for k, v in (("scenario", scenario), ("mu0", mu0)) if v is not None}
+    near = bool(manifest.get("near_features", False))
+    if near:
+        from minerail.envs.sb3_vec import near_features
+
+    def observe(o):
+        return (near_features(o, venv._scale_lo, venv._scale, cfg.mdp.s_safe_m) if near
+                else o)
+
+    obs, _ = venv.reset(options=options or None)
+    obs = observe(obs)
+    rows: list[tuple[dict[str, Any], dict[str, Any] | None] | None] = [None] * n
+    zeros = np.zeros(N_TERMS)
+    while any(r is None for r in rows):
+        actions, _ = model.predict(obs, deterministic=True)
+        a = (np.asarray(actions).reshape(n).astype(np.int64) if algo == "dqn"
+             else np.asarray(actions, dtype=np.float64).reshape(n, 1))
+        obs, _, terminated, truncated, info = venv.step(a)
+        obs = observe(obs)
+        for k in np.flatnonzero(terminated | truncated).tolist():
+            if rows[k] is None:
+                summary = venv.shield_summary(k) if shield else None
+                rows[k] = (episode_metrics(venv.lane_sim(k), k + 1, 0.0,
+                                           int(info["end_reason"][k]), False, zeros, summary),
+                           summary)
+    venv.close()
+    return rows  # type: ignore[return-value]
