@@ -494,9 +494,7 @@ def _markdown(summary: dict, figures: dict[str, Path], run_dir: Path, manifest: 
         lines.append("Not run for this folder: `minerail sensitivity --out "
                      f"{run_dir.as_posix()}/sensitivity` adds it to this report.")
     else:
-        from minerail.experiments.sensitivity import markdown_table
-
-        lines += [markdown_table(sens), ""]
+        lines += [sensitivity_markdown(sens), ""]
         if (run_dir / "sensitivity" / "sensitivity.png").exists():
             lines += ["![sensitivity](sensitivity/sensitivity.png)", "",
                       f"*{_caption('sensitivity')}*", ""]
@@ -534,6 +532,34 @@ def _caption(key: str) -> str:
 
 def _pct(x) -> str:
     return "n/a" if x is None else f"{x:+.1%}"
+
+
+def _pct_finite(x) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) \
+        else f"{x:+.1%}"
+
+
+def sensitivity_markdown(result: dict[str, Any]) -> str:
+    """The sensitivity study (:mod:`minerail.experiments.sensitivity`) as a markdown table (also
+    in the reproduce report)."""
+    lines = ["| factor | level | episodes | reward window | IEG vs linear, reward (95 % CI) | "
+             "p | decision | safety index (95 % CI) | arrival IEG / linear | seeds |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        p = r.get("reward_p")
+        ai, al = r.get("arrival_ieg"), r.get("arrival_linear")
+        lines.append(
+            f"| {r['factor']} | {r['level']} | {r['episodes']} | {r['reward_window']} | "
+            f"{_pct_finite(r['reward_rel'])} [{_pct_finite(r['reward_ci_low'])}, "
+            f"{_pct_finite(r['reward_ci_high'])}]"
+            f" | {'n/a' if p is None else f'{p:.3g}'} | {r['reward_decision']} | "
+            f"{_pct_finite(r['safety_rel'])} [{_pct_finite(r['safety_ci_low'])}, "
+            f"{_pct_finite(r['safety_ci_high'])}] | "
+            f"{'n/a' if ai is None else f'{ai:.0%}'} / {'n/a' if al is None else f'{al:.0%}'} "
+            f"| {r['n_pairs']} |")
+    for note in result.get("notes", []):
+        lines += ["", f"Note: {note}"]
+    return "\n".join(lines)
 
 
 def _rate(x) -> str:

@@ -24,7 +24,6 @@ difference and its paired 95 % interval). Written into a reproduce run folder as
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +32,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from minerail.analysis.report import sensitivity_markdown
 from minerail.errors import ConfigError
 
 FACTORS = ("window", "seeds", "episodes", "smoothing", "reward", "action_step")
@@ -245,32 +245,6 @@ def evaluate_level(lv: Level, run_dir: Path, episodes: int) -> dict[str, Any]:
     return row
 
 
-def _pct(x) -> str:
-    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) \
-        else f"{x:+.1%}"
-
-
-def markdown_table(result: dict[str, Any]) -> str:
-    """The study as a markdown table (also in the reproduce report)."""
-    lines = ["| factor | level | episodes | reward window | IEG vs linear, reward (95 % CI) | "
-             "p | decision | safety index (95 % CI) | arrival IEG / linear | seeds |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in result["rows"]:
-        p = r.get("reward_p")
-        ai, al = r.get("arrival_ieg"), r.get("arrival_linear")
-        lines.append(
-            f"| {r['factor']} | {r['level']} | {r['episodes']} | {r['reward_window']} | "
-            f"{_pct(r['reward_rel'])} [{_pct(r['reward_ci_low'])}, {_pct(r['reward_ci_high'])}]"
-            f" | {'n/a' if p is None else f'{p:.3g}'} | {r['reward_decision']} | "
-            f"{_pct(r['safety_rel'])} [{_pct(r['safety_ci_low'])}, "
-            f"{_pct(r['safety_ci_high'])}] | "
-            f"{'n/a' if ai is None else f'{ai:.0%}'} / {'n/a' if al is None else f'{al:.0%}'} "
-            f"| {r['n_pairs']} |")
-    for note in result.get("notes", []):
-        lines += ["", f"Note: {note}"]
-    return "\n".join(lines)
-
-
 OFF_SCALE = 300.0  # per cent: relative differences beyond it are drawn at the axis edge
 
 
@@ -345,7 +319,7 @@ def write_outputs(result: dict[str, Any], out: Path) -> None:
     frame = pd.DataFrame(result["rows"])
     atomic_write_bytes(out / "sensitivity.csv", frame.to_csv(index=False).encode())
     atomic_write_text(out / "sensitivity.md", "# IEG against linear: sensitivity\n\n"
-                      + markdown_table(result) + "\n")
+                      + sensitivity_markdown(result) + "\n")
     fig = forest_figure(result)
     atomic_save_figure(out / "sensitivity.png", fig)
     plt.close(fig)
