@@ -54,9 +54,7 @@ def physics_mapping(cfg) -> dict:
 
 def _copy_sources(dest: Path) -> None:
     """The minerail package's sources (no caches, no binaries) into ``dest/minerail``."""
-    import minerail
-
-    root = Path(minerail.__file__).parent
+    root = Path(__file__).parent.parent  # the minerail package (not imported: it sits above)
     for src in root.rglob("*"):
         if src.is_file() and src.suffix in (".py", ".toml") and "__pycache__" not in src.parts:
             target = dest / "minerail" / src.relative_to(root)

@@ -1,0 +1,69 @@
+"""The floors of the package (issue 16): imports run one way, bottom to top.
+
+The contract lives in pyproject.toml (``[tool.importlinter]``); these tests run it in the
+default test run, so an upward import (function-local and ``TYPE_CHECKING`` ones included)
+fails the suite, and show that the check can fail."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
+#: bottom to top, as issue 16 orders them
+FLOORS = ["records : errors : io : _jitcache", "physics | scenarios", "cosim", "control",
+          "config", "envs", "agents", "analysis", "experiments", "commands", "cli"]
+
+
+def _contract() -> dict:
+    tool = tomllib.loads(PYPROJECT.read_text())["tool"]["importlinter"]
+    (contract,) = [c for c in tool["contracts"] if c["type"] == "layers"]
+    return contract
+
+
+def test_the_contract_lists_the_floors_in_the_issues_order():
+    c = _contract()
+    assert c["containers"] == ["minerail"] and c["exhaustive"] is True
+    assert c["layers"] == FLOORS[::-1]  # import-linter lists the top floor first
+
+
+def test_imports_run_one_way():
+    from importlinter.cli import lint_imports
+
+    assert lint_imports(config_filename=str(PYPROJECT), no_cache=True, no_logo=True) == 0, \
+        "an import runs up a floor or names a module of no floor: see lint-imports' report above"
+
+
+def _layers() -> list:
+    import grimp
+
+    out = []
+    for floor in _contract()["layers"]:
+        sep = "|" if "|" in floor else ":"
+        out.append(grimp.Layer(*[m.strip() for m in floor.split(sep)],
+                               independent=sep == "|"))
+    return out
+
+
+def test_an_upward_import_is_caught_even_inside_a_function():
+    import grimp
+
+    graph = grimp.build_graph("minerail", cache_dir=None)
+    assert not graph.find_illegal_dependencies_for_layers(_layers(), {"minerail"})
+    # grimp reads every import statement, function-local ones too: a lazy import of the
+    # command layer from the physics is an upward arrow like any other
+    graph.add_import(importer="minerail.physics.braking", imported="minerail.commands._common",
+                     line_number=1, line_contents="from minerail.commands._common import x")
+    (dep,) = graph.find_illegal_dependencies_for_layers(_layers(), {"minerail"})
+    assert (dep.importer, dep.imported) == ("minerail.physics", "minerail.commands")
+
+
+@pytest.mark.parametrize("module", ["minerail.physics.dynamics", "minerail.control.task",
+                                    "minerail.cosim.backend", "minerail.scenarios.obstacles"])
+def test_nothing_below_the_config_imports_it(module):
+    import grimp
+
+    graph = grimp.build_graph("minerail", cache_dir=None)
+    assert "minerail.config" not in graph.find_upstream_modules(module)
