@@ -1,4 +1,4 @@
-"""Action smoothing (paper Fig. 7b, steps 1 to 3; SPEC 4.3).
+"""Action smoothing (paper Fig. 7b, steps 1 to 3; docs/mdp.md "Action smoothing").
 
 If the proposed torque differs from the last applied one by more than the threshold, the
 vehicle moves from the last torque toward the proposal by the threshold only, in the direction

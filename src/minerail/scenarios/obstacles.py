@@ -1,4 +1,4 @@
-"""Obstacles and leading vehicles (SPEC 4.8): sampled per episode, advanced by a compiled update.
+"""Obstacles and leading vehicles (paper section III; docs/mdp.md "Obstacles and scenarios"): sampled per episode, advanced by a compiled update.
 
 Families (``[scenario] kind``):
 
