@@ -26,6 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from minerail.config import Config
 from minerail.errors import ConfigError
 
 ALGOS = ("dqn", "ppo", "sac")
@@ -88,7 +89,7 @@ class ActionRepeat(gym.Wrapper):
         return obs, total, terminated, truncated, info
 
 
-def make_env(cfg, algo: str, mu0: float | None = None, action_repeat: int | None = None):
+def make_env(cfg: Config, algo: str, mu0: float | None = None, action_repeat: int | None = None):
     """The training and evaluation environment of ``algo`` (time limit from the config)."""
     import minerail.envs as menvs
 
@@ -167,7 +168,7 @@ def default_envs(algo: str) -> int:
     return {"ppo": 16, "sac": 8, "dqn": 8}[algo]
 
 
-def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = None,
+def make_vec_env(cfg: Config, algo: str, n_envs: int | None = None, mu0: float | None = None,
                  action_repeat: int | None = None, shield: bool = False,
                  max_episode_steps: int | None = None, reward_scale: float = 1.0,
                  near: bool = True):
@@ -189,7 +190,7 @@ def make_vec_env(cfg, algo: str, n_envs: int | None = None, mu0: float | None = 
                              reward_scale=reward_scale, near=near)
 
 
-def _policy_spaces(cfg, algo: str, near: bool):
+def _policy_spaces(cfg: Config, algo: str, near: bool):
     """(observation space, action space) of the policy of ``algo`` on ``cfg``'s task."""
     from minerail.envs.vector import MineLocoVectorEnv
 

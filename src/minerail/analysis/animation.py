@@ -7,13 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
+from minerail.config import Config
 from minerail.errors import ConfigError
 
 
 class _TraceView:
     """What the renderer reads from a live simulation, rebuilt from one trace row."""
 
-    def __init__(self, cfg, kind: str):
+    def __init__(self, cfg: Config, kind: str):
         from minerail.physics.stepper import Locomotive
         from minerail.scenarios.obstacles import KINDS, O_ACTIVE, O_KIND, empty_obstacle
 

@@ -19,6 +19,7 @@ import pandas as pd
 
 from minerail.analysis import figures as figs
 from minerail.analysis.stats import bootstrap_mean_band, compare_paired, seeds_needed
+from minerail.config import Config
 from minerail.errors import ConfigError
 from minerail.io import atomic_save_figure, atomic_write_json, atomic_write_text, pyplot
 
@@ -258,7 +259,7 @@ CAPTIONS = {
 }
 
 
-def build_figures(metrics: pd.DataFrame, traces: pd.DataFrame, cfg, episodes: int,
+def build_figures(metrics: pd.DataFrame, traces: pd.DataFrame, cfg: Config, episodes: int,
                   out_dir: Path, greedy: pd.DataFrame | None = None) -> dict[str, Path]:
     import matplotlib.pyplot as plt
 
@@ -357,7 +358,7 @@ def greedy_figure(curves: pd.DataFrame):
     return fig
 
 
-def settings_rows(cfg, manifest: dict, summary: dict) -> list[tuple[str, str]]:
+def settings_rows(cfg: Config, manifest: dict, summary: dict) -> list[tuple[str, str]]:
     """The settings a reader needs to judge the run (the settings table of the report)."""
     t, m, r = cfg.training, cfg.mdp, cfg.raw.get("reward", {})
     secs = ", ".join(f"{s.name} {s.length_m:g} m" + (f" R {s.radius_m:g} m" if s.is_curve
@@ -387,7 +388,7 @@ def settings_rows(cfg, manifest: dict, summary: dict) -> list[tuple[str, str]]:
     ]
 
 
-def caveats(summary: dict, cfg) -> list[str]:
+def caveats(summary: dict, cfg: Config) -> list[str]:
     """What a reader must know before quoting the numbers, decided from the run itself."""
     out = []
     rc = summary.get("reward_ieg_vs_linear") or {}
@@ -418,7 +419,7 @@ def caveats(summary: dict, cfg) -> list[str]:
 
 
 def _markdown(summary: dict, figures: dict[str, Path], run_dir: Path, manifest: dict,
-              cfg) -> str:
+              cfg: Config) -> str:
     lines = ["# minerail reproduce: the paper's evaluation over seeds", ""]
     if manifest:
         lines += [f"Command `{manifest.get('command', '')}`, git "
@@ -652,7 +653,7 @@ def load_greedy(run_dir: Path) -> pd.DataFrame | None:
     return pd.read_parquet(path) if path.exists() else None
 
 
-def build_report(run_dir: Path, cfg=None) -> dict:
+def build_report(run_dir: Path, cfg: Config | None = None) -> dict:
     """Rebuild figures, summary.json, summary.md and report.html of ``run_dir``."""
     from minerail.config import from_mapping
 

@@ -12,6 +12,7 @@ import math
 import numba as nb
 import numpy as np
 
+from minerail.config import Config
 from minerail.control.task import EP_PREV_TORQUE
 from minerail.physics.dynamics import section_index
 from minerail.physics.track import T_END, T_LIMIT, T_START
@@ -47,7 +48,7 @@ SPEED_BOUND_MPS = 20.0  # the range of mdp.initial_speed_mps; far above any limi
 GAP_BELOW_M = 10.0  # gaps below -GAP_BELOW_M are clipped (a collision ends the episode at 0)
 
 
-def feature_bounds(cfg) -> tuple[np.ndarray, np.ndarray]:
+def feature_bounds(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) float32 bounds of the continuous observation for a config."""
     length = cfg.track.length_m
     vmax = max(s.speed_limit_mps for s in cfg.track.sections)

@@ -13,6 +13,7 @@ import math
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from minerail.config import Config
 from minerail.physics.track import T_LIMIT, T_RADIUS
 from minerail.scenarios.obstacles import KIND_LEADING, O_ACTIVE, O_KIND, O_POS
 
@@ -67,7 +68,7 @@ def centreline(track: np.ndarray, n_per_m: float = 2.0) -> tuple[np.ndarray, np.
 class Renderer:
     """Draws frames for one config; keep one per environment."""
 
-    def __init__(self, cfg):
+    def __init__(self, cfg: Config):
         self.track = cfg.track.to_array()
         self.length = float(self.track[-1, 1])
         self.dest = cfg.mdp.destination(cfg.track)

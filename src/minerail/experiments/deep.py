@@ -31,6 +31,7 @@ from minerail.agents.sb3 import (
     save_policy,
 )
 from minerail.analysis.metrics import CODES, episode_metrics, summarize
+from minerail.config import Config
 from minerail.control.rewards import N_TERMS
 from minerail.envs.mine_loco import episode_steps
 from minerail.envs.vector import MineLocoVectorEnv
@@ -45,7 +46,8 @@ CURVE_PNG = "learning_curve.png"
 CURVE_SCENARIOS = 10
 
 
-def _curve_point(model, cfg, manifest, rngs, env_steps: int, wall_s: float) -> dict[str, Any]:
+def _curve_point(model, cfg: Config, manifest, rngs, env_steps: int,
+                 wall_s: float) -> dict[str, Any]:
     """Greedy outcomes of ``model`` on the fixed curve scenarios (one per generator), behind
     the shield if it was trained behind it (the controller it learned to be)."""
     rows = [r for r, _ in evaluate_model(model, manifest, cfg, rngs,
@@ -60,7 +62,7 @@ def _curve_point(model, cfg, manifest, rngs, env_steps: int, wall_s: float) -> d
             "episodes": len(rows)}
 
 
-def train_sb3(cfg, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
+def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",
               timesteps: int | None = None, quiet: bool = False,
               action_repeat: int | None = None,
               eval_episodes: int = EVAL_EPISODES, shield: bool = False,
@@ -217,7 +219,7 @@ def curve_figure(frame, path: str | Path, title: str) -> None:
     plt.close(fig)
 
 
-def evaluate_batch(run_dir: str | Path, cfg, rngs: Sequence[np.random.Generator],
+def evaluate_batch(run_dir: str | Path, cfg: Config, rngs: Sequence[np.random.Generator],
                    scenario: str | None = None, mu0: float | None = None,
                    shield: bool | None = None
                    ) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
@@ -230,9 +232,10 @@ def evaluate_batch(run_dir: str | Path, cfg, rngs: Sequence[np.random.Generator]
     return evaluate_model(model, manifest, cfg, rngs, scenario, mu0, shield)
 
 
-def evaluate_model(model, manifest: dict[str, Any], cfg, rngs: Sequence[np.random.Generator],
-                   scenario: str | None = None, mu0: float | None = None,
-                   shield: bool = False) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
+def evaluate_model(model, manifest: dict[str, Any], cfg: Config,
+                   rngs: Sequence[np.random.Generator], scenario: str | None = None,
+                   mu0: float | None = None, shield: bool = False
+                   ) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
     """Greedy episodes of ``model`` (trained as ``manifest`` says), one per generator, all
     stepped together as lanes of the native vector env so that one network call per decision
     serves every scenario; each lane's metrics are taken the step its episode ends."""

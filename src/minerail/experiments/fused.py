@@ -21,6 +21,7 @@ import numba as nb
 import numpy as np
 
 from minerail.agents.qlearning import q_update, select_action, tree_build
+from minerail.config import Config
 from minerail.control import rewards as rw
 from minerail.control import states as st
 from minerail.control.sim import TaskSim
@@ -266,7 +267,7 @@ class FusedTrainer:
 
     path = "fused"
 
-    def __init__(self, cfg, mu0: float | None = None, extreme_reward: float = math.inf):
+    def __init__(self, cfg: Config, mu0: float | None = None, extreme_reward: float = math.inf):
         from minerail.envs.mine_loco import MineLocoEnv
 
         self.env = MineLocoEnv(config=cfg, mu0=mu0)
@@ -329,7 +330,7 @@ class LaneTrainer:
 
     path = "fused"
 
-    def __init__(self, cfg, n_lanes: int, mu0: float | None = None,
+    def __init__(self, cfg: Config, n_lanes: int, mu0: float | None = None,
                  extreme_reward: float = math.inf):
         if n_lanes < 1:
             raise ConfigError(f"lanes = {n_lanes} must be >= 1.")

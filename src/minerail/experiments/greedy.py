@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from minerail.config import Config
 from minerail.errors import ConfigError
 
 EVAL_SEED = 99991  # the evaluation scenarios' seed: not a training seed's stream
@@ -52,7 +53,7 @@ class GreedySpec:
         return self.every > 0 and (episode % self.every == 0 or episode == n_episodes)
 
 
-def greedy_spec(cfg, every: int, scenarios: int) -> GreedySpec | None:
+def greedy_spec(cfg: Config, every: int, scenarios: int) -> GreedySpec | None:
     """The evaluation of ``cfg``'s task (its obstacle family; ``mixed``: each family), None
     when ``every`` is 0. Checks the options first."""
     if every < 0:

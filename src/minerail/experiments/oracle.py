@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from minerail.config import Config
 from minerail.control import states as st
 from minerail.errors import ConfigError
 
@@ -47,7 +48,7 @@ def one_hot_table(torques_nm: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return q
 
 
-def mode_table(cfg) -> np.ndarray:
+def mode_table(cfg: Config) -> np.ndarray:
     """The torque per state that the speed term's mode asks for (the search's start)."""
     from minerail.control import rewards as rw
 
@@ -64,7 +65,7 @@ def table_torques(q: np.ndarray, grid: np.ndarray) -> np.ndarray:
 class TableScorer:
     """Scores tables greedily on fixed seeded scenarios with the compiled matrix loop."""
 
-    def __init__(self, cfg, mu0: float, family: str | None, scenarios: int, seed: int):
+    def __init__(self, cfg: Config, mu0: float, family: str | None, scenarios: int, seed: int):
         from minerail.agents.qlearning import new_tree
         from minerail.control.sim import TaskSim
         from minerail.envs.mine_loco import episode_steps
@@ -110,7 +111,7 @@ class TableScorer:
         return float(np.mean([e["return"] for e in self.episodes(q)]))
 
 
-def search_oracle(cfg, mu0: float | None = None, family: str | None = None,
+def search_oracle(cfg: Config, mu0: float | None = None, family: str | None = None,
                   scenarios: int = 16, iterations: int = 12, population: int = 32,
                   elite: int = 6, min_std_nm: float = 10.0, seed: int = 0,
                   log=None) -> dict[str, Any]:
@@ -158,7 +159,7 @@ def search_oracle(cfg, mu0: float | None = None, family: str | None = None,
                          "min_std_nm": min_std_nm, "seed": seed}}
 
 
-def save_oracle(path: str | Path, res: dict[str, Any], cfg) -> Path:
+def save_oracle(path: str | Path, res: dict[str, Any], cfg: Config) -> Path:
     """Write the oracle as a Q-table file (with its search record in the metadata)."""
     from minerail.agents.qtable import save_qtable
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import pandas as pd
 
+from minerail.config import Config
 from minerail.errors import ConfigError
 from minerail.experiments import runio
 from minerail.experiments.manifest import command_line, git_commit, package_versions
@@ -120,7 +121,7 @@ def group_job(config_raw: dict, runs: list[dict[str, Any]], episodes: int,
     return {"runs": records}
 
 
-def warm_up(cfg, schedule: str, jobs: list[Job], greedy: bool = False) -> None:
+def warm_up(cfg: Config, schedule: str, jobs: list[Job], greedy: bool = False) -> None:
     """Compile the kernels ``jobs`` will run (the single-run fused trainer for a
     :func:`train_job`, the lanes kernel for a :func:`group_job`) once in this process before
     the workers start: forked workers inherit the compiled code and Ray workers load it from
@@ -174,7 +175,7 @@ def training_jobs(pending: list[tuple[str, int, Path]], config_raw: dict, episod
     return jobs
 
 
-def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
+def reproduce(cfg: Config, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     """Train, gather, report. Returns the summary."""
     opts.validate()
     out = Path(out)
@@ -262,7 +263,7 @@ def reproduce(cfg, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     return summary
 
 
-def greedy_spec_of(cfg, opts: ReproduceOptions) -> dict[str, Any] | None:
+def greedy_spec_of(cfg: Config, opts: ReproduceOptions) -> dict[str, Any] | None:
     """The run's greedy evaluation as plain data (None: off, or an external simulator, which
     the compiled greedy loop cannot step)."""
     from minerail.experiments.greedy import greedy_spec
@@ -338,7 +339,7 @@ def verified_runs(runs: list[tuple[Any, str, int, Path]], episodes: int, quiet: 
     return done, pending, index
 
 
-def _verified_runs(cfg, opts: ReproduceOptions, out: Path, seeds: list[int]):
+def _verified_runs(cfg: Config, opts: ReproduceOptions, out: Path, seeds: list[int]):
     runs = [(cfg, sc, sd, out / "runs" / run_name(sc, sd)) for sc in opts.schedules
             for sd in seeds]
     done, pending, _ = verified_runs(runs, opts.episodes, opts.quiet, "--resume")

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from minerail.config import Config
 from minerail.experiments import checkpoint as ck
 from minerail.experiments.manifest import git_commit, package_versions
 from minerail.io import MANIFEST, check_folder, read_manifest, verify_files
@@ -71,14 +72,14 @@ def verify_run(run_dir: str | Path, manifest: dict[str, Any] | None = None) -> s
     return None
 
 
-def task_hash(cfg) -> str:
+def task_hash(cfg: Config) -> str:
     """Hash of everything but ``[training]``: the task a Q-table was trained on."""
     d = cfg.to_dict()
     d.pop("training", None)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def identity_hash(cfg) -> str:
+def identity_hash(cfg: Config) -> str:
     """Hash of what determines a run's results (the training path and the checkpoint interval
     do not: the fused and Gymnasium paths give identical results)."""
     d = cfg.to_dict()

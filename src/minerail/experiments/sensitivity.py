@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from minerail.analysis.report import sensitivity_markdown
+from minerail.config import Config
 from minerail.errors import ConfigError
 
 FACTORS = ("window", "seeds", "episodes", "smoothing", "reward", "action_step")
@@ -187,7 +188,7 @@ def run_sensitivity(opts: SensitivityOptions, out: Path) -> dict[str, Any]:
     return result
 
 
-def _same_run(d: Path, cfg, ro) -> bool:
+def _same_run(d: Path, cfg: Config, ro) -> bool:
     """Is ``d`` a finished reproduce run of ``cfg`` with these seeds and episodes?"""
     m = d / "manifest.json"
     if not (m.exists() and (d / "metrics.parquet").exists()):

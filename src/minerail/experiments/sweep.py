@@ -22,7 +22,7 @@ import pandas as pd
 
 from minerail.analysis.report import MET_COL, REWARD_COL, SAFETY_COL, paper_windows
 from minerail.analysis.stats import mean_band
-from minerail.config import _set_path, from_mapping, parse_override
+from minerail.config import Config, _set_path, from_mapping, parse_override
 from minerail.errors import ConfigError
 from minerail.experiments.manifest import command_line, git_commit, package_versions
 from minerail.experiments.parallel import Job, default_workers, run_jobs
@@ -115,7 +115,7 @@ def _jobs(pending_cells, episodes: int, lanes: int, workers: int | None,
     return jobs
 
 
-def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: int,
+def run_sweep(base_cfg: Config, grid: dict[str, list[Any]], seeds: list[int], episodes: int,
               out: Path, backend: str = "local", address: str | None = None,
               workers: int | None = None, quiet: bool = False,
               lanes: int = 0) -> pd.DataFrame:

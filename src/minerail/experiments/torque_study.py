@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from minerail.config import Config
+
 TORQUES_NM = (18.5, 100.0, 200.0, 300.0, 388.0)
 TRACKS = ("straight", "curve")
 MU0S = (0.2, 0.4)
@@ -85,7 +87,7 @@ def _b_fall(mu0: float) -> float:
     return float(polach_coefficients(mu0)[A_B])
 
 
-def run_case(cfg, case: Case) -> tuple[dict, pd.DataFrame]:
+def run_case(cfg: Config, case: Case) -> tuple[dict, pd.DataFrame]:
     """One run: its row of the table and its trace (time, position, speed, applied torque)."""
     from minerail.physics import dynamics as dyn
     from minerail.physics.stepper import Locomotive

@@ -30,7 +30,7 @@ from minerail.agents.qlearning import QLearningAgent, run_episode
 from minerail.agents.qtable import save_qtable
 from minerail.agents.schedules import KINDS, exploration
 from minerail.analysis.metrics import MetricsStore, episode_metrics, summarize
-from minerail.config import resolve
+from minerail.config import Config
 from minerail.control import rewards as rw
 from minerail.control import states as st
 from minerail.control.task import END_NAMES, END_SIM_ERROR, END_TIME_LIMIT
@@ -51,7 +51,7 @@ class GymTrainer:
 
     path = "gym"
 
-    def __init__(self, cfg, mu0: float | None = None, extreme_reward: float = math.inf,
+    def __init__(self, cfg: Config, mu0: float | None = None, extreme_reward: float = math.inf,
                  shield: bool = False):
         from minerail.envs import make
 
@@ -116,7 +116,7 @@ def _shield_module():
     return mod
 
 
-def choose_path(cfg, requested: str | None, shield: bool) -> str:
+def choose_path(cfg: Config, requested: str | None, shield: bool) -> str:
     path = requested or cfg.training.path
     if path not in ("auto", "fused", "gym"):
         raise ConfigError(f"path = {path!r} is not allowed; choose auto, fused or gym.")
@@ -130,7 +130,7 @@ def choose_path(cfg, requested: str | None, shield: bool) -> str:
     return path
 
 
-def make_trainer(cfg, path: str, shield: bool = False, mu0: float | None = None):
+def make_trainer(cfg: Config, path: str, shield: bool = False, mu0: float | None = None):
     t = cfg.training
     if path == "fused":
         return FusedTrainer(cfg, mu0=mu0, extreme_reward=t.extreme_reward)
@@ -149,7 +149,7 @@ def traced_episodes(episodes: int, every: int, last: bool) -> list[int]:
     return sorted(keep)
 
 
-def effective_config(cfg, schedule: str | None, episodes: int | None, seed: int | None):
+def effective_config(cfg: Config, schedule: str | None, episodes: int | None, seed: int | None):
     over: dict[str, Any] = {}
     if schedule is not None:
         if schedule not in KINDS:
@@ -189,14 +189,14 @@ def _check_finished(out: Path, manifest: dict[str, Any]) -> None:
                           "delete the folder to train it again, or choose another --out.")
 
 
-def run_status(cfg, schedule: str, episodes: int, seed: int, out: str | Path,
+def run_status(cfg: Config, schedule: str, episodes: int, seed: int, out: str | Path,
                shield: bool = False) -> tuple[str, str | None]:
     """What ``out`` holds for this Q-learning run: ("absent", None) nothing finished,
     ("ok", None) the finished run, intact; ("damaged", why) a finished run whose files do not
     match their recorded hashes or rows (train it again after :func:`runio.clear_run`);
     ("other", why) a run of other settings (refuse to reuse the folder)."""
     out = Path(out)
-    run_cfg = effective_config(resolve(cfg), schedule, episodes, seed)
+    run_cfg = effective_config(cfg, schedule, episodes, seed)
     t = run_cfg.training
     try:
         manifest = read_manifest(out)
@@ -214,7 +214,7 @@ def run_status(cfg, schedule: str, episodes: int, seed: int, out: str | Path,
     return ("damaged", bad) if bad else ("ok", None)
 
 
-def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 500,
+def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 500,
               seed: int | None = 0, out_dir: str | Path = "runs/train", resume: bool = False,
               quiet: bool = False, *, path: str | None = None, algo: str = "qlearning",
               shield: bool = False, timesteps: int | None = None,
@@ -232,7 +232,7 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
     """
     if algo not in ALGOS:
         raise ConfigError(f"--algo {algo!r} is not allowed; choose one of {', '.join(ALGOS)}.")
-    cfg = effective_config(resolve(cfg), schedule, episodes, seed)
+    cfg = effective_config(cfg, schedule, episodes, seed)
     t = cfg.training
     out = Path(out_dir)
     if algo != "qlearning":
@@ -262,7 +262,7 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
         trainer.close()
 
 
-def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
+def train_group(cfg: Config, runs: Sequence[tuple[str, int, str | Path]] = (),
                 episodes: int | None = 500, resume: bool = False, quiet: bool = False, *,
                 lanes: int | None = None, progress: Callable[[int], None] | None = None,
                 on_run_done: Callable[[dict[str, Any]], None] | None = None,
@@ -274,7 +274,7 @@ def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
     config that the fused trainer cannot run (an external backend, ``training.path = "gym"``)
     trains the runs one after the other with :func:`train_run`. Returns the runs' records in
     the order given; ``on_run_done(record)`` is called as each finishes."""
-    base = effective_config(resolve(cfg), None, episodes, None)
+    base = effective_config(cfg, None, episodes, None)
     keys = [(str(sched), int(seed)) for sched, seed, _ in runs]
     if len(set(keys)) != len(keys):
         raise ConfigError("train_group: a (schedule, seed) pair is given twice.")
@@ -426,7 +426,7 @@ class _Run:
     generator, the schedule, metrics, traces, checkpoints and the run folder. With ``resume``
     it continues from the folder's last checkpoint."""
 
-    def __init__(self, cfg, n_actions: int, out: Path, ident: dict[str, Any], resume: bool,
+    def __init__(self, cfg: Config, n_actions: int, out: Path, ident: dict[str, Any], resume: bool,
                  progress, greedy: dict[str, Any] | None = None):
         from minerail.experiments.greedy import GreedySpec
 
@@ -486,7 +486,7 @@ class _Run:
         return row
 
 
-def _train_loop(cfg, trainer, out: Path, ident: dict[str, Any], resume: bool, quiet: bool,
+def _train_loop(cfg: Config, trainer, out: Path, ident: dict[str, Any], resume: bool, quiet: bool,
                 progress, wall0: float, shield: bool,
                 greedy: dict[str, Any] | None = None) -> dict[str, Any]:
     t = cfg.training
@@ -547,7 +547,7 @@ def _progress_bar(total: int, initial: int, quiet: bool, desc: str):
                 dynamic_ncols=True, leave=True)
 
 
-def qtable_meta(cfg, task_cfg, schedule: str | None, seed: int | None,
+def qtable_meta(cfg: Config, task_cfg: Config, schedule: str | None, seed: int | None,
                 episodes: int | None) -> dict[str, Any]:
     m = task_cfg.mdp
     return {
@@ -562,8 +562,8 @@ def qtable_meta(cfg, task_cfg, schedule: str | None, seed: int | None,
     }
 
 
-def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict[str, Any],
-            shield: bool) -> dict[str, Any]:
+def _finish(cfg: Config, task_cfg: Config, path: str, out: Path, ident, run: _Run,
+            timings: dict[str, Any], shield: bool) -> dict[str, Any]:
     import pandas as pd
 
     t = cfg.training
@@ -621,7 +621,7 @@ def _result(manifest: dict[str, Any], out: Path) -> dict[str, Any]:
             "files": {k: str(out / v) for k, v in manifest.get("files", {}).items()}}
 
 
-def _train_deep(cfg, algo: str, seed: int, out: Path, timesteps: int | None,
+def _train_deep(cfg: Config, algo: str, seed: int, out: Path, timesteps: int | None,
                 quiet: bool, shield: bool = False) -> dict[str, Any]:
     try:
         deep = importlib.import_module("minerail.experiments.deep")
@@ -632,7 +632,7 @@ def _train_deep(cfg, algo: str, seed: int, out: Path, timesteps: int | None,
 
 
 # --- evaluation of a saved Q-table ---------------------------------------------------------
-def evaluate_qtable(cfg, qtable: str | Path, episodes: int = 10, seed: int = 0,
+def evaluate_qtable(cfg: Config, qtable: str | Path, episodes: int = 10, seed: int = 0,
                     path: str | None = None, scenario: str | None = None,
                     mu0: float | None = None, shield: bool = False):
     """Run the greedy policy of a saved Q-table for ``episodes`` new scenarios (no learning,
@@ -642,7 +642,7 @@ def evaluate_qtable(cfg, qtable: str | Path, episodes: int = 10, seed: int = 0,
 
     if episodes < 1:
         raise ConfigError(f"--episodes = {episodes} must be at least 1.")
-    cfg = resolve(cfg)
+
     q, meta = load_qtable(qtable)
     run_path = choose_path(cfg, path, shield)
     trainer = make_trainer(cfg, run_path, shield, mu0=mu0)

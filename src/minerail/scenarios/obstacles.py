@@ -1,4 +1,5 @@
-"""Obstacles and leading vehicles (paper section III; docs/mdp.md "Obstacles and scenarios"): sampled per episode, advanced by a compiled update.
+"""Obstacles and leading vehicles (paper section III; docs/mdp.md "Obstacles and scenarios"):
+sampled per episode, advanced by a compiled update.
 
 Families (``[scenario] kind``):
 
