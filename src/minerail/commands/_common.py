@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from minerail.errors import ConfigError
 
@@ -18,6 +20,13 @@ def add_config_options(parser: argparse.ArgumentParser, default: str = "paper") 
                         metavar="KEY=VALUE",
                         help="override one config value, e.g. --set adhesion.mu0=0.2 "
                         "(repeatable)")
+
+
+def defaults_of(options: type) -> dict[str, Any]:
+    """The field defaults of an options dataclass: a command's flags take their defaults from
+    it, so each default is written once."""
+    return {f.name: f.default for f in dataclasses.fields(options)
+            if f.default is not dataclasses.MISSING}
 
 
 def add_quiet(parser: argparse.ArgumentParser) -> None:

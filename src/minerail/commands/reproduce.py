@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from minerail.commands._common import add_config_options, add_quiet, subparser
+from minerail.commands._common import add_config_options, add_quiet, defaults_of, subparser
 
 
 def register(sub) -> None:
@@ -15,29 +15,36 @@ def register(sub) -> None:
         "  minerail reproduce --set adhesion.mu0=0.2 --out runs/wet\n"
         "  minerail reproduce --backend ray --address auto     on a Ray cluster\n"
         "  minerail reproduce --out runs/reproduce --resume    continue an interrupted run")
+    from minerail.experiments.reproduce import ReproduceOptions
+
+    d = defaults_of(ReproduceOptions)
     add_config_options(p)
     p.add_argument("--out", default="runs/reproduce", help="run folder (default: %(default)s)")
-    p.add_argument("--seeds", type=int, default=10, help="number of seeds (default: 10)")
-    p.add_argument("--first-seed", type=int, default=0, help="first seed (default: 0)")
-    p.add_argument("--episodes", type=int, default=500, help="episodes per run (default: 500)")
-    p.add_argument("--schedules", default="linear,ieg",
-                   help="comma-separated schedules (default: linear,ieg)")
-    p.add_argument("--backend", choices=("local", "ray"), default="local",
-                   help="where the runs execute (default: local processes)")
+    p.add_argument("--seeds", type=int, default=d["seeds"],
+                   help="number of seeds (default: %(default)s)")
+    p.add_argument("--first-seed", type=int, default=d["first_seed"],
+                   help="first seed (default: %(default)s)")
+    p.add_argument("--episodes", type=int, default=d["episodes"],
+                   help="episodes per run (default: %(default)s)")
+    p.add_argument("--schedules", default=",".join(d["schedules"]),
+                   help="comma-separated schedules (default: %(default)s)")
+    p.add_argument("--backend", choices=("local", "ray"), default=d["backend"],
+                   help="where the runs execute (default: %(default)s processes)")
     p.add_argument("--address", default=None,
                    help="Ray cluster address, e.g. auto or HOST:6379 (default: a local cluster "
                         "started with 'ray start --head', else a private local Ray)")
     p.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: all cores)")
-    p.add_argument("--lanes", type=int, default=0,
+    p.add_argument("--lanes", type=int, default=d["lanes"],
                    help="runs stepped together in one worker, their physics vectorised "
                         "(default 0: the runs split evenly over the local workers, one run "
                         "per task on Ray; 1: one run at a time); results do not depend on it")
-    p.add_argument("--greedy-every", type=int, default=100,
+    p.add_argument("--greedy-every", type=int, default=d["greedy_every"],
                    help="evaluate each run's table greedily every K episodes and after the "
-                        "last, on fixed seeded scenarios (default: 100; 0: off)")
-    p.add_argument("--greedy-scenarios", type=int, default=10,
-                   help="scenarios per obstacle family of each greedy evaluation (default: 10)")
+                        "last, on fixed seeded scenarios (default: %(default)s; 0: off)")
+    p.add_argument("--greedy-scenarios", type=int, default=d["greedy_scenarios"],
+                   help="scenarios per obstacle family of each greedy evaluation (default: "
+                        "%(default)s)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     add_quiet(p)
     p.set_defaults(func=run)

@@ -3,7 +3,7 @@ smoothing, reward readings and action grids."""
 
 from __future__ import annotations
 
-from minerail.commands._common import add_quiet, subparser
+from minerail.commands._common import add_config_options, add_quiet, defaults_of, subparser
 
 
 def register(sub) -> None:
@@ -17,38 +17,35 @@ def register(sub) -> None:
         "  minerail sensitivity --seeds 4 --episodes 60 --episode-counts 30 --smoothing off "
         "--readings default --action-steps 10 --out runs/sens-small\n"
         "  minerail sensitivity --windows 460-500,340-420 --readings paper-literal,my.toml")
-    p.add_argument("--config", default="paper", metavar="FILE|PRESET",
-                   help="the base scenario (default: paper)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a base config value (repeatable; applies to every level)")
+    from minerail.experiments.sensitivity import SensitivityOptions
+
+    d = defaults_of(SensitivityOptions)
+    add_config_options(p, default=d["config"])  # the base scenario; --set applies to every level
     p.add_argument("--out", default="runs/sensitivity", help="output folder (default: "
                    "%(default)s); a level already run there is reused")
-    p.add_argument("--seeds", type=int, default=10, help="seeds per level (default: 10)")
-    p.add_argument("--episodes", type=int, default=500, help="base episodes (default: 500)")
-    p.add_argument("--windows", default=",".join(_windows()),
+    p.add_argument("--seeds", type=int, default=d["seeds"],
+                   help="seeds per level (default: %(default)s)")
+    p.add_argument("--episodes", type=int, default=d["episodes"],
+                   help="base episodes (default: %(default)s)")
+    p.add_argument("--windows", default=",".join(d["windows"]),
                    help="reward windows A-B in the paper's 500-episode coordinates, scaled to "
                         "the run (default: %(default)s)")
-    p.add_argument("--episode-counts", default="200",
+    p.add_argument("--episode-counts", default=",".join(map(str, d["episode_counts"])),
                    help="other episode counts to train (default: %(default)s; '' for none)")
-    p.add_argument("--smoothing", default="off,50",
+    p.add_argument("--smoothing", default=",".join(d["smoothing"]),
                    help="smoothing levels: off or a threshold in N m (default: %(default)s)")
-    p.add_argument("--readings", default="paper-literal",
+    p.add_argument("--readings", default=",".join(d["readings"]),
                    help="reward readings: presets or TOML files ('default': the --config "
                         "only; default: %(default)s, skipped with a note if not a preset)")
-    p.add_argument("--action-steps", default="10",
+    p.add_argument("--action-steps", default=",".join(f"{s:g}" for s in d["action_steps"]),
                    help="torque grid steps in N m (default: %(default)s)")
-    p.add_argument("--seed-blocks", type=int, default=2,
-                   help="disjoint blocks of the seeds compared separately (default: 2; 1: none)")
+    p.add_argument("--seed-blocks", type=int, default=d["seed_blocks"],
+                   help="disjoint blocks of the seeds compared separately (default: "
+                        "%(default)s; 1: none)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes")
-    p.add_argument("--lanes", type=int, default=0, help="runs stepped together per job")
+    p.add_argument("--lanes", type=int, default=d["lanes"], help="runs stepped together per job")
     add_quiet(p)
     p.set_defaults(func=run)
-
-
-def _windows():
-    from minerail.experiments.sensitivity import DEFAULT_WINDOWS
-
-    return DEFAULT_WINDOWS
 
 
 def _list(text: str, kind, option: str):
