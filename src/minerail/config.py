@@ -126,7 +126,7 @@ class Config:
         """A new config with ``section.key`` overrides applied (validated like ``--set``)."""
         raw = copy.deepcopy(self.raw)
         for key, value in overrides.items():
-            _set_path(raw, key.replace("__", "."), value)
+            set_path(raw, key.replace("__", "."), value)
         return from_mapping(raw, name=self.name)
 
     def with_track(self, track: Mapping[str, Any]) -> Config:
@@ -217,7 +217,8 @@ def _deep_merge(into: dict, new: dict) -> None:
             into[k] = copy.deepcopy(v)
 
 
-def _set_path(raw: dict, dotted: str, value: Any) -> None:
+def set_path(raw: dict, dotted: str, value: Any) -> None:
+    """Set ``raw[a][b]... = value`` for the dotted key ``a.b...`` (the tables made as needed)."""
     parts = dotted.split(".")
     if not all(p.strip() and p.replace("_", "").replace("-", "").isalnum() for p in parts):
         raise ConfigError(f"--set {dotted!r}: the key must look like section.key (letters, "
@@ -296,7 +297,7 @@ def load_config(source: str | Path | None = "paper", overrides: Sequence[str] = 
     raw = load_raw(source if source is not None else "paper")
     for text in overrides:
         key, value = parse_override(text)
-        _set_path(raw, key, value)
+        set_path(raw, key, value)
     return from_mapping(raw)
 
 
@@ -312,7 +313,7 @@ def resolve(config: ConfigSource = "paper", overrides: Sequence[str] = ()) -> Co
     if isinstance(config, Mapping):
         raw = copy.deepcopy(dict(config))
         for text in overrides:
-            _set_path(raw, *parse_override(text))
+            set_path(raw, *parse_override(text))
         return from_mapping(raw)
     raise ConfigError(f"config = {config!r} must be a preset name, a TOML file, a mapping or a "
                       "Config.")

@@ -22,7 +22,7 @@ import pandas as pd
 
 from minerail.analysis.report import MET_COL, REWARD_COL, SAFETY_COL, paper_windows
 from minerail.analysis.stats import mean_band
-from minerail.config import Config, _set_path, from_mapping, parse_override
+from minerail.config import Config, from_mapping, parse_override, set_path
 from minerail.errors import ConfigError
 from minerail.experiments.manifest import command_line, git_commit, package_versions
 from minerail.experiments.parallel import Job, default_workers, run_jobs
@@ -83,7 +83,7 @@ def cells(base_raw: dict, grid: dict[str, list[Any]]) -> list[tuple[dict[str, An
         overrides = dict(zip(keys, combo, strict=True))
         raw = copy.deepcopy(base_raw)
         for k, v in overrides.items():
-            _set_path(raw, k, v)
+            set_path(raw, k, v)
         try:
             cfg = from_mapping(raw)
         except ConfigError as exc:
