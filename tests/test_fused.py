@@ -108,7 +108,7 @@ def test_external_backends_and_the_shield_take_the_gymnasium_path():
 
     def cfg(kind):
         return SimpleNamespace(training=SimpleNamespace(path="auto"),
-                               sections={"backend": SimpleNamespace(kind=kind)})
+                               backend=SimpleNamespace(kind=kind))
 
     assert choose_path(cfg("builtin"), None, False) == "fused"
     assert choose_path(cfg("fmu"), None, False) == "gym"

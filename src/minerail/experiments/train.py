@@ -120,8 +120,7 @@ def choose_path(cfg: Config, requested: str | None, shield: bool) -> str:
     path = requested or cfg.training.path
     if path not in ("auto", "fused", "gym"):
         raise ConfigError(f"path = {path!r} is not allowed; choose auto, fused or gym.")
-    params = cfg.sections.get("backend")
-    external = params is not None and getattr(params, "kind", "builtin") != "builtin"
+    external = cfg.backend.kind != "builtin"
     if path == "fused" and (external or shield):
         raise ConfigError("the fused trainer runs the built-in physics without a shield; "
                           "use path 'gym' (or 'auto') with an external backend or --shield.")
