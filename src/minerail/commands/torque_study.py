@@ -40,9 +40,11 @@ def _run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--set {key}: the torque study takes vehicle.*, adhesion.* and "
                               "integrator.* overrides only (tracks, torques and mu0 are the "
                               "paper's).")
+    from minerail.config import resolve
     from minerail.experiments import torque_study as ts
 
-    ts._configs(tuple(args.overrides))  # validate the overrides before any work
+    for track in ts.TRACKS:  # validate the overrides on every track before any work
+        resolve(track, args.overrides)
     runs = ts.run_models(tuple(args.overrides))
     table, traces, info = runs["default"]
     claims = ts.decide_claims(table)
