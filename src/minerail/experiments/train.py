@@ -19,7 +19,7 @@ import importlib
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ from minerail.agents.qlearning import QLearningAgent, run_episode
 from minerail.agents.qtable import save_qtable
 from minerail.agents.schedules import KINDS, exploration
 from minerail.analysis.metrics import MetricsStore, episode_metrics, summarize
+from minerail.config import Config
 from minerail.control import rewards as rw
 from minerail.control import states as st
 from minerail.control.task import END_NAMES, END_SIM_ERROR, END_TIME_LIMIT
@@ -37,6 +38,7 @@ from minerail.errors import ConfigError
 from minerail.experiments import checkpoint as ck
 from minerail.experiments import runio
 from minerail.experiments.fused import N_TRACE, TRACE_FIELDS, FusedTrainer
+from minerail.io import check_folder, file_record, read_manifest, write_json, write_parquet
 
 ALGOS = ("qlearning", "dqn", "ppo", "sac")
 
@@ -49,7 +51,7 @@ class GymTrainer:
 
     path = "gym"
 
-    def __init__(self, cfg, mu0: float | None = None, extreme_reward: float = math.inf,
+    def __init__(self, cfg: Config, mu0: float | None = None, extreme_reward: float = math.inf,
                  shield: bool = False):
         from minerail.envs import make
 
@@ -114,26 +116,11 @@ def _shield_module():
     return mod
 
 
-def resolve_config(cfg) -> Any:
-    """A Config from a Config, a preset name, a TOML path or a raw mapping."""
-    from minerail.config import Config, from_mapping, load_config
-
-    if isinstance(cfg, Config):
-        return cfg
-    if cfg is None or isinstance(cfg, str | Path):
-        return load_config(cfg or "paper")
-    if isinstance(cfg, Mapping):
-        return from_mapping(dict(cfg))
-    raise ConfigError(f"config {cfg!r} must be a Config, a preset name, a TOML file or a "
-                      "mapping.")
-
-
-def choose_path(cfg, requested: str | None, shield: bool) -> str:
+def choose_path(cfg: Config, requested: str | None, shield: bool) -> str:
     path = requested or cfg.training.path
     if path not in ("auto", "fused", "gym"):
         raise ConfigError(f"path = {path!r} is not allowed; choose auto, fused or gym.")
-    params = cfg.sections.get("backend")
-    external = params is not None and getattr(params, "kind", "builtin") != "builtin"
+    external = cfg.backend.kind != "builtin"
     if path == "fused" and (external or shield):
         raise ConfigError("the fused trainer runs the built-in physics without a shield; "
                           "use path 'gym' (or 'auto') with an external backend or --shield.")
@@ -142,7 +129,7 @@ def choose_path(cfg, requested: str | None, shield: bool) -> str:
     return path
 
 
-def make_trainer(cfg, path: str, shield: bool = False, mu0: float | None = None):
+def make_trainer(cfg: Config, path: str, shield: bool = False, mu0: float | None = None):
     t = cfg.training
     if path == "fused":
         return FusedTrainer(cfg, mu0=mu0, extreme_reward=t.extreme_reward)
@@ -161,7 +148,7 @@ def traced_episodes(episodes: int, every: int, last: bool) -> list[int]:
     return sorted(keep)
 
 
-def effective_config(cfg, schedule: str | None, episodes: int | None, seed: int | None):
+def effective_config(cfg: Config, schedule: str | None, episodes: int | None, seed: int | None):
     over: dict[str, Any] = {}
     if schedule is not None:
         if schedule not in KINDS:
@@ -176,8 +163,8 @@ def effective_config(cfg, schedule: str | None, episodes: int | None, seed: int 
 
 
 def _check_out_dir(out: Path, resume: bool) -> dict[str, Any] | None:
-    runio.check_folder(out, "--out")
-    manifest = runio.read_manifest(out)
+    check_folder(out, "--out")
+    manifest = read_manifest(out)
     has_ck = (ck.checkpoint_dir(out) / ck.STATE_JSON).exists()
     if not resume and (manifest is not None or has_ck):
         what = "a finished run" if manifest is not None else "an unfinished run"
@@ -201,17 +188,17 @@ def _check_finished(out: Path, manifest: dict[str, Any]) -> None:
                           "delete the folder to train it again, or choose another --out.")
 
 
-def run_status(cfg, schedule: str, episodes: int, seed: int, out: str | Path,
+def run_status(cfg: Config, schedule: str, episodes: int, seed: int, out: str | Path,
                shield: bool = False) -> tuple[str, str | None]:
     """What ``out`` holds for this Q-learning run: ("absent", None) nothing finished,
     ("ok", None) the finished run, intact; ("damaged", why) a finished run whose files do not
     match their recorded hashes or rows (train it again after :func:`runio.clear_run`);
     ("other", why) a run of other settings (refuse to reuse the folder)."""
     out = Path(out)
-    run_cfg = effective_config(resolve_config(cfg), schedule, episodes, seed)
+    run_cfg = effective_config(cfg, schedule, episodes, seed)
     t = run_cfg.training
     try:
-        manifest = runio.read_manifest(out)
+        manifest = read_manifest(out)
     except ConfigError as exc:
         return "damaged", str(exc)
     if manifest is None:
@@ -226,7 +213,7 @@ def run_status(cfg, schedule: str, episodes: int, seed: int, out: str | Path,
     return ("damaged", bad) if bad else ("ok", None)
 
 
-def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 500,
+def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 500,
               seed: int | None = 0, out_dir: str | Path = "runs/train", resume: bool = False,
               quiet: bool = False, *, path: str | None = None, algo: str = "qlearning",
               shield: bool = False, timesteps: int | None = None,
@@ -244,7 +231,7 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
     """
     if algo not in ALGOS:
         raise ConfigError(f"--algo {algo!r} is not allowed; choose one of {', '.join(ALGOS)}.")
-    cfg = effective_config(resolve_config(cfg), schedule, episodes, seed)
+    cfg = effective_config(cfg, schedule, episodes, seed)
     t = cfg.training
     out = Path(out_dir)
     if algo != "qlearning":
@@ -274,7 +261,7 @@ def train_run(cfg="paper", schedule: str | None = "ieg", episodes: int | None = 
         trainer.close()
 
 
-def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
+def train_group(cfg: Config, runs: Sequence[tuple[str, int, str | Path]] = (),
                 episodes: int | None = 500, resume: bool = False, quiet: bool = False, *,
                 lanes: int | None = None, progress: Callable[[int], None] | None = None,
                 on_run_done: Callable[[dict[str, Any]], None] | None = None,
@@ -286,7 +273,7 @@ def train_group(cfg="paper", runs: Sequence[tuple[str, int, str | Path]] = (),
     config that the fused trainer cannot run (an external backend, ``training.path = "gym"``)
     trains the runs one after the other with :func:`train_run`. Returns the runs' records in
     the order given; ``on_run_done(record)`` is called as each finishes."""
-    base = effective_config(resolve_config(cfg), None, episodes, None)
+    base = effective_config(cfg, None, episodes, None)
     keys = [(str(sched), int(seed)) for sched, seed, _ in runs]
     if len(set(keys)) != len(keys):
         raise ConfigError("train_group: a (schedule, seed) pair is given twice.")
@@ -438,7 +425,7 @@ class _Run:
     generator, the schedule, metrics, traces, checkpoints and the run folder. With ``resume``
     it continues from the folder's last checkpoint."""
 
-    def __init__(self, cfg, n_actions: int, out: Path, ident: dict[str, Any], resume: bool,
+    def __init__(self, cfg: Config, n_actions: int, out: Path, ident: dict[str, Any], resume: bool,
                  progress, greedy: dict[str, Any] | None = None):
         from minerail.experiments.greedy import GreedySpec
 
@@ -498,7 +485,7 @@ class _Run:
         return row
 
 
-def _train_loop(cfg, trainer, out: Path, ident: dict[str, Any], resume: bool, quiet: bool,
+def _train_loop(cfg: Config, trainer, out: Path, ident: dict[str, Any], resume: bool, quiet: bool,
                 progress, wall0: float, shield: bool,
                 greedy: dict[str, Any] | None = None) -> dict[str, Any]:
     t = cfg.training
@@ -559,7 +546,7 @@ def _progress_bar(total: int, initial: int, quiet: bool, desc: str):
                 dynamic_ncols=True, leave=True)
 
 
-def qtable_meta(cfg, task_cfg, schedule: str | None, seed: int | None,
+def qtable_meta(cfg: Config, task_cfg: Config, schedule: str | None, seed: int | None,
                 episodes: int | None) -> dict[str, Any]:
     m = task_cfg.mdp
     return {
@@ -574,14 +561,14 @@ def qtable_meta(cfg, task_cfg, schedule: str | None, seed: int | None,
     }
 
 
-def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict[str, Any],
-            shield: bool) -> dict[str, Any]:
+def _finish(cfg: Config, task_cfg: Config, path: str, out: Path, ident, run: _Run,
+            timings: dict[str, Any], shield: bool) -> dict[str, Any]:
     import pandas as pd
 
     t = cfg.training
     const = {"schedule": t.schedule, "seed": t.seed}
     metrics = run.store.frame(**const)
-    records = {runio.METRICS: runio.write_parquet(out / runio.METRICS, metrics)}
+    records = {runio.METRICS: write_parquet(out / runio.METRICS, metrics)}
     parts = []
     for episode in run.traced:
         part = ck.load_trace_part(out, episode)
@@ -596,12 +583,12 @@ def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict
               pd.DataFrame(columns=["episode", *TRACE_FIELDS, "mu0"]))
     traces.insert(0, "seed", t.seed)
     traces.insert(0, "schedule", t.schedule)
-    records[runio.TRACES] = runio.write_parquet(out / runio.TRACES, traces)
+    records[runio.TRACES] = write_parquet(out / runio.TRACES, traces)
     grid = task_cfg.mdp.action_grid()
     save_qtable(out / runio.QTABLE, run.agent.q, qtable_meta(cfg, task_cfg, t.schedule, t.seed,
                                                               t.episodes), actions_nm=grid)
     for name in (runio.QTABLE, runio.QTABLE_META):
-        records[name] = runio.file_record(out / name)
+        records[name] = file_record(out / name)
     summary = summarize(metrics)
     manifest = {
         **ident,
@@ -620,7 +607,7 @@ def _finish(cfg, task_cfg, path: str, out: Path, ident, run: _Run, timings: dict
         "created_unix": time.time(),
         **runio.environment_record(),
     }
-    runio.write_json(out / runio.MANIFEST, manifest)
+    write_json(out / runio.MANIFEST, manifest)
     ck.remove_checkpoint(out)
     return _result(manifest, out)
 
@@ -633,18 +620,18 @@ def _result(manifest: dict[str, Any], out: Path) -> dict[str, Any]:
             "files": {k: str(out / v) for k, v in manifest.get("files", {}).items()}}
 
 
-def _train_deep(cfg, algo: str, seed: int, out: Path, timesteps: int | None,
+def _train_deep(cfg: Config, algo: str, seed: int, out: Path, timesteps: int | None,
                 quiet: bool, shield: bool = False) -> dict[str, Any]:
     try:
-        sb3 = importlib.import_module("minerail.agents.sb3")
+        deep = importlib.import_module("minerail.experiments.deep")
     except ModuleNotFoundError as exc:
-        raise ConfigError(f"--algo {algo} needs minerail.agents.sb3 and the 'deep' extra "
+        raise ConfigError(f"--algo {algo} needs minerail.experiments.deep and the 'deep' extra "
                           f"(pip install 'minerail[deep]'); missing: {exc.name}.") from None
-    return sb3.train_sb3(cfg, algo, seed, out, timesteps, quiet, shield=shield)
+    return deep.train_sb3(cfg, algo, seed, out, timesteps, quiet, shield=shield)
 
 
 # --- evaluation of a saved Q-table ---------------------------------------------------------
-def evaluate_qtable(cfg, qtable: str | Path, episodes: int = 10, seed: int = 0,
+def evaluate_qtable(cfg: Config, qtable: str | Path, episodes: int = 10, seed: int = 0,
                     path: str | None = None, scenario: str | None = None,
                     mu0: float | None = None, shield: bool = False):
     """Run the greedy policy of a saved Q-table for ``episodes`` new scenarios (no learning,
@@ -654,7 +641,7 @@ def evaluate_qtable(cfg, qtable: str | Path, episodes: int = 10, seed: int = 0,
 
     if episodes < 1:
         raise ConfigError(f"--episodes = {episodes} must be at least 1.")
-    cfg = resolve_config(cfg)
+
     q, meta = load_qtable(qtable)
     run_path = choose_path(cfg, path, shield)
     trainer = make_trainer(cfg, run_path, shield, mu0=mu0)
