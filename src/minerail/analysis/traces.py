@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from minerail.errors import ConfigError
+from minerail.io import pyplot
 from minerail.physics import dynamics as dyn
 
 TRACE_SUFFIXES = (".csv", ".parquet")
@@ -73,7 +74,7 @@ def _check_writable(path: Path, option: str) -> None:
 
 def write_trace(frame: pd.DataFrame, path: str | Path) -> Path:
     """Write the trace as CSV or Parquet (by suffix), atomically: readers never see a part."""
-    from minerail.experiments.manifest import atomic_write_bytes, atomic_write_parquet
+    from minerail.io import atomic_write_bytes, atomic_write_parquet
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -93,20 +94,11 @@ def read_trace(path: str | Path) -> pd.DataFrame:
     return pd.read_csv(path)
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def trace_figure(frame: pd.DataFrame, title: str = ""):
     """Speed (body and wheels, with the section's limit), the torques the envelope and the
     brake applied (dotted: the commands, where they differ), and creep against time: the
     figure of ``minerail simulate --plot``."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True,
                              gridspec_kw={"height_ratios": [3, 1.2, 1.2]})
     t = frame["time_s"]
@@ -187,10 +179,10 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     """Save a figure as PNG atomically and close it."""
     import io
 
-    from minerail.experiments.manifest import atomic_write_bytes
+    from minerail.io import atomic_write_bytes
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
-    _plt().close(fig)
+    pyplot().close(fig)
     atomic_write_bytes(Path(path), buf.getvalue())
     return Path(path)
