@@ -19,8 +19,9 @@ import pandas as pd
 
 from minerail.analysis import figures as figs
 from minerail.analysis.stats import bootstrap_mean_band, compare_paired, seeds_needed
+from minerail.config import Config
 from minerail.errors import ConfigError
-from minerail.experiments.manifest import atomic_save_figure, atomic_write_json, atomic_write_text
+from minerail.io import atomic_save_figure, atomic_write_json, atomic_write_text, pyplot
 
 REWARD_COL = "return"
 SAFETY_COL = "safety_index_m"
@@ -90,7 +91,7 @@ def load_records(run_dir: Path, all_traces: bool = False) -> tuple[pd.DataFrame,
     if not mpath.exists():
         raise ConfigError(f"RUN {str(run_dir)!r} has no metrics.parquet; is it a finished "
                           "'minerail reproduce' run folder?")
-    from minerail.experiments.runio import read_manifest, read_table
+    from minerail.io import read_manifest, read_table
 
     metrics = read_table(mpath)
     for col in ("schedule", "seed", "episode"):
@@ -258,11 +259,11 @@ CAPTIONS = {
 }
 
 
-def build_figures(metrics: pd.DataFrame, traces: pd.DataFrame, cfg, episodes: int,
+def build_figures(metrics: pd.DataFrame, traces: pd.DataFrame, cfg: Config, episodes: int,
                   out_dir: Path, greedy: pd.DataFrame | None = None) -> dict[str, Path]:
     import matplotlib.pyplot as plt
 
-    from minerail.experiments.runio import check_folder, safe_name
+    from minerail.io import check_folder, safe_name
 
     check_folder(out_dir)  # a link here would write the figures elsewhere
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -322,7 +323,7 @@ def _ends(metrics: pd.DataFrame) -> dict[tuple[str, int], dict[int, str]]:
 
 
 def greedy_figure(curves: pd.DataFrame):
-    plt = figs._plt()
+    plt = pyplot()
     panels = [(c, label) for c, label in (("destination_reached", "arrival (share)"),
                                           ("collision", "collision (share)"),
                                           ("trip_ratio", "trip time / T_min (arrivals)"),
@@ -357,7 +358,7 @@ def greedy_figure(curves: pd.DataFrame):
     return fig
 
 
-def settings_rows(cfg, manifest: dict, summary: dict) -> list[tuple[str, str]]:
+def settings_rows(cfg: Config, manifest: dict, summary: dict) -> list[tuple[str, str]]:
     """The settings a reader needs to judge the run (the settings table of the report)."""
     t, m, r = cfg.training, cfg.mdp, cfg.raw.get("reward", {})
     secs = ", ".join(f"{s.name} {s.length_m:g} m" + (f" R {s.radius_m:g} m" if s.is_curve
@@ -387,7 +388,7 @@ def settings_rows(cfg, manifest: dict, summary: dict) -> list[tuple[str, str]]:
     ]
 
 
-def caveats(summary: dict, cfg) -> list[str]:
+def caveats(summary: dict, cfg: Config) -> list[str]:
     """What a reader must know before quoting the numbers, decided from the run itself."""
     out = []
     rc = summary.get("reward_ieg_vs_linear") or {}
@@ -418,7 +419,7 @@ def caveats(summary: dict, cfg) -> list[str]:
 
 
 def _markdown(summary: dict, figures: dict[str, Path], run_dir: Path, manifest: dict,
-              cfg) -> str:
+              cfg: Config) -> str:
     lines = ["# minerail reproduce: the paper's evaluation over seeds", ""]
     if manifest:
         lines += [f"Command `{manifest.get('command', '')}`, git "
@@ -494,9 +495,7 @@ def _markdown(summary: dict, figures: dict[str, Path], run_dir: Path, manifest: 
         lines.append("Not run for this folder: `minerail sensitivity --out "
                      f"{run_dir.as_posix()}/sensitivity` adds it to this report.")
     else:
-        from minerail.experiments.sensitivity import markdown_table
-
-        lines += [markdown_table(sens), ""]
+        lines += [sensitivity_markdown(sens), ""]
         if (run_dir / "sensitivity" / "sensitivity.png").exists():
             lines += ["![sensitivity](sensitivity/sensitivity.png)", "",
                       f"*{_caption('sensitivity')}*", ""]
@@ -534,6 +533,34 @@ def _caption(key: str) -> str:
 
 def _pct(x) -> str:
     return "n/a" if x is None else f"{x:+.1%}"
+
+
+def _pct_finite(x) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) \
+        else f"{x:+.1%}"
+
+
+def sensitivity_markdown(result: dict[str, Any]) -> str:
+    """The sensitivity study (:mod:`minerail.experiments.sensitivity`) as a markdown table (also
+    in the reproduce report)."""
+    lines = ["| factor | level | episodes | reward window | IEG vs linear, reward (95 % CI) | "
+             "p | decision | safety index (95 % CI) | arrival IEG / linear | seeds |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        p = r.get("reward_p")
+        ai, al = r.get("arrival_ieg"), r.get("arrival_linear")
+        lines.append(
+            f"| {r['factor']} | {r['level']} | {r['episodes']} | {r['reward_window']} | "
+            f"{_pct_finite(r['reward_rel'])} [{_pct_finite(r['reward_ci_low'])}, "
+            f"{_pct_finite(r['reward_ci_high'])}]"
+            f" | {'n/a' if p is None else f'{p:.3g}'} | {r['reward_decision']} | "
+            f"{_pct_finite(r['safety_rel'])} [{_pct_finite(r['safety_ci_low'])}, "
+            f"{_pct_finite(r['safety_ci_high'])}] | "
+            f"{'n/a' if ai is None else f'{ai:.0%}'} / {'n/a' if al is None else f'{al:.0%}'} "
+            f"| {r['n_pairs']} |")
+    for note in result.get("notes", []):
+        lines += ["", f"Note: {note}"]
+    return "\n".join(lines)
 
 
 def _rate(x) -> str:
@@ -626,7 +653,7 @@ def load_greedy(run_dir: Path) -> pd.DataFrame | None:
     return pd.read_parquet(path) if path.exists() else None
 
 
-def build_report(run_dir: Path, cfg=None) -> dict:
+def build_report(run_dir: Path, cfg: Config | None = None) -> dict:
     """Rebuild figures, summary.json, summary.md and report.html of ``run_dir``."""
     from minerail.config import from_mapping
 

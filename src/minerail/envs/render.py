@@ -13,6 +13,7 @@ import math
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from minerail.config import Config
 from minerail.scenarios.obstacles import KIND_LEADING, O_ACTIVE, O_KIND, O_POS
 
 WIDTH, HEIGHT = 720, 400
@@ -44,7 +45,7 @@ def _font(size: int):
 def centreline(track: np.ndarray, n_per_m: float = 2.0) -> tuple[np.ndarray, np.ndarray,
                                                                      np.ndarray, float]:
     """(s, x, y) points of the plan view and the curvature exaggeration used."""
-    turns = [(r[1] - r[0]) / r["radius"] for r in track if r["radius"] > 0.0]
+    turns = [(r["end"] - r["start"]) / r["radius"] for r in track if r["radius"] > 0.0]
     k = 1.0
     if turns:
         k = max(1.0, MIN_SHOWN_TURN_RAD / min(turns))
@@ -55,7 +56,7 @@ def centreline(track: np.ndarray, n_per_m: float = 2.0) -> tuple[np.ndarray, np.
     heading = np.zeros_like(s)  # exact: each curve turns by k / R per metre inside it
     for r in track:
         if r["radius"] > 0.0:
-            heading += k / r["radius"] * np.clip(s - r[0], 0.0, r[1] - r[0])
+            heading += k / r["radius"] * np.clip(s - r["start"], 0.0, r["end"] - r["start"])
     mid = 0.5 * (heading[1:] + heading[:-1])
     ds = np.diff(s)
     x = np.concatenate([[0.0], np.cumsum(np.cos(mid) * ds)])
@@ -66,7 +67,7 @@ def centreline(track: np.ndarray, n_per_m: float = 2.0) -> tuple[np.ndarray, np.
 class Renderer:
     """Draws frames for one config; keep one per environment."""
 
-    def __init__(self, cfg):
+    def __init__(self, cfg: Config):
         self.track = cfg.track.bundle()
         self.length = float(self.track[-1]["end"])
         self.dest = cfg.mdp.destination(cfg.track)
@@ -112,11 +113,11 @@ class Renderer:
         tr = self.track
         # plan view: sections
         for r in tr:
-            m = (self.s >= r[0]) & (self.s <= r[1])
+            m = (self.s >= r["start"]) & (self.s <= r["end"])
             pts = list(zip(self.px[m].tolist(), self.py[m].tolist(), strict=True))
             if len(pts) >= 2:
                 d.line(pts, fill=CURVE if r["radius"] > 0 else STRAIGHT, width=6, joint="curve")
-            mx, my, _ = self.plan_point(0.5 * (r[0] + r[1]))
+            mx, my, _ = self.plan_point(0.5 * (r["start"] + r["end"]))
             label = (f"R {r['radius']:.0f} m, " if r["radius"] > 0 else "") + \
                 f"{r['limit']:.2f} m/s"
             d.text((mx, my + 10), label, fill=TEXT, font=self.small, anchor="mt")
@@ -131,7 +132,7 @@ class Renderer:
         left, top, right, bottom = PROFILE
         d.rectangle([left, top, right, bottom], outline=STRAIGHT)
         for r in tr:
-            x0, x1, yl = self._px(r[0]), self._px(r[1]), self._py(r["limit"])
+            x0, x1, yl = self._px(r["start"]), self._px(r["end"]), self._py(r["limit"])
             d.line([(x0, yl), (x1, yl)], fill=LIMIT, width=2)
             if r["radius"] > 0:
                 d.rectangle([x0, bottom - 4, x1, bottom], fill=CURVE)

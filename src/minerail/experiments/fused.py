@@ -21,8 +21,10 @@ import numba as nb
 import numpy as np
 
 from minerail.agents.qlearning import q_update, select_action, tree_build
+from minerail.config import Config
 from minerail.control import rewards as rw
 from minerail.control import states as st
+from minerail.control.limits import GRID_HALF_UP, grid_action
 from minerail.control.sim import TaskSim
 from minerail.control.task import (
     END_RUNNING,
@@ -45,12 +47,7 @@ N_TRACE = len(TRACE_FIELDS)
 @nb.njit(cache=True)
 def applied_action_index(applied_nm, grid_min, grid_step, n_actions):
     """The grid action nearest to the torque actually applied (smoothing may move it)."""
-    k = int(math.floor((applied_nm - grid_min) / grid_step + 0.5))
-    if k < 0:
-        return 0
-    if k >= n_actions:
-        return n_actions - 1
-    return k
+    return grid_action(applied_nm, grid_min, grid_step, n_actions, GRID_HALF_UP)
 
 
 @nb.njit(cache=True, inline="always")
@@ -266,7 +263,7 @@ class FusedTrainer:
 
     path = "fused"
 
-    def __init__(self, cfg, mu0: float | None = None, extreme_reward: float = math.inf):
+    def __init__(self, cfg: Config, mu0: float | None = None, extreme_reward: float = math.inf):
         from minerail.envs.mine_loco import MineLocoEnv
 
         self.env = MineLocoEnv(config=cfg, mu0=mu0)
@@ -329,7 +326,7 @@ class LaneTrainer:
 
     path = "fused"
 
-    def __init__(self, cfg, n_lanes: int, mu0: float | None = None,
+    def __init__(self, cfg: Config, n_lanes: int, mu0: float | None = None,
                  extreme_reward: float = math.inf):
         if n_lanes < 1:
             raise ConfigError(f"lanes = {n_lanes} must be >= 1.")

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from minerail.config import Config
 from minerail.errors import ConfigError
 
 EVAL_SEED = 99991  # the evaluation scenarios' seed: not a training seed's stream
@@ -52,7 +53,7 @@ class GreedySpec:
         return self.every > 0 and (episode % self.every == 0 or episode == n_episodes)
 
 
-def greedy_spec(cfg, every: int, scenarios: int) -> GreedySpec | None:
+def greedy_spec(cfg: Config, every: int, scenarios: int) -> GreedySpec | None:
     """The evaluation of ``cfg``'s task (its obstacle family; ``mixed``: each family), None
     when ``every`` is 0. Checks the options first."""
     if every < 0:
@@ -84,7 +85,7 @@ def evaluate(raw_config: dict, q: np.ndarray, spec: GreedySpec, episode: int) ->
 
 
 def save(out_dir: Path, frame: pd.DataFrame) -> None:
-    from minerail.experiments.manifest import atomic_write_parquet
+    from minerail.io import atomic_write_parquet
 
     episode = int(frame["episode"].iloc[0])
     atomic_write_parquet(Path(out_dir) / GREEDY_DIR / f"e{episode:06d}.parquet", frame)

@@ -22,20 +22,20 @@ import pandas as pd
 
 from minerail.analysis.report import MET_COL, REWARD_COL, SAFETY_COL, paper_windows
 from minerail.analysis.stats import mean_band
-from minerail.config import _set_path, from_mapping, parse_override
+from minerail.config import Config, from_mapping, parse_override, set_path
 from minerail.errors import ConfigError
-from minerail.experiments import runio
-from minerail.experiments.manifest import (
+from minerail.experiments.manifest import command_line, git_commit, package_versions
+from minerail.experiments.parallel import Job, default_workers, run_jobs
+from minerail.experiments.reproduce import training_jobs, verified_runs, warm_up
+from minerail.io import (
     atomic_save_figure,
     atomic_write_json,
     atomic_write_parquet,
     atomic_write_text,
-    command_line,
-    git_commit,
-    package_versions,
+    check_folder,
+    pyplot,
+    read_manifest,
 )
-from minerail.experiments.parallel import Job, default_workers, run_jobs
-from minerail.experiments.reproduce import training_jobs, verified_runs, warm_up
 
 SHORTCUTS = {
     "alpha": "training.alpha",
@@ -83,7 +83,7 @@ def cells(base_raw: dict, grid: dict[str, list[Any]]) -> list[tuple[dict[str, An
         overrides = dict(zip(keys, combo, strict=True))
         raw = copy.deepcopy(base_raw)
         for k, v in overrides.items():
-            _set_path(raw, k, v)
+            set_path(raw, k, v)
         try:
             cfg = from_mapping(raw)
         except ConfigError as exc:
@@ -115,7 +115,7 @@ def _jobs(pending_cells, episodes: int, lanes: int, workers: int | None,
     return jobs
 
 
-def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: int,
+def run_sweep(base_cfg: Config, grid: dict[str, list[Any]], seeds: list[int], episodes: int,
               out: Path, backend: str = "local", address: str | None = None,
               workers: int | None = None, quiet: bool = False,
               lanes: int = 0) -> pd.DataFrame:
@@ -131,15 +131,15 @@ def run_sweep(base_cfg, grid: dict[str, list[Any]], seeds: list[int], episodes: 
                           f"{n_cells * len(seeds):,} runs; allowed at most {MAX_SWEEP_RUNS:,}.")
     grid_cells = cells(base_cfg.raw, grid)
     out = Path(out)
-    runio.check_folder(out, "--out")
-    old = runio.read_manifest(out)
+    check_folder(out, "--out")
+    old = read_manifest(out)
     if old is not None and "grid" not in old:
         raise ConfigError(f"--out {str(out)!r} holds something other than a sweep; choose "
                           "another --out.")
-    runio.check_folder(out / "runs")
+    check_folder(out / "runs")
     runs = []
     for overrides, cfg in grid_cells:
-        runio.check_folder(out / "runs" / cell_name(overrides), "cell folder")
+        check_folder(out / "runs" / cell_name(overrides), "cell folder")
         runs += [(cfg, cfg.training.schedule, seed, out / "runs" / cell_name(overrides) /
                   f"seed{seed}") for seed in seeds]
     _, verified, _ = verified_runs(runs, episodes, quiet, "sweep")  # before any work
@@ -225,11 +225,7 @@ def summarise(results: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
 def sweep_figure(results: pd.DataFrame, keys: list[str]):
     """One panel per swept key: final reward (mean and 95 % CI over seeds and the other keys'
     values) against the key's values."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), dpi=120,
                              squeeze=False)
     for ax, key in zip(axes[0], keys, strict=True):
