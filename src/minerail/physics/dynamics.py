@@ -16,10 +16,13 @@ resistance or brake torque; a body or wheel that would cross zero speed in a sub
 at zero. Work terms use mid-step speeds and the forces actually applied, so the discrete energy
 balance (motor work = kinetic + rotational + potential + dissipation) holds to rounding.
 
-The substep is written once, as inline pieces (:func:`_forces`, :func:`_solve_free`,
-:func:`_complementarity`, :func:`_update`), and driven two ways: :func:`advance` steps one
-vehicle with its state held in registers for all substeps of a control step; :func:`advance_batch`
-and :func:`advance_rows` step many independent vehicles (same vehicle and track parameters, own
+The substep is written once, as inline pieces (:func:`_section_at`, :func:`_forces`,
+:func:`_solve_step`, :func:`_far`, :func:`_update`, :func:`_accumulate`, :func:`_disagree`,
+:func:`_end_forces`), and three drivers run them: :func:`_fast_pass` (one step of ``dt`` per
+substep, the state in registers), :func:`_careful_pass` (the same pieces with refined step
+lengths where a linearisation check fails) and :func:`_lane_substep` (the fast pass's substep on
+one lane of the batched kernel). :func:`advance` steps one vehicle; :func:`advance_batch` and
+:func:`advance_rows` step many independent vehicles (same vehicle and track parameters, own
 friction and commands) lane by lane, so that the compiler vectorises the fast pass across
 vehicles; a lane that leaves the fast pass is integrated by the single-vehicle code. Both give
 the same numbers, byte for byte (tested). Speeds: ``benchmarks/bench_physics.py``.
