@@ -42,11 +42,11 @@ def _physics_only(loco, p, adh, track, n_sub, dt, torques):
 
 
 @nb.njit(cache=True)
-def _task_only(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms, torques):
+def _task_only(loco, p, adh, track, n_sub, dt, task, obs, ep, terms, torques):
     total = 0.0
     for i in range(torques.shape[0]):
-        total += task_step(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes,
-                           torques[i], 0.0, terms)[1]
+        total += task_step(loco, p, adh, track, n_sub, dt, task, obs, ep, torques[i], 0.0,
+                           terms)[1]
     return total
 
 
@@ -114,7 +114,7 @@ def kernel_rates(cfg, schedule: str, episodes: int, seed: int) -> tuple[float, f
     replayed from the same reset with those torques, through ``advance`` and ``task_step``."""
     trainer = FusedTrainer(cfg)
     sim = trainer.sim
-    lo, t = sim.loco, sim.task
+    lo = sim.loco
     agent = QLearningAgent(16, trainer.n_actions, seed=seed)
     rng = np.random.default_rng(seed)
     torques = [trainer.run(agent, rng, exploration(schedule, k, episodes), capture=True)[3]
@@ -131,8 +131,8 @@ def kernel_rates(cfg, schedule: str, episodes: int, seed: int) -> tuple[float, f
             if which == "physics":
                 _physics_only(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, tq)
             else:
-                _task_only(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, sim.obs,
-                           sim.ep, t.classifier, t.reward, t.task, t.modes, sim.terms, tq)
+                _task_only(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, sim.task,
+                           sim.obs, sim.ep, sim.terms, tq)
             if k >= 0:
                 elapsed += time.perf_counter() - t0
         rates.append(steps / elapsed)

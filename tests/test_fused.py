@@ -7,6 +7,7 @@ import pytest
 from minerail.agents import QLearningAgent
 from minerail.agents.schedules import exploration
 from minerail.config import load_config
+from minerail.control.task import END_SIM_ERROR
 from minerail.errors import ConfigError
 from minerail.experiments.fused import FusedTrainer, LaneTrainer
 from minerail.experiments.train import GymTrainer, train_group, train_run
@@ -68,7 +69,7 @@ def test_simulation_failure_is_rolled_back_and_recorded(kind):
     before = agent.q.copy()
     tr.sim.loco.p[P_MASS] = np.nan  # the physics now fails at the first step
     end, failed, steps, _ = tr.run(agent, np.random.default_rng(1), 0.9)
-    assert failed and end == 3 and steps == 1  # END_SIM_ERROR
+    assert failed and end == END_SIM_ERROR and steps == 1
     assert np.array_equal(agent.q, before)
     tr.close()
 

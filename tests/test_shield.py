@@ -214,15 +214,13 @@ def test_gym_wrapper_is_deterministic():
 
 
 @nb.njit
-def _compiled_loop(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms, sa,
-                   counters, steps):
+def _compiled_loop(loco, p, adh, track, n_sub, dt, task, obs, ep, terms, sa, counters, steps):
     """What a fused training loop does: propose, shield, step, all compiled."""
     end = 0
     taken = 0
     while taken < steps:
         t, b, _ = shielded_command(loco, obs, track, p, adh, sa, counters, 300.0, 0.0)
-        _, _, end, _ = task_step(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes,
-                                 t, b, terms)
+        _, _, end, _ = task_step(loco, p, adh, track, n_sub, dt, task, obs, ep, t, b, terms)
         taken += 1
         if end != 0:
             break
@@ -234,12 +232,10 @@ def test_compiled_entry_point_matches_the_python_wrapper():
     a = TaskSim(cfg, mu0=0.3)
     a.reset(np.random.default_rng(11), "standing")
     lo = a.loco
-    t = a.task
     sa = shield_arrays(cfg, 0.3)
     counters = np.zeros(N_COUNTERS)
-    end, steps = _compiled_loop(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, a.obs,
-                                a.ep, t.classifier, t.reward, t.task, t.modes, a.terms, sa,
-                                counters, 12000)
+    end, steps = _compiled_loop(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, a.task,
+                                a.obs, a.ep, a.terms, sa, counters, 12000)
     b, shield = _shielded_episode(cfg, 0.3, "standing", 11, 1, 0, 12000)
     assert a.end_name(end) == "destination"
     assert np.array_equal(a.loco.state, b.loco.state)

@@ -9,12 +9,12 @@ import pytest
 
 from minerail.config import load_config
 from minerail.control import states as st
-from minerail.control.task import TaskArrays
+from minerail.control.task import task_params
 
 INF = math.inf
 CFG = load_config("paper")  # 0-50 m straight 2.83 m/s, 50-100 m curve 1.42 m/s, 100-150 m straight
 TRACK = CFG.track.to_array()
-CLS = TaskArrays.from_config(CFG).classifier
+CLS = task_params(CFG)["classifier"]
 
 
 def classify(x, v, gap=INF, cls=CLS, cfg=CFG):
@@ -93,7 +93,7 @@ def test_near_obstacle_grows_with_speed():
 def test_thresholds_are_configurable():
     cfg = CFG.replace(**{"mdp.max_band_mps": 0.5, "mdp.s_safe_m": 10.0,
                          "mdp.begin_zone_m": 5.0, "mdp.plan_decel_mps2": 0.2})
-    cls = TaskArrays.from_config(cfg).classifier
+    cls = task_params(cfg)["classifier"]
     assert classify(20.0, 2.5, cls=cls, cfg=cfg) == "max_spd_l_no_obstacle"  # band 0.5
     assert classify(20.0, 2.5) == "below_spd_l_no_obstacle"
     assert classify(20.0, 1.0, 12.0, cls=cls, cfg=cfg) == "l_within_obstacle"  # s_safe 10
@@ -108,7 +108,7 @@ def test_classify_handles_reverse_and_nonfinite_gap():
     assert classify(20.0, 0.0, -0.5) == "obstacle_stop"  # touching: still near
 
 
-LIT = TaskArrays.from_config(load_config("paper-literal")).classifier
+LIT = task_params(load_config("paper-literal"))["classifier"]
 
 
 def test_running_backwards_closes_on_nothing_ahead():

@@ -21,8 +21,9 @@ from minerail.control.task import (
     END_RUNNING,
     END_SIM_ERROR,
     EP_STEP,
-    TaskArrays,
+    EPISODE_DTYPE,
     new_episode,
+    task_params,
     task_post,
     task_pre,
 )
@@ -31,7 +32,7 @@ from minerail.physics.stepper import Locomotive
 from minerail.scenarios.obstacles import empty_obstacle
 
 CFG = load_config("paper")
-TA = TaskArrays.from_config(CFG)
+TA = task_params(CFG)
 
 
 @pytest.mark.parametrize("prev, proposed, thr, expected", [
@@ -44,22 +45,28 @@ def test_smooth(prev, proposed, thr, expected):
 
 def test_task_pre_clips_then_smooths():
     ep = new_episode()
-    kp = TA.task.copy()
+    kp = TA.copy()
     assert task_pre(ep, kp, 1e6) == 20.0  # clipped to 300, then smoothed from 0
-    kp[0] = 0.0  # smoothing off
+    kp["smoothing"] = False
     assert task_pre(ep, kp, 1e6) == 300.0 and task_pre(ep, kp, -1e6) == -300.0
 
 
+def _rc(task):
+    """The reward record of a task record."""
+    return task["reward"][()]
+
+
 LIT = load_config("paper-literal")
-TL = TaskArrays.from_config(LIT)
+TL = task_params(LIT)
 DT = 0.01
 
 
-def _terms(state, v_rec, v, limit=2.83, gap=math.inf, end=0, rc=None, x_prev=20.0, x=20.0,
+def _terms(state, v_rec, v, limit=2.83, gap=math.inf, end=END_RUNNING, rc=None, x_prev=20.0, x=20.0,
            gap_prev=math.inf):
     out = np.zeros(rw.N_TERMS)
     total = rw.reward_terms(st.STATE_NAMES.index(state), x_prev, x, v_rec, v, limit, gap_prev,
-                            gap, DT, end, TA.reward if rc is None else rc, rw.SPEED_MODE, out)
+                            gap, DT, end, _rc(TA if rc is None else rc), rw.SPEED_MODE,
+                            out)
     return total, dict(zip(rw.TERM_NAMES, out.tolist(), strict=True))
 
 
@@ -79,7 +86,7 @@ def test_speed_term_sign_per_state(state):
     # the literal reading: hold is -c |dv|
     if mode == rw.HOLD:
         c_lit = LIT.reward.speed_c  # the paper's c, 10
-        assert _terms(state, 1.0, 1.01, rc=TL.reward)[1]["speed"] == pytest.approx(-c_lit * 0.01)
+        assert _terms(state, 1.0, 1.01, rc=TL)[1]["speed"] == pytest.approx(-c_lit * 0.01)
 
 
 @pytest.mark.parametrize("state", [n for n, m in zip(st.STATE_NAMES, rw.SPEED_MODE.tolist(),
@@ -92,7 +99,7 @@ def test_slowing_down_pays_only_for_a_smaller_speed(state):
     assert _terms(state, -1.0, -0.99)[1]["speed"] == pytest.approx(c * 0.01)
     assert _terms(state, 0.1, -0.05)[1]["speed"] == pytest.approx(c * 0.05)
     # the literal reading pays for any dv < 0, also for speeding up backwards
-    assert _terms(state, -1.0, -1.01, rc=TL.reward)[1]["speed"] == pytest.approx(
+    assert _terms(state, -1.0, -1.01, rc=TL)[1]["speed"] == pytest.approx(
         LIT.reward.speed_c * 0.01)
 
 
@@ -118,14 +125,14 @@ def test_overspeed_gap_and_terminal_terms():
     # the limit holds in both directions (mine); the literal reading counts forward speed only
     assert _terms("below_spd_l_no_obstacle", -3.0, -3.0)[1]["overspeed"] == pytest.approx(
         -r.overspeed_c * 0.17)
-    assert _terms("below_spd_l_no_obstacle", -3.0, -3.0, rc=TL.reward)[1]["overspeed"] == 0.0
+    assert _terms("below_spd_l_no_obstacle", -3.0, -3.0, rc=TL)[1]["overspeed"] == 0.0
     # gap: per metre closed inside s_safe; backing off or standing earns nothing
     t = _terms("l_within_obstacle", 1.0, 1.0, gap=3.0, gap_prev=3.01)[1]
     assert t["gap"] == pytest.approx(-r.gap_c * 0.01)
     assert _terms("l_within_obstacle", -1.0, -1.0, gap=3.0, gap_prev=2.99)[1]["gap"] == 0.0
     assert _terms("obstacle_stop", 0.0, 0.0, gap=3.0, gap_prev=3.0)[1]["gap"] == 0.0
     assert _terms("l_within_obstacle", 1.0, 1.0, gap=3.0, gap_prev=math.inf)[1]["gap"] == 0.0
-    assert _terms("l_within_obstacle", 1.0, 1.0, gap=3.0, rc=TL.reward)[1]["gap"] == (
+    assert _terms("l_within_obstacle", 1.0, 1.0, gap=3.0, rc=TL)[1]["gap"] == (
         pytest.approx(-LIT.reward.gap_c * 2.0))
     assert _terms("to_the_end", 0.0, 0.0, end=END_DESTINATION)[1]["terminal"] == r.arrival
     assert _terms("obstacle_stop", 0.0, 0.0, gap=-0.1,
@@ -156,16 +163,16 @@ def test_progress_time_and_reverse_terms():
     t = _terms("near_to_the_end_brake", 0.3, 0.3, x_prev=150.2, x=150.21)[1]
     assert t["progress"] == pytest.approx(-r.progress_c * 0.01)
     # the literal preset has none of the three
-    t = _terms("below_spd_l_no_obstacle", -1.0, -1.0, x_prev=20.0, x=19.99, rc=TL.reward)[1]
+    t = _terms("below_spd_l_no_obstacle", -1.0, -1.0, x_prev=20.0, x=19.99, rc=TL)[1]
     assert t["progress"] == 0.0 and t["time"] == 0.0 and t["reverse"] == 0.0
 
 
 def test_coefficients_come_from_config():
     cfg = CFG.replace(**{"reward.speed_c": 3.0, "reward.collision": 7.0})
-    ta = TaskArrays.from_config(cfg)
-    assert _terms("begin", 1.0, 1.5, rc=ta.reward)[1]["speed"] == pytest.approx(1.5)
+    ta = task_params(cfg)
+    assert _terms("begin", 1.0, 1.5, rc=ta)[1]["speed"] == pytest.approx(1.5)
     assert _terms("begin", 1.0, 1.0, gap=-1, end=END_COLLISION,
-                  rc=ta.reward)[1]["terminal"] == -7.0
+                  rc=ta)[1]["terminal"] == -7.0
 
 
 def _post(x, v, v_rec, ok=True, step=10, obs=None, kp=None):
@@ -174,8 +181,7 @@ def _post(x, v, v_rec, ok=True, step=10, obs=None, kp=None):
     terms = np.zeros(rw.N_TERMS)
     o = empty_obstacle() if obs is None else obs
     s, r, end = task_post(1.0, x, v, v_rec, ok, 0.01, 50.0, CFG.track.to_array(), 0, o, ep,
-                          TA.classifier, TA.reward, TA.task if kp is None else kp,
-                          rw.SPEED_MODE, terms)
+                          TA if kp is None else kp, terms)
     return s, r, end, terms
 
 
@@ -195,7 +201,7 @@ def test_task_post_end_codes():
     # overrun: more than overrun_m past the destination (150 m); none in the literal reading
     assert _post(150.49, 0.3, 0.3)[2] == END_RUNNING
     assert _post(150.51, 0.3, 0.3)[2] == END_OVERRUN
-    assert _post(150.51, 0.3, 0.3, kp=TL.task)[2] == END_RUNNING
+    assert _post(150.51, 0.3, 0.3, kp=TL)[2] == END_RUNNING
 
 
 def test_end_codes_keep_their_numbers():
@@ -217,7 +223,7 @@ def test_reverse_end_counts_the_distance_travelled_backwards():
     while end == END_RUNNING:
         x -= 0.02
         _, _, end = task_post(1.0, x, -2.0, -2.0, True, DT, -50.0, track, 0, o, ep,
-                              TA.classifier, TA.reward, TA.task, rw.SPEED_MODE, terms)
+                              TA, terms)
         n += 1
     assert end == END_REVERSE
     assert ep[EP_REV_DIST] == pytest.approx(CFG.mdp.reverse_end_m, abs=0.021)
@@ -225,7 +231,7 @@ def test_reverse_end_counts_the_distance_travelled_backwards():
 
 
 def test_reward_free_steps_are_configurable():
-    kp = TaskArrays.from_config(CFG.replace(**{"mdp.reward_free_steps": 12})).task
+    kp = task_params(CFG.replace(**{"mdp.reward_free_steps": 12}))
     assert _post(20.0, 1.0, 0.9, step=11, kp=kp)[1] == 0.0
     assert _post(20.0, 1.0, 0.9, step=12, kp=kp)[1] != 0.0
     assert _post(20.0, 1.0, 0.9, step=4)[1] == 0.0  # paper: 5 steps
@@ -262,4 +268,5 @@ def test_external_backend_path_matches_the_fused_step():
             assert ra[1] == pytest.approx(rb[1], rel=1e-9, abs=1e-12)
             if ra[2]:
                 break
-        np.testing.assert_allclose(a.ep, b.ep, rtol=1e-9, atol=1e-12)
+        for name in EPISODE_DTYPE.names:
+            np.testing.assert_allclose(a.ep[name], b.ep[name], rtol=1e-9, atol=1e-12)

@@ -38,6 +38,13 @@ import numba as nb
 import numpy as np
 
 from minerail.control import states as st
+from minerail.control.ends import (
+    END_COLLISION,
+    END_DESTINATION,
+    END_OVERRUN,
+    END_REVERSE,
+    END_ROLLBACK,
+)
 
 TERM_NAMES = ("speed", "overspeed", "gap", "terminal", "progress", "time", "reverse")
 N_TERMS = len(TERM_NAMES)
@@ -67,28 +74,24 @@ SPEED_MODE = np.array([_MODES[name] for name in st.STATE_NAMES], dtype=np.int64)
 MODE_TEXT = {ACCELERATE: "reward speeding up", DECELERATE: "reward slowing down",
              HOLD: "penalise any speed change", NONE: "no speed term"}
 
-# packed reward coefficients (the [reward] table fills them)
-(
-    RC_SPEED,
-    RC_OVERSPEED,
-    RC_GAP,
-    RC_ARRIVAL,
-    RC_COLLISION,
-    RC_ROLLBACK,
-    RC_S_SAFE,
-    RC_OVERRUN,
-    RC_REVERSE_END,
-    RC_PROGRESS,
-    RC_TIME,
-    RC_REVERSE,
-    RC_DEST,
-    RC_LITERAL,  # 1: the paper's literal reading of the speed, overspeed and gap terms
-    RC_HOLD_ACCEL,
-) = range(15)
-N_REWARD_COEFS = 15
-
-# episode end codes the terminal term reads (minerail.control.task.END_NAMES; asserted there)
-_DESTINATION, _ROLLBACK, _COLLISION, _OVERRUN, _REVERSE = 1, 2, 4, 6, 7
+# the reward's coefficients (the [reward] table fills them; see task.task_params): one record
+REWARD_DTYPE = np.dtype([
+    ("speed_c", np.float64),
+    ("overspeed_c", np.float64),
+    ("gap_c", np.float64),
+    ("arrival", np.float64),
+    ("collision", np.float64),
+    ("rollback", np.float64),
+    ("s_safe_m", np.float64),
+    ("overrun", np.float64),
+    ("reverse_end", np.float64),
+    ("progress_c", np.float64),
+    ("time_c", np.float64),
+    ("reverse_c", np.float64),
+    ("destination_m", np.float64),
+    ("literal", np.bool_),  # the paper's literal reading of the speed, overspeed and gap terms
+    ("hold_accel_mps2", np.float64),
+])
 
 
 @nb.njit(cache=True, inline="always")
@@ -114,40 +117,41 @@ def reward_terms(state, x_prev, x, v_record, v_current, limit, gap_prev, gap, dt
     """Fill ``out`` (``R_*``) with the reward terms of a step from (``x_prev``, ``v_record``)
     to (``x``, ``v_current``) lasting ``dt``, and return their sum. ``gap_prev`` and ``gap``
     are the obstacle gaps before and after (inf: none); ``end_code`` is the episode end this
-    step caused (see :mod:`minerail.control.task`); a failure also pays the ``time`` term's
-    rate for ``remaining_s``, the run time it leaves unused (so that failing early never saves
-    the time an idle locomotive pays)."""
-    literal = rc[RC_LITERAL] > 0.0
-    out[R_SPEED] = speed_term(state, v_record, v_current, rc[RC_SPEED], modes, literal,
-                              rc[RC_HOLD_ACCEL] * dt)
+    step caused (:mod:`minerail.control.ends`); ``rc`` the coefficients (a record of
+    :data:`REWARD_DTYPE`), ``modes`` the speed term's mode per state (:data:`SPEED_MODE`); a
+    failure also pays the ``time`` term's rate for ``remaining_s``, the run time it leaves
+    unused (so that failing early never saves the time an idle locomotive pays)."""
+    literal = rc.literal
+    out[R_SPEED] = speed_term(state, v_record, v_current, rc.speed_c, modes, literal,
+                              rc.hold_accel_mps2 * dt)
     over = (v_current if literal else abs(v_current)) - limit
-    out[R_OVERSPEED] = -rc[RC_OVERSPEED] * over if over > 0.0 else 0.0
-    short = rc[RC_S_SAFE] - gap
+    out[R_OVERSPEED] = -rc.overspeed_c * over if over > 0.0 else 0.0
+    short = rc.s_safe_m - gap
     g = 0.0
     if short > 0.0:
         if literal:
-            g = -rc[RC_GAP] * short
+            g = -rc.gap_c * short
         elif gap < gap_prev and math.isfinite(gap_prev):
-            g = -rc[RC_GAP] * (gap_prev - gap)
+            g = -rc.gap_c * (gap_prev - gap)
     out[R_GAP] = g
     term = 0.0
-    if end_code == _DESTINATION:
-        term = rc[RC_ARRIVAL]
-    elif end_code == _COLLISION:
-        term = -rc[RC_COLLISION]
-    elif end_code == _ROLLBACK:
-        term = -rc[RC_ROLLBACK]
-    elif end_code == _OVERRUN:
-        term = -rc[RC_OVERRUN]
-    elif end_code == _REVERSE:
-        term = -rc[RC_REVERSE_END]
+    if end_code == END_DESTINATION:
+        term = rc.arrival
+    elif end_code == END_COLLISION:
+        term = -rc.collision
+    elif end_code == END_ROLLBACK:
+        term = -rc.rollback
+    elif end_code == END_OVERRUN:
+        term = -rc.overrun
+    elif end_code == END_REVERSE:
+        term = -rc.reverse_end
     if term < 0.0:
-        term -= rc[RC_TIME] * remaining_s
+        term -= rc.time_c * remaining_s
     out[R_TERMINAL] = term
-    dest = rc[RC_DEST]
-    out[R_PROGRESS] = rc[RC_PROGRESS] * (abs(dest - x_prev) - abs(dest - x))
-    out[R_TIME] = -rc[RC_TIME] * dt
-    out[R_REVERSE] = rc[RC_REVERSE] * v_current if v_current < 0.0 else 0.0
+    dest = rc.destination_m
+    out[R_PROGRESS] = rc.progress_c * (abs(dest - x_prev) - abs(dest - x))
+    out[R_TIME] = -rc.time_c * dt
+    out[R_REVERSE] = rc.reverse_c * v_current if v_current < 0.0 else 0.0
     total = 0.0
     for i in range(N_TERMS):
         total += out[i]

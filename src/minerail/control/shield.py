@@ -52,7 +52,6 @@ import numpy as np
 
 from minerail.control.min_time import peak_creep, peak_creep_force
 from minerail.control.smoothing import smooth
-from minerail.control.task import K_SMOOTH_ON, K_SMOOTH_THR
 from minerail.physics.dynamics import (
     N_STATE,
     S_BRAKE_APPLIED,
@@ -551,8 +550,8 @@ class Shield:
         self.params = params if isinstance(params, ShieldParams) else (
             ShieldParams() if params is None else build(ShieldParams, dict(params), "shield"))
         # the task's own threshold: the env may have snapped it to its torque grid
-        on = sim.task.task[K_SMOOTH_ON] > 0.0
-        thr = float(sim.task.task[K_SMOOTH_THR]) if on else None
+        on = bool(sim.task["smoothing"])
+        thr = float(sim.task["smoothing_threshold_nm"]) if on else None
         self._thr = thr
         self._mu = None
         self.sa = shield_arrays(sim.cfg, sim.mu0, self.params, smoothing_threshold_nm=thr)

@@ -14,8 +14,8 @@ from minerail.control import states as st
 from minerail.control.task import (
     END_NAMES,
     EP_STATE,
-    TaskArrays,
     new_episode,
+    task_params,
     task_post,
     task_pre,
     task_reset,
@@ -45,7 +45,7 @@ class TaskSim:
                  smoothing_threshold_nm: float | None = None):
         self.cfg = cfg
         self.fixed_mu0 = mu0
-        self.task = TaskArrays.from_config(cfg, smoothing_threshold_nm)
+        self.task = task_params(cfg, smoothing_threshold_nm)
         self.loco = Locomotive.from_config(cfg, mu0)
         self.backend: Backend = backend if backend is not None else BuiltinBackend(self.loco)
         self.builtin = isinstance(self.backend, BuiltinBackend)
@@ -77,7 +77,7 @@ class TaskSim:
 
     @property
     def destination_m(self) -> float:
-        return self.task.destination_m
+        return float(self.task["destination_m"])
 
     def scenario_params(self, scenario: str | Mapping[str, Any] | None) -> tuple[ScenarioParams,
                                                                                   str | None]:
@@ -115,7 +115,7 @@ class TaskSim:
         self.time_s, self.position_m, self.speed_mps = 0.0, m.initial_position_m, \
             m.initial_speed_mps
         return int(task_reset(self.loco.state, self.loco.track_array, self.obs, self.ep,
-                              self.task.classifier))
+                              self.task))
 
     def step(self, torque_nm: float, brake_nm: float = 0.0) -> tuple[int, float, int, float]:
         """One control step. Returns (state index, reward, end code, torque applied)."""
@@ -123,12 +123,11 @@ class TaskSim:
         if self.builtin:
             lo = self.loco
             state, reward, end, applied = task_step(
-                lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, self.obs, self.ep,
-                t.classifier, t.reward, t.task, t.modes, float(torque_nm), float(brake_nm),
-                self.terms)
+                lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, t, self.obs, self.ep,
+                float(torque_nm), float(brake_nm), self.terms)
             self.time_s, self.position_m, self.speed_mps = lo.state[0], lo.state[1], lo.state[2]
         else:
-            applied = task_pre(self.ep, t.task, float(torque_nm))
+            applied = task_pre(self.ep, t, float(torque_nm))
             v_record = self.speed_mps
             try:
                 time_s, x, v, ok = self.backend.step(applied, float(brake_nm))
@@ -136,7 +135,7 @@ class TaskSim:
                 time_s, x, v, ok = self.time_s, self.position_m, self.speed_mps, False
             state, reward, end = task_post(
                 time_s, x, v, v_record, ok, self.control_dt_s, applied, self.loco.track_array,
-                0, self.obs, self.ep, t.classifier, t.reward, t.task, t.modes, self.terms)
+                0, self.obs, self.ep, t, self.terms)
             if ok:
                 self.time_s, self.position_m, self.speed_mps = time_s, x, v
         return int(state), float(reward), int(end), float(applied)

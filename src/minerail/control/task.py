@@ -18,9 +18,24 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
+from numba import literal_unroll
+from numba.core import types
+from numba.extending import overload
 
 from minerail.control import rewards as rw
 from minerail.control import states as st
+from minerail.control.ends import (  # noqa: F401 (re-exported: the task's end codes)
+    END_COLLISION,
+    END_DESTINATION,
+    END_LABELS,
+    END_NAMES,
+    END_OVERRUN,
+    END_REVERSE,
+    END_ROLLBACK,
+    END_RUNNING,
+    END_SIM_ERROR,
+    END_TIME_LIMIT,
+)
 from minerail.control.smoothing import smooth
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, advance, section_index
@@ -28,46 +43,57 @@ from minerail.physics.track import T_LIMIT
 from minerail.records import param
 from minerail.scenarios.obstacles import gap_ahead, obstacle_step
 
-# every code keeps its number: new ends are appended (time_limit, 5, is what trainers record
-# when the run time truncates an episode; the task itself never returns it)
-END_NAMES = ("running", "destination", "rollback", "sim_error", "collision", "time_limit",
-             "overrun", "reverse")
-(END_RUNNING, END_DESTINATION, END_ROLLBACK, END_SIM_ERROR, END_COLLISION, END_TIME_LIMIT,
- END_OVERRUN, END_REVERSE) = range(8)
-END_LABELS = END_NAMES
-assert (rw._DESTINATION, rw._ROLLBACK, rw._COLLISION, rw._OVERRUN, rw._REVERSE) == (
-    END_DESTINATION, END_ROLLBACK, END_COLLISION, END_OVERRUN, END_REVERSE)
-
 READINGS = ("mine", "paper-literal")
 
-# packed task settings
-(K_SMOOTH_ON, K_SMOOTH_THR, K_TMIN, K_TMAX, K_ROLLBACK, K_REWARD_FREE, K_OVERRUN_X,
- K_REVERSE_END, K_RUN_TIME) = range(9)
-N_TASK = 9
+# The task's settings, one record (a 0-d array of TASK_DTYPE; see task_params): the
+# classifier's thresholds (control.states, C_*), the reward's coefficients (a record of
+# rewards.REWARD_DTYPE), the speed term's mode per state, the action range and smoothing, and
+# the episode's ends.
+TASK_DTYPE = np.dtype([
+    ("classifier", np.float64, (st.N_CLASSIFIER,)),
+    ("reward", rw.REWARD_DTYPE),
+    ("modes", np.int64, (st.N_STATES,)),
+    ("smoothing", np.bool_),
+    ("smoothing_threshold_nm", np.float64),
+    ("torque_min_nm", np.float64),
+    ("torque_max_nm", np.float64),
+    ("rollback_m", np.float64),  # the episode ends 'rollback' below it
+    ("reward_free_steps", np.int64),
+    ("overrun_x_m", np.float64),  # ends 'overrun' beyond it (inf: never)
+    ("reverse_end_m", np.float64),  # ends 'reverse' after this much reverse travel (inf: never)
+    ("run_time_s", np.float64),
+    ("destination_m", np.float64),
+])
 
-# per-episode accumulators
-(
-    EP_STEP,
-    EP_PREV_TORQUE,
-    EP_STATE,
-    EP_END,
-    EP_RETURN,
-    EP_MIN_GAP,  # min over the episode of the gap to an obstacle on the track (inf: none met)
-    EP_MET_OBSTACLE,
-    EP_COLLISIONS,
-    EP_TIME_OVER,
-    EP_MAX_OVER,
-    EP_PREV_ACC,
-    EP_MAX_JERK,
-    EP_LAST_GAP,
-    EP_V_RECORD,
-    EP_PREV_X,  # position after the last step
-    EP_REV_DIST,  # distance travelled backwards this episode
-    EP_MAX_REV_SPEED,  # largest reverse speed (a positive number)
-    EP_OVERRUN,  # largest distance past the destination
-    EP_TIME_OVER_ABS,  # time with |v| above the section's limit (either direction)
-) = range(19)
-N_EPISODE = 19
+# The episode's accumulators, one record (EPISODE_DTYPE; a 0-d array for one task, one row per
+# lane for several). The EP_* names are its field names: ``ep[EP_MIN_GAP]`` reads a field from
+# Python and from compiled code alike.
+EPISODE_FIELDS = (
+    "step",
+    "prev_torque",
+    "state",
+    "end",
+    "return_",
+    "min_gap",  # min over the episode of the gap to an obstacle on the track (inf: none met)
+    "met_obstacle",
+    "collisions",
+    "time_over",
+    "max_over",
+    "prev_acc",
+    "max_jerk",
+    "last_gap",
+    "v_record",
+    "prev_x",  # position after the last step
+    "rev_dist",  # distance travelled backwards this episode
+    "max_rev_speed",  # largest reverse speed (a positive number)
+    "overrun",  # largest distance past the destination
+    "time_over_abs",  # time with |v| above the section's limit (either direction)
+)
+EPISODE_DTYPE = np.dtype([(name, np.float64) for name in EPISODE_FIELDS])
+(EP_STEP, EP_PREV_TORQUE, EP_STATE, EP_END, EP_RETURN, EP_MIN_GAP, EP_MET_OBSTACLE,
+ EP_COLLISIONS, EP_TIME_OVER, EP_MAX_OVER, EP_PREV_ACC, EP_MAX_JERK, EP_LAST_GAP, EP_V_RECORD,
+ EP_PREV_X, EP_REV_DIST, EP_MAX_REV_SPEED, EP_OVERRUN, EP_TIME_OVER_ABS) = EPISODE_FIELDS
+N_EPISODE = len(EPISODE_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -158,178 +184,208 @@ class RewardParams:
                                    "positive below this |acceleration| (mine reading)")
 
 
-@dataclass(frozen=True)
-class TaskArrays:
-    """Everything the compiled task step reads besides the physics, packed."""
-
-    classifier: np.ndarray
-    reward: np.ndarray
-    task: np.ndarray
-    modes: np.ndarray
-    destination_m: float
-
-    @classmethod
-    def from_config(cls, cfg, smoothing_threshold_nm: float | None = None) -> TaskArrays:
-        m: MDPParams = cfg.mdp
-        r: RewardParams = cfg.reward
-        dest = m.destination(cfg.track)
-        c = np.zeros(st.N_CLASSIFIER)
-        c[st.C_S_SAFE] = m.s_safe_m
-        c[st.C_MAX_BAND] = m.max_band_mps
-        c[st.C_PLAN_DECEL] = m.plan_decel_mps2
-        c[st.C_OBSTACLE_MARGIN] = m.obstacle_margin_m
-        c[st.C_OBSTACLE_STOP_SPEED] = m.obstacle_stop_speed_mps
-        c[st.C_APPROACH_MARGIN] = m.approach_margin_m
-        c[st.C_END_MARGIN] = m.end_margin_m
-        c[st.C_END_CREEP_SPEED] = m.end_creep_speed_mps
-        c[st.C_BEGIN_ZONE] = m.begin_zone_m
-        c[st.C_DEST] = dest
-        c[st.C_DEST_TOL] = m.dest_tolerance_m
-        c[st.C_ARRIVE_SPEED] = m.arrive_speed_mps
-        literal = m.reading == "paper-literal"
-        c[st.C_LITERAL] = 1.0 if literal else 0.0
-        rc = np.zeros(rw.N_REWARD_COEFS)
-        rc[rw.RC_SPEED] = r.speed_c
-        rc[rw.RC_OVERSPEED] = r.overspeed_c
-        rc[rw.RC_GAP] = r.gap_c
-        rc[rw.RC_ARRIVAL] = r.arrival
-        rc[rw.RC_COLLISION] = r.collision
-        rc[rw.RC_ROLLBACK] = r.rollback
-        rc[rw.RC_S_SAFE] = m.s_safe_m
-        rc[rw.RC_OVERRUN] = r.overrun
-        rc[rw.RC_REVERSE_END] = r.reverse_end
-        rc[rw.RC_PROGRESS] = r.progress_c
-        rc[rw.RC_TIME] = r.time_c
-        rc[rw.RC_REVERSE] = r.reverse_c
-        rc[rw.RC_DEST] = dest
-        rc[rw.RC_LITERAL] = 1.0 if literal else 0.0
-        rc[rw.RC_HOLD_ACCEL] = r.hold_accel_mps2
-        k = np.zeros(N_TASK)
-        k[K_SMOOTH_ON] = 1.0 if m.smoothing else 0.0
-        k[K_SMOOTH_THR] = (m.smoothing_threshold_nm if smoothing_threshold_nm is None
-                           else smoothing_threshold_nm)
-        k[K_TMIN] = m.torque_min_nm
-        k[K_TMAX] = m.torque_max_nm
-        k[K_ROLLBACK] = m.rollback_m
-        k[K_REWARD_FREE] = m.reward_free_steps
-        # the literal reading has neither end (the paper lists none)
-        k[K_OVERRUN_X] = math.inf if literal else dest + m.overrun_m
-        k[K_REVERSE_END] = math.inf if literal else m.reverse_end_m
-        k[K_RUN_TIME] = m.run_time_s
-        return cls(c, rc, k, rw.SPEED_MODE.copy(), dest)
+def task_params(cfg, smoothing_threshold_nm: float | None = None) -> np.ndarray:
+    """The task's settings from ``cfg`` (``[mdp]`` and ``[reward]``), one record: a 0-d array
+    of :data:`TASK_DTYPE` (an array, so that a compiled call takes it as fast as any array).
+    ``smoothing_threshold_nm`` replaces the config's threshold."""
+    m: MDPParams = cfg.mdp
+    r: RewardParams = cfg.reward
+    dest = m.destination(cfg.track)
+    literal = m.reading == "paper-literal"
+    t = np.zeros((), TASK_DTYPE)
+    c = t["classifier"]
+    c[st.C_S_SAFE] = m.s_safe_m
+    c[st.C_MAX_BAND] = m.max_band_mps
+    c[st.C_PLAN_DECEL] = m.plan_decel_mps2
+    c[st.C_OBSTACLE_MARGIN] = m.obstacle_margin_m
+    c[st.C_OBSTACLE_STOP_SPEED] = m.obstacle_stop_speed_mps
+    c[st.C_APPROACH_MARGIN] = m.approach_margin_m
+    c[st.C_END_MARGIN] = m.end_margin_m
+    c[st.C_END_CREEP_SPEED] = m.end_creep_speed_mps
+    c[st.C_BEGIN_ZONE] = m.begin_zone_m
+    c[st.C_DEST] = dest
+    c[st.C_DEST_TOL] = m.dest_tolerance_m
+    c[st.C_ARRIVE_SPEED] = m.arrive_speed_mps
+    c[st.C_LITERAL] = 1.0 if literal else 0.0
+    rc = t["reward"]
+    for name, value in (("speed_c", r.speed_c), ("overspeed_c", r.overspeed_c),
+                        ("gap_c", r.gap_c), ("arrival", r.arrival),
+                        ("collision", r.collision), ("rollback", r.rollback),
+                        ("s_safe_m", m.s_safe_m), ("overrun", r.overrun),
+                        ("reverse_end", r.reverse_end), ("progress_c", r.progress_c),
+                        ("time_c", r.time_c), ("reverse_c", r.reverse_c),
+                        ("destination_m", dest), ("literal", literal),
+                        ("hold_accel_mps2", r.hold_accel_mps2)):
+        rc[name] = value
+    t["modes"] = rw.SPEED_MODE
+    t["smoothing"] = bool(m.smoothing)
+    t["smoothing_threshold_nm"] = (m.smoothing_threshold_nm if smoothing_threshold_nm is None
+                                   else smoothing_threshold_nm)
+    t["torque_min_nm"] = m.torque_min_nm
+    t["torque_max_nm"] = m.torque_max_nm
+    t["rollback_m"] = m.rollback_m
+    t["reward_free_steps"] = m.reward_free_steps
+    # the literal reading has neither end (the paper lists none)
+    t["overrun_x_m"] = math.inf if literal else dest + m.overrun_m
+    t["reverse_end_m"] = math.inf if literal else m.reverse_end_m
+    t["run_time_s"] = m.run_time_s
+    t["destination_m"] = dest
+    return t
 
 
 def new_episode() -> np.ndarray:
-    ep = np.zeros(N_EPISODE)
+    """Fresh episode accumulators: a 0-d array of :data:`EPISODE_DTYPE`."""
+    ep = np.zeros((), EPISODE_DTYPE)
     ep[EP_MIN_GAP] = math.inf
     ep[EP_LAST_GAP] = math.inf
     return ep
 
 
+def as_record(x):
+    """The record of a 0-d structured array (compiled code; a record is returned as it is)."""
+    raise TypeError("as_record is for compiled code only")
+
+
+@overload(as_record, inline="always")
+def _as_record(x):
+    if isinstance(x, types.Array):
+        return lambda x: x[()]
+    return lambda x: x
+
+
 @nb.njit(cache=True)
-def task_reset(loco, track, obs, ep, cls):
-    """Initialise the episode accumulators and return the state index at the start."""
-    ep[:] = 0.0
-    ep[EP_MIN_GAP] = math.inf
+def task_reset(loco, track, obs, ep, task):
+    """Initialise the episode accumulators ``ep`` and return the state index at the start.
+    ``ep`` and ``task`` are records or 0-d arrays of :data:`EPISODE_DTYPE` and
+    :data:`TASK_DTYPE`."""
+    e = as_record(ep)
+    tk = as_record(task)
+    for name in literal_unroll(EPISODE_FIELDS):
+        e[name] = 0.0
+    e.min_gap = math.inf
     x = loco[S_X]
     sec = section_index(track, x, int(loco[S_SEC]))
     gap = gap_ahead(obs, x)
-    ep[EP_LAST_GAP] = gap
+    e.last_gap = gap
     if math.isfinite(gap):
-        ep[EP_MET_OBSTACLE] = 1.0
-        ep[EP_MIN_GAP] = gap
-    ep[EP_V_RECORD] = loco[S_V]
-    ep[EP_PREV_X] = x
-    s = st.classify(x, loco[S_V], gap, track, sec, cls)
-    ep[EP_STATE] = s
+        e.met_obstacle = 1.0
+        e.min_gap = gap
+    e.v_record = loco[S_V]
+    e.prev_x = x
+    s = st.classify(x, loco[S_V], gap, track, sec, tk.classifier)
+    e.state = s
     return s
 
 
 @nb.njit(cache=True, inline="always")
-def task_pre(ep, kp, torque_nm):
+def task_pre(ep, task, torque_nm):
     """The torque actually applied this step: clipped to the action range, then smoothed."""
-    proposed = min(max(torque_nm, kp[K_TMIN]), kp[K_TMAX])
-    if kp[K_SMOOTH_ON] > 0.0:
-        return smooth(ep[EP_PREV_TORQUE], proposed, kp[K_SMOOTH_THR])
+    e = as_record(ep)
+    tk = as_record(task)
+    proposed = min(max(torque_nm, tk.torque_min_nm), tk.torque_max_nm)
+    if tk.smoothing:
+        return smooth(e.prev_torque, proposed, tk.smoothing_threshold_nm)
     return proposed
 
 
 @nb.njit(cache=True, inline="always")
-def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep, cls, rc, kp,
-              modes, terms):
+def _zero(terms):
+    for i in range(terms.shape[0]):
+        terms[i] = 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _end_code(e, tk, x, state, gap):
+    """The episode end a step to position ``x``, state ``state``, gap ``gap`` caused."""
+    if gap <= 0.0:
+        return END_COLLISION
+    if state == st.TO_THE_END:
+        return END_DESTINATION
+    if x < tk.rollback_m:
+        return END_ROLLBACK
+    if x > tk.overrun_x_m:
+        return END_OVERRUN
+    if e.rev_dist > tk.reverse_end_m:
+        return END_REVERSE
+    return END_RUNNING
+
+
+@nb.njit(cache=True, inline="always")
+def _track_metrics(e, x, v, v_record, gap, limit, ctrl_dt):
+    """The episode's safety and comfort metrics after a step (except the reverse travel,
+    which the end check reads first)."""
+    if math.isfinite(gap):
+        e.met_obstacle = 1.0
+        if gap < e.min_gap:
+            e.min_gap = gap
+    if v > limit:  # forward overspeed (what the shield guarantees)
+        e.time_over += ctrl_dt
+        if v - limit > e.max_over:
+            e.max_over = v - limit
+    if abs(v) > limit:
+        e.time_over_abs += ctrl_dt
+    acc = (v - v_record) / ctrl_dt
+    if e.step > 1.0:
+        jerk = abs(acc - e.prev_acc) / ctrl_dt
+        if jerk > e.max_jerk:
+            e.max_jerk = jerk
+    e.prev_acc = acc
+
+
+@nb.njit(cache=True, inline="always")
+def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep, task, terms):
     """Everything after the physics of one step, for any backend: obstacle, state, reward,
-    episode end and metrics. Returns (state index, reward, end code)."""
-    ep[EP_STEP] += 1.0
-    ep[EP_PREV_TORQUE] = applied
-    ep[EP_V_RECORD] = v_record
+    episode end and metrics. ``ep`` and ``task`` are records or 0-d arrays of
+    :data:`EPISODE_DTYPE` and :data:`TASK_DTYPE`. Returns (state index, reward, end code)."""
+    e = as_record(ep)
+    tk = as_record(task)
+    e.step += 1.0
+    e.prev_torque = applied
+    e.v_record = v_record
     if not ok or not (math.isfinite(x) and math.isfinite(v) and math.isfinite(t)):
-        ep[EP_END] = END_SIM_ERROR
-        for i in range(terms.shape[0]):
-            terms[i] = 0.0
-        return int(ep[EP_STATE]), 0.0, END_SIM_ERROR
+        e.end = END_SIM_ERROR
+        _zero(terms)
+        return int(e.state), 0.0, END_SIM_ERROR
     obstacle_step(obs, t, ctrl_dt, x)
     gap = gap_ahead(obs, x)
     sec = section_index(track, x, sec_hint)
-    state = st.classify(x, v, gap, track, sec, cls)
-    x_prev = ep[EP_PREV_X]
+    state = st.classify(x, v, gap, track, sec, tk.classifier)
+    x_prev = e.prev_x
     if x < x_prev:
-        ep[EP_REV_DIST] += x_prev - x
-    if -v > ep[EP_MAX_REV_SPEED]:
-        ep[EP_MAX_REV_SPEED] = -v
-    past = x - cls[st.C_DEST]
-    if past > ep[EP_OVERRUN]:
-        ep[EP_OVERRUN] = past
-    end = END_RUNNING
-    if gap <= 0.0:
-        end = END_COLLISION
-        ep[EP_COLLISIONS] += 1.0
-    elif state == st.TO_THE_END:
-        end = END_DESTINATION
-    elif x < kp[K_ROLLBACK]:
-        end = END_ROLLBACK
-    elif x > kp[K_OVERRUN_X]:
-        end = END_OVERRUN
-    elif ep[EP_REV_DIST] > kp[K_REVERSE_END]:
-        end = END_REVERSE
+        e.rev_dist += x_prev - x
+    if -v > e.max_rev_speed:
+        e.max_rev_speed = -v
+    past = x - tk.destination_m
+    if past > e.overrun:
+        e.overrun = past
+    end = _end_code(e, tk, x, state, gap)
+    if end == END_COLLISION:
+        e.collisions += 1.0
     limit = track[sec, T_LIMIT]
-    if ep[EP_STEP] <= kp[K_REWARD_FREE]:
-        for i in range(terms.shape[0]):
-            terms[i] = 0.0
+    if e.step <= tk.reward_free_steps:
+        _zero(terms)
         r = 0.0
     else:
-        r = rw.reward_terms(state, x_prev, x, v_record, v, limit, ep[EP_LAST_GAP], gap, ctrl_dt,
-                            end, rc, modes, terms, max(kp[K_RUN_TIME] - t, 0.0))
-    if math.isfinite(gap):
-        ep[EP_MET_OBSTACLE] = 1.0
-        if gap < ep[EP_MIN_GAP]:
-            ep[EP_MIN_GAP] = gap
-    if v > limit:  # forward overspeed (what the shield guarantees)
-        ep[EP_TIME_OVER] += ctrl_dt
-        if v - limit > ep[EP_MAX_OVER]:
-            ep[EP_MAX_OVER] = v - limit
-    if abs(v) > limit:
-        ep[EP_TIME_OVER_ABS] += ctrl_dt
-    acc = (v - v_record) / ctrl_dt
-    if ep[EP_STEP] > 1.0:
-        jerk = abs(acc - ep[EP_PREV_ACC]) / ctrl_dt
-        if jerk > ep[EP_MAX_JERK]:
-            ep[EP_MAX_JERK] = jerk
-    ep[EP_PREV_ACC] = acc
-    ep[EP_RETURN] += r
-    ep[EP_STATE] = state
-    ep[EP_END] = end
-    ep[EP_LAST_GAP] = gap
-    ep[EP_PREV_X] = x
+        r = rw.reward_terms(state, x_prev, x, v_record, v, limit, e.last_gap, gap, ctrl_dt,
+                            end, tk.reward, tk.modes, terms, max(tk.run_time_s - t, 0.0))
+    _track_metrics(e, x, v, v_record, gap, limit, ctrl_dt)
+    e.return_ += r
+    e.state = state
+    e.end = end
+    e.last_gap = gap
+    e.prev_x = x
     return state, r, end
 
 
 @nb.njit(cache=True)
-def task_step(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, torque_nm, brake_nm,
-              terms):
-    """One control step on the built-in physics. Returns (state, reward, end code, applied)."""
-    applied = task_pre(ep, kp, torque_nm)
+def task_step(loco, p, adh, track, n_sub, dt, task, obs, ep, torque_nm, brake_nm, terms):
+    """One control step on the built-in physics (``task``, ``ep``: 0-d arrays or records of
+    :data:`TASK_DTYPE`, :data:`EPISODE_DTYPE`). Returns (state, reward, end code, applied)."""
+    e = as_record(ep)
+    tk = as_record(task)
+    applied = task_pre(e, tk, torque_nm)
     v_record = loco[S_V]
     ok = advance(loco, p, adh, track, applied, brake_nm, n_sub, dt)
     state, r, end = task_post(loco[S_T], loco[S_X], loco[S_V], v_record, ok, dt * n_sub, applied,
-                              track, int(loco[S_SEC]), obs, ep, cls, rc, kp, modes, terms)
+                              track, int(loco[S_SEC]), obs, e, tk, terms)
     return state, r, end, applied

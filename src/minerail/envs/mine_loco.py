@@ -340,8 +340,8 @@ class MineLocoEnv(gym.Env):
             "torque_nm": applied,
             "action_applied": (round((applied - self._tmin) / self._tstep)
                                if self._discrete_action else self.action_of(applied)),
-            "gap_m": ep.item(EP_LAST_GAP),
-            "min_gap_m": ep.item(EP_MIN_GAP),
+            "gap_m": ep[EP_LAST_GAP].item(),
+            "min_gap_m": ep[EP_MIN_GAP].item(),
             "spin": sp is not None and sp.item(S_SPIN) > 0.0,
             "slide": sp is not None and sp.item(S_SLIDE) > 0.0,
             "end_reason": END_NAMES[end],

@@ -54,8 +54,7 @@ from minerail.control.task import (
     END_RUNNING,
     END_TIME_LIMIT,
     EP_LAST_GAP,
-    K_SMOOTH_ON,
-    K_SMOOTH_THR,
+    EPISODE_DTYPE,
     task_post,
     task_pre,
 )
@@ -86,7 +85,7 @@ def _on_action_space(torque, discrete, grid_min, grid_step, grid_max):
 
 
 @nb.njit(cache=True)
-def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms, torques,
+def lanes_step(locos, p, adh, track, n_sub, dt, task, obs, ep, terms, torques,
                brakes, rows, n_rows, active, applied, v_record, ok, scratch, states, rewards,
                ends, steps, max_steps, repeat, continuous, dest, flo, fhi, feats, shield_on, sa,
                counters, discrete, grid_min, grid_step, grid_max):
@@ -103,7 +102,12 @@ def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, ter
     (:func:`~minerail.control.shield.shielded_command` with the lane's row of ``sa`` and
     ``counters``), and a changed torque is put back on the action space as
     :class:`~minerail.control.shield.ShieldWrapper` does (rounded down on a grid; a hair below,
-    through float32, on the continuous action), with the hydraulic brake it asks for."""
+    through float32, on the continuous action), with the hydraulic brake it asks for.
+
+    ``task`` is the task's record (a 0-d array of
+    :data:`~minerail.control.task.TASK_DTYPE`), ``ep`` one
+    :data:`~minerail.control.task.EPISODE_DTYPE` record per lane."""
+    tk = task[()]
     ctrl_dt = dt * n_sub
     for i in range(n_rows):
         rewards[rows[i]] = 0.0
@@ -122,7 +126,7 @@ def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, ter
                                                        counters[k], tq, 0.0)
                 if flag != 0:
                     tq = _on_action_space(tq, discrete, grid_min, grid_step, grid_max)
-            applied[k] = task_pre(ep[k], kp, tq)
+            applied[k] = task_pre(ep[k], tk, tq)
             v_record[k] = locos[k, S_V]
         integrate_rows(locos, p, adh, track, applied, brakes, active, n_act, n_sub, dt, ok,
                        scratch)
@@ -131,7 +135,7 @@ def lanes_step(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, ter
             k = active[i]
             s, r, e = task_post(locos[k, S_T], locos[k, S_X], locos[k, S_V], v_record[k], ok[k],
                                 ctrl_dt, applied[k], track, int(locos[k, S_SEC]), obs[k], ep[k],
-                                cls, rc, kp, modes, terms[k])
+                                tk, terms[k])
             states[k] = s
             rewards[k] += r
             ends[k] = e
@@ -251,7 +255,7 @@ class MineLocoVectorEnv(VectorEnv):
         n = self.num_envs
         self._p, self._track, self._n_sub, self._dt = lo.p, lo.track_array, lo.n_sub, lo.dt
         t = sim0.task
-        self._cls, self._rc, self._kp, self._modes = t.classifier, t.reward, t.task, t.modes
+        self._task = t
         self._dest = float(sim0.destination_m)
         if self._continuous_obs:
             self._flo, self._fhi = first._flo, first._fhi
@@ -260,7 +264,7 @@ class MineLocoVectorEnv(VectorEnv):
         self.locos = np.zeros((n, lo.state.size))
         self.adh = np.zeros((n, lo.adh.size))
         self.obs = np.zeros((n, sim0.obs.size))
-        self.ep = np.zeros((n, sim0.ep.size))
+        self.ep = np.zeros(n, EPISODE_DTYPE)
         self.terms = np.zeros((n, rw.N_TERMS))
         self._torques = np.zeros(n)
         self._brakes = np.zeros(n)
@@ -291,8 +295,8 @@ class MineLocoVectorEnv(VectorEnv):
         else:
             raise ConfigError(f"shield = {shield!r} must be True, False, a ShieldParams or a "
                               "dict of its fields.")
-        on = self._kp[K_SMOOTH_ON] > 0.0  # the task's threshold (snapped to the grid)
-        self._shield_thr = float(self._kp[K_SMOOTH_THR]) if on else None
+        on = bool(t["smoothing"])  # the task's threshold (snapped to the grid)
+        self._shield_thr = float(t["smoothing_threshold_nm"]) if on else None
         self._sa_by_mu: dict[float, np.ndarray] = {}
         self._sa = np.zeros((n, self._shield_arrays(float(sim0.mu0)).size if self.shield_on
                              else 1))
@@ -342,7 +346,7 @@ class MineLocoVectorEnv(VectorEnv):
         sim.loco.state[:] = self.locos[lane]
         sim.loco.adh[:] = self.adh[lane]
         sim.obs[:] = self.obs[lane]
-        sim.ep[:] = self.ep[lane]
+        sim.ep[...] = self.ep[lane]
         sim.terms[:] = self.terms[lane]
         sim.mu0 = float(self._mu0[lane])
         s = sim.loco.state
@@ -420,8 +424,8 @@ class MineLocoVectorEnv(VectorEnv):
         self._torques[:] = torques
         self._rewards[waiting] = 0.0
         self.env_steps += lanes_step(
-            self.locos, self._p, self.adh, self._track, self._n_sub, self._dt, self.obs,
-            self.ep, self._cls, self._rc, self._kp, self._modes, self.terms, self._torques,
+            self.locos, self._p, self.adh, self._track, self._n_sub, self._dt, self._task,
+            self.obs, self.ep, self.terms, self._torques,
             self._brakes, self._rows, n_rows, self._active, self._applied, self._v_record,
             self._ok, self._scratch, self._states, self._rewards, self._ends, self._steps,
             self.max_episode_steps, self.action_repeat, self._continuous_obs, self._dest,
@@ -486,7 +490,7 @@ class MineLocoVectorEnv(VectorEnv):
                 "position_m": self.locos[:, S_X].copy(),
                 "speed_mps": self.locos[:, S_V].copy(),
                 "torque_nm": self._applied.copy(),
-                "gap_m": self.ep[:, EP_LAST_GAP].copy(),
+                "gap_m": self.ep[EP_LAST_GAP].copy(),
                 "mu0": self._mu0.copy(),
                 "brake_nm": self._brakes.copy(),
             })

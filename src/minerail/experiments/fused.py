@@ -16,6 +16,7 @@ the table at the episode's start (Algorithm 2's elimination of extreme values).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -28,7 +29,7 @@ from minerail.control.task import (
     END_RUNNING,
     END_SIM_ERROR,
     END_TIME_LIMIT,
-    EP_LAST_GAP,
+    EPISODE_DTYPE,
     task_post,
     task_pre,
 )
@@ -41,8 +42,93 @@ TRACE_FIELDS = ("step", "time_s", "position_m", "speed_mps", "torque_nm", "propo
  TR_GAP) = range(len(TRACE_FIELDS))
 N_TRACE = len(TRACE_FIELDS)
 
+# --- the bundles the compiled loops take ---------------------------------------------------
+# Scalars travel as records (0-d structured arrays: a compiled call takes one as fast as any
+# array, a NamedTuple of floats costs some microseconds per call to type), arrays as
+# NamedTuples of arrays (references; typed once per episode).
 
-@nb.njit(cache=True)
+# How the run learns: shared by every lane of a LaneTrainer.
+LEARNER_DTYPE = np.dtype([
+    ("alpha", np.float64),
+    ("gamma", np.float64),
+    ("bootstrap_on_terminal", np.bool_),  # bootstrap also on a true termination
+    ("learn", np.bool_),  # False: act greedily or exploring, but leave the table alone
+    ("extreme_reward", np.float64),  # a step's |reward| beyond it fails the episode
+    ("grid_min", np.float64),  # the torque of action 0
+    ("grid_step", np.float64),  # the torque grid spacing
+])
+
+# One episode of one run (a lane): its settings, and its progress and result.
+RUN_DTYPE = np.dtype([
+    ("epsilon", np.float64),
+    ("state", np.int64),  # the task state the next step starts from
+    ("max_steps", np.int64),  # the run time (truncation), in control steps
+    ("capture", np.bool_),  # write the trace
+    ("running", np.bool_),  # lanes: the episode is under way
+    ("steps", np.int64),
+    ("end", np.int64),  # end code (minerail.control.ends), END_TIME_LIMIT on truncation
+    ("failed", np.bool_),  # simulation failure or extreme reward: updates rolled back
+    ("proposed", np.float64),  # lanes' scratch: this step's grid torque
+    ("v_record", np.float64),  # lanes' scratch: the speed before this step
+])
+
+
+class Episode(NamedTuple):
+    """The task's mutable state of a run (one row per lane for lanes): the obstacle
+    (``scenarios.obstacles``), the accumulators (``control.task.EPISODE_DTYPE``) and the
+    reward terms of the last step (``control.rewards.TERM_NAMES``)."""
+
+    obs: np.ndarray
+    ep: np.ndarray
+    terms: np.ndarray
+
+
+class Table(NamedTuple):
+    """The learner's state: the Q-table, its max tree (``agents.qlearning``), the table at the
+    episode's start (for the roll back) and the agent's generator (rows per lane for lanes)."""
+
+    q: np.ndarray
+    tmax: np.ndarray
+    tcnt: np.ndarray
+    q_start: np.ndarray
+    rng: np.ndarray
+
+
+class Outputs(NamedTuple):
+    """What an episode writes besides the table: the reward-term sums (row per lane) and the
+    trace (``TRACE_FIELDS``; rows ``k * T`` to ``(k + 1) * T`` for lane ``k``)."""
+
+    term_sums: np.ndarray
+    trace: np.ndarray
+
+
+class LaneScratch(NamedTuple):
+    """Per-lane scratch of :func:`fused_lanes`: the running rows, the torques and brakes (zeros)
+    handed to the batched physics, its success flags and its own scratch
+    (:func:`~minerail.physics.dynamics.lane_scratch`)."""
+
+    rows: np.ndarray
+    torques: np.ndarray
+    brakes: np.ndarray
+    ok: np.ndarray
+    physics: np.ndarray
+
+
+def learner_params(agent, learn: bool, extreme_reward: float, grid_min: float,
+                   grid_step: float) -> np.ndarray:
+    """The learner record (a 0-d array of :data:`LEARNER_DTYPE`) of ``agent``."""
+    a = np.zeros((), LEARNER_DTYPE)
+    a["alpha"] = float(agent.alpha)
+    a["gamma"] = float(agent.gamma)
+    a["bootstrap_on_terminal"] = bool(agent.bootstrap_on_terminal)
+    a["learn"] = bool(learn)
+    a["extreme_reward"] = float(extreme_reward)
+    a["grid_min"] = float(grid_min)
+    a["grid_step"] = float(grid_step)
+    return a
+
+
+@nb.njit(cache=True, inline="always")
 def applied_action_index(applied_nm, grid_min, grid_step, n_actions):
     """The grid action nearest to the torque actually applied (smoothing may move it)."""
     k = int(math.floor((applied_nm - grid_min) / grid_step + 0.5))
@@ -54,25 +140,26 @@ def applied_action_index(applied_nm, grid_min, grid_step, n_actions):
 
 
 @nb.njit(cache=True, inline="always")
-def _act(q, tmax, tcnt, state, epsilon, rng, ep, kp, grid_min, grid_step):
-    """The step's action: epsilon-greedy on the grid, then the torque the task applies."""
-    a = select_action(q, tmax, tcnt, state, epsilon, rng)
-    proposed = grid_min + grid_step * a
-    return proposed, task_pre(ep, kp, proposed)
+def _act(tb, row, epsilon, rng, ep, task, lr):
+    """The step's action: epsilon-greedy on the grid in row ``row`` of the table, then the
+    torque the task applies. Returns (grid torque, applied torque)."""
+    a = select_action(tb.q, tb.tmax, tb.tcnt, row, epsilon, rng)
+    proposed = lr.grid_min + lr.grid_step * a
+    return proposed, task_pre(ep, task, proposed)
 
 
 @nb.njit(cache=True, inline="always")
-def _post(t, x, v, sec_hint, v_record, ok, ctrl_dt, applied, track, obs, ep, cls, rc, kp, modes,
-          terms, term_sums, sums_row, grid_min, grid_step, n_actions):
+def _post(t, x, v, sec_hint, v_record, ok, ctrl_dt, applied, track, obs, ep, task, terms,
+          term_sums, sums_row, lr, n_actions):
     """After the physics of a step that ended at time ``t``, position ``x``, speed ``v``: the
     task's obstacle, state, reward and end (:func:`task_post`, as in :func:`task_step`), the
     reward-term sums (row ``sums_row`` of ``term_sums``) and the grid action applied.
     Returns (next state, reward, end code, applied action)."""
     s_next, r, end = task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
-                               cls, rc, kp, modes, terms)
+                               task, terms)
     for k in range(terms.shape[0]):
         term_sums[sums_row, k] += terms[k]
-    return s_next, r, end, applied_action_index(applied, grid_min, grid_step, n_actions)
+    return s_next, r, end, applied_action_index(applied, lr.grid_min, lr.grid_step, n_actions)
 
 
 @nb.njit(cache=True, inline="always")
@@ -91,17 +178,16 @@ def _record(trace, row, step, t, x, v, applied, proposed, ai, s_next, r, gap):
 
 
 @nb.njit(cache=True, inline="always")
-def _learn(q, tmax, tcnt, row0, state, ai, r, s_next, end, alpha, gamma, bootstrap_on_terminal,
-           learn, extreme_reward):
+def _learn(tb, row0, state, ai, r, s_next, end, lr):
     """The step's end: a failed step (the simulation, or a non-finite or extreme reward) ends
     the episode without an update; otherwise the Q update with the action applied. The run's
-    Q-table is rows ``row0`` to ``row0 + n_states`` of ``q`` (and of its max tree), so that
+    Q-table is rows ``row0`` to ``row0 + n_states`` of ``tb.q`` (and of its max tree), so that
     lanes need no array views per step. Returns (end code, failed)."""
-    if end == END_SIM_ERROR or not math.isfinite(r) or abs(r) > extreme_reward:
+    if end == END_SIM_ERROR or not math.isfinite(r) or abs(r) > lr.extreme_reward:
         return END_SIM_ERROR, True
-    if learn:
-        q_update(q, tmax, tcnt, row0 + state, ai, r, row0 + s_next, alpha, gamma,
-                 bootstrap_on_terminal or end == END_RUNNING)
+    if lr.learn:
+        q_update(tb.q, tb.tmax, tb.tcnt, row0 + state, ai, r, row0 + s_next, lr.alpha, lr.gamma,
+                 lr.bootstrap_on_terminal or end == END_RUNNING)
     return end, False
 
 
@@ -126,116 +212,155 @@ def _copy(dst, src):
 
 
 @nb.njit(cache=True, _nrt=False)
-def fused_episode(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms,
-                  q, tmax, tcnt, q_start, rng, epsilon, alpha, gamma, bootstrap_on_terminal, learn,
-                  state, max_steps, grid_min, grid_step, extreme_reward, term_sums, trace,
-                  capture):
-    """Run one episode from ``state`` (after the task's reset). Returns (steps, end, failed)."""
-    if learn:
+def fused_episode(loco, p, adh, track, n_sub, dt, task, episode, learner, table, run, out):
+    """Run one episode from ``run.state`` (after the task's reset) on the physics ``loco``,
+    ``p``, ``adh``, ``track``, ``n_sub``, ``dt``: ``task`` (a 0-d array of
+    ``control.task.TASK_DTYPE``), ``episode`` (:class:`Episode`), ``learner`` (a 0-d array of
+    :data:`LEARNER_DTYPE`), ``table`` (:class:`Table`), ``run`` (a 0-d array of
+    :data:`RUN_DTYPE`: ``epsilon``, ``state``, ``max_steps``, ``capture`` in; ``steps``,
+    ``end``, ``failed`` out), ``out`` (:class:`Outputs`, row 0). Returns (steps, end, failed)."""
+    tk = task[()]
+    lr = learner[()]
+    rn = run[()]
+    obs, terms = episode.obs, episode.terms
+    ep = episode.ep[()]
+    q, tmax, tcnt, q_start, rng = table
+    if lr.learn:
         _copy(q_start, q)
+    term_sums = out.term_sums
     for k in range(term_sums.shape[1]):
         term_sums[0, k] = 0.0
     end = END_RUNNING
     failed = False
     steps = 0
+    state = rn.state
+    epsilon = rn.epsilon
     ctrl_dt = dt * n_sub
-    while steps < max_steps:
-        proposed, applied = _act(q, tmax, tcnt, state, epsilon, rng, ep, kp, grid_min, grid_step)
+    while steps < rn.max_steps:
+        proposed, applied = _act(table, state, epsilon, rng, ep, tk, lr)
         v_record = loco[S_V]
         ok = advance(loco, p, adh, track, applied, 0.0, n_sub, dt)
         s_next, r, end, ai = _post(loco[S_T], loco[S_X], loco[S_V], int(loco[S_SEC]), v_record,
-                                   ok, ctrl_dt, applied, track, obs, ep, cls, rc, kp, modes,
-                                   terms, term_sums, 0, grid_min, grid_step, q.shape[1])
-        if capture:
-            _record(trace, steps, steps, loco[S_T], loco[S_X], loco[S_V], applied, proposed, ai,
-                    s_next, r, ep[EP_LAST_GAP])
-        end, failed = _learn(q, tmax, tcnt, 0, state, ai, r, s_next, end, alpha, gamma,
-                             bootstrap_on_terminal, learn, extreme_reward)
+                                   ok, ctrl_dt, applied, track, obs, ep, tk, terms, term_sums, 0,
+                                   lr, q.shape[1])
+        if rn.capture:
+            _record(out.trace, steps, steps, loco[S_T], loco[S_X], loco[S_V], applied, proposed,
+                    ai, s_next, r, ep.last_gap)
+        end, failed = _learn(table, 0, state, ai, r, s_next, end, lr)
         state = s_next
         steps += 1
         if end != END_RUNNING:
             break
-    return steps, _close(q, tmax, tcnt, q_start, end, failed, learn), failed
+    end = _close(q, tmax, tcnt, q_start, end, failed, lr.learn)
+    rn.state = state
+    rn.steps = steps
+    rn.end = end
+    rn.failed = failed
+    return steps, end, failed
+
+
+@nb.njit(cache=True, inline="always")
+def _lanes_begin(lanes, table, term_sums, n_states, learn):
+    """Lanes that start an episode (``steps == 0``): their table copied for a roll back, their
+    sums cleared."""
+    for k in range(lanes.shape[0]):
+        ln = lanes[k]
+        if ln.running and ln.steps == 0:
+            r0 = k * n_states
+            if learn:
+                _copy(table.q_start[r0:r0 + n_states], table.q[r0:r0 + n_states])
+            for i in range(term_sums.shape[1]):
+                term_sums[k, i] = 0.0
+            ln.end = END_RUNNING
+            ln.failed = False
+
+
+@nb.njit(cache=True, inline="always")
+def _lanes_running(lanes, rows):
+    """The running lanes into ``rows``; a lane at its run time is truncated. Returns (number of
+    running lanes, number of lanes just truncated)."""
+    n_rows = 0
+    finished = 0
+    for k in range(lanes.shape[0]):
+        ln = lanes[k]
+        if ln.running:
+            if ln.steps >= ln.max_steps:  # the run time truncates the episode
+                ln.running = False
+                ln.end = END_TIME_LIMIT
+                finished += 1
+            else:
+                rows[n_rows] = k
+                n_rows += 1
+    return n_rows, finished
 
 
 @nb.njit(cache=True, _nrt=False)
-def fused_lanes(locos, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms, q, tmax,
-                tcnt, q_start, rng, epsilon, alpha, gamma, bootstrap_on_terminal, learn, state,
-                max_steps, grid_min, grid_step, extreme_reward, term_sums, trace, capture,
-                running, steps, end, failed, rows, proposed, torques, brakes, v_record, ok,
+def fused_lanes(locos, p, adh, track, n_sub, dt, task, episode, learner, table, lanes, out,
                 scratch):
-    """:func:`fused_episode` for every lane ``k`` with ``running[k]``, all stepped together: the
-    physics of the running lanes is one :func:`~minerail.physics.dynamics.advance_rows` step
-    per control step (vectorised across lanes, byte for byte :func:`advance` on each).
+    """:func:`fused_episode` for every lane ``k`` with ``lanes[k].running``, all stepped
+    together: the physics of the running lanes is one
+    :func:`~minerail.physics.dynamics.integrate_rows` step per control step (vectorised across
+    lanes, byte for byte :func:`advance` on each).
 
-    Lane ``k`` owns row ``k`` of ``locos``, ``adh``, ``obs``, ``ep``, ``terms``, ``rng`` and
-    ``term_sums``, rows ``k * n_states`` to ``(k + 1) * n_states`` of ``q``, ``tmax``,
-    ``tcnt`` and ``q_start`` (``n_states = q.shape[0] // len(locos)``), rows ``k * T`` to
-    ``(k + 1) * T`` of ``trace`` (``T = trace.shape[0] // len(locos)``), and entry ``k`` of
-    ``epsilon``, ``state``, ``max_steps``, ``capture``, ``steps``, ``end``, ``failed``. A lane
-    starts an episode with ``steps[k] = 0`` after the task's reset. ``rows``, ``proposed``,
-    ``torques``, ``brakes`` (zeros), ``v_record`` and ``ok`` are scratch, one entry per lane,
-    and ``scratch`` the physics' (:func:`~minerail.physics.dynamics.lane_scratch`). Compiled
-    without reference counting (it allocates nothing): the per-lane row views would otherwise
-    cost more than the learning.
+    Lane ``k`` owns row ``k`` of ``locos``, ``adh``, ``episode``'s arrays, ``table.rng``,
+    ``out.term_sums`` and ``lanes`` (:data:`RUN_DTYPE` records), rows ``k * n_states`` to
+    ``(k + 1) * n_states`` of the table's arrays (``n_states = q.shape[0] // len(locos)``) and
+    rows ``k * T`` to ``(k + 1) * T`` of ``out.trace`` (``T = trace.shape[0] // len(locos)``).
+    A lane starts an episode with ``steps = 0`` after the task's reset. ``scratch`` is a
+    :class:`LaneScratch`. Compiled without reference counting (it allocates nothing): the
+    per-lane row views would otherwise cost more than the learning.
 
-    Returns the number of lanes whose episode ended in this call (their ``running[k]``
-    cleared, ``end[k]``, ``failed[k]`` and ``steps[k]`` final): it returns as soon as one has,
-    or at once if none is running. The other lanes pause mid-episode and continue on the next
-    call exactly where they were."""
+    Returns the number of lanes whose episode ended in this call (their ``running`` cleared,
+    ``end``, ``failed`` and ``steps`` final): it returns as soon as one has, or at once if none
+    is running. The other lanes pause mid-episode and continue on the next call exactly where
+    they were."""
+    tk = task[()]
+    lr = learner[()]
+    obs, eps, terms = episode
+    q, tmax, tcnt, q_start, rng = table
+    term_sums, trace = out
+    rows, torques = scratch.rows, scratch.torques
     n_lanes = locos.shape[0]
     n_states = q.shape[0] // n_lanes
     trace_len = trace.shape[0] // n_lanes
     ctrl_dt = dt * n_sub
-    for k in range(n_lanes):
-        if running[k] and steps[k] == 0:
-            r0 = k * n_states
-            if learn:
-                _copy(q_start[r0:r0 + n_states], q[r0:r0 + n_states])
-            for i in range(term_sums.shape[1]):
-                term_sums[k, i] = 0.0
-            end[k] = END_RUNNING
-            failed[k] = False
+    _lanes_begin(lanes, table, term_sums, n_states, lr.learn)
     finished = 0
     while True:
-        n_rows = 0
-        for k in range(n_lanes):
-            if running[k]:
-                if steps[k] >= max_steps[k]:  # the run time truncates the episode
-                    running[k] = False
-                    end[k] = END_TIME_LIMIT
-                    finished += 1
-                else:
-                    rows[n_rows] = k
-                    n_rows += 1
+        n_rows, truncated = _lanes_running(lanes, rows)
+        finished += truncated
         if finished > 0 or n_rows == 0:
             return finished
         for i in range(n_rows):
             k = rows[i]
-            proposed[k], torques[k] = _act(q, tmax, tcnt, k * n_states + state[k], epsilon[k],
-                                           rng[k], ep[k], kp, grid_min, grid_step)
-            v_record[k] = locos[k, S_V]
-        integrate_rows(locos, p, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok,
-                       scratch)
+            ln = lanes[k]
+            proposed, applied = _act(table, k * n_states + ln.state, ln.epsilon, rng[k], eps[k],
+                                     tk, lr)
+            ln.proposed = proposed
+            torques[k] = applied
+            ln.v_record = locos[k, S_V]
+        integrate_rows(locos, p, adh, track, torques, scratch.brakes, rows, n_rows, n_sub, dt,
+                       scratch.ok, scratch.physics)
         for i in range(n_rows):
             k = rows[i]
+            ln = lanes[k]
             r0 = k * n_states
             t, x, v = locos[k, S_T], locos[k, S_X], locos[k, S_V]
-            s_next, r, e, ai = _post(t, x, v, int(locos[k, S_SEC]), v_record[k], ok[k], ctrl_dt,
-                                     torques[k], track, obs[k], ep[k], cls, rc, kp, modes,
-                                     terms[k], term_sums, k, grid_min, grid_step, q.shape[1])
-            if capture[k]:
-                _record(trace, k * trace_len + steps[k], steps[k], t, x, v, torques[k],
-                        proposed[k], ai, s_next, r, ep[k, EP_LAST_GAP])
-            e, f = _learn(q, tmax, tcnt, r0, state[k], ai, r, s_next, e, alpha, gamma,
-                          bootstrap_on_terminal, learn, extreme_reward)
-            state[k] = s_next
-            steps[k] += 1
+            s_next, r, e, ai = _post(t, x, v, int(locos[k, S_SEC]), ln.v_record, scratch.ok[k],
+                                     ctrl_dt, torques[k], track, obs[k], eps[k], tk, terms[k],
+                                     term_sums, k, lr, q.shape[1])
+            if ln.capture:
+                _record(trace, k * trace_len + ln.steps, ln.steps, t, x, v, torques[k],
+                        ln.proposed, ai, s_next, r, eps[k].last_gap)
+            e, f = _learn(table, r0, ln.state, ai, r, s_next, e, lr)
+            ln.state = s_next
+            ln.steps += 1
             if e != END_RUNNING:
-                running[k] = False
-                failed[k] = f
-                end[k] = _close(q[r0:r0 + n_states], tmax[r0:r0 + n_states],
-                                tcnt[r0:r0 + n_states], q_start[r0:r0 + n_states], e, f, learn)
+                ln.running = False
+                ln.failed = f
+                ln.end = _close(q[r0:r0 + n_states], tmax[r0:r0 + n_states],
+                                tcnt[r0:r0 + n_states], q_start[r0:r0 + n_states], e, f,
+                                lr.learn)
                 finished += 1
 
 
@@ -286,6 +411,7 @@ class FusedTrainer:
         self._term_sums_2d = self.term_sums.reshape(1, -1)  # the kernel's layout, same memory
         self.shield_summary = None  # the fused path runs without the shield
         self._q_start = np.zeros((0, 0))
+        self._run = np.zeros((), RUN_DTYPE)
 
     def run(self, agent, env_rng: np.random.Generator, epsilon: float, learn: bool = True,
             capture: bool = False, scenario=None, mu0: float | None = None,
@@ -296,16 +422,19 @@ class FusedTrainer:
         state = sim.reset(env_rng, scenario, mu0)
         if self._q_start.shape != agent.q.shape:
             self._q_start = np.empty_like(agent.q)
-        limit = self.max_steps if max_steps is None else min(int(max_steps), self.max_steps)
-        lo, t = sim.loco, sim.task
+        run = self._run
+        run["epsilon"] = float(epsilon)
+        run["state"] = state
+        run["max_steps"] = self.max_steps if max_steps is None else min(int(max_steps),
+                                                                        self.max_steps)
+        run["capture"] = bool(capture)
+        lo = sim.loco
         steps, end, failed = fused_episode(
-            lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, sim.obs, sim.ep,
-            t.classifier, t.reward, t.task, t.modes, sim.terms,
-            agent.q, agent.tmax, agent.tcnt, self._q_start, agent.rng, float(epsilon),
-            float(agent.alpha), float(agent.gamma),
-            bool(agent.bootstrap_on_terminal), learn, state, limit,
-            self.grid_min, self.grid_step, self.extreme_reward, self._term_sums_2d, self.trace,
-            capture)
+            lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, sim.task,
+            Episode(sim.obs, sim.ep, sim.terms),
+            learner_params(agent, learn, self.extreme_reward, self.grid_min, self.grid_step),
+            Table(agent.q, agent.tmax, agent.tcnt, self._q_start, agent.rng), run,
+            Outputs(self._term_sums_2d, self.trace))
         sim.time_s, sim.position_m, sim.speed_mps = (float(lo.state[S_T]), float(lo.state[S_X]),
                                                      float(lo.state[S_V]))
         rows = self.trace[:steps].copy() if capture else None
@@ -345,35 +474,21 @@ class LaneTrainer:
         n = n_lanes
         self.locos = np.zeros((n, lo.state.size))
         self.adh = np.zeros((n, lo.adh.size))
-        self.obs = np.zeros((n, first.sim.obs.size))
-        self.ep = np.zeros((n, first.sim.ep.size))
-        self.terms = np.zeros((n, rw.N_TERMS))
-        self.term_sums = np.zeros((n, rw.N_TERMS))
-        self.q = np.zeros((0, 0))  # lane k: rows k * n_states to (k + 1) * n_states
-        self.tmax = np.zeros((0, 0))
-        self.tcnt = np.zeros((0, 0), np.int64)
-        self.q_start = np.zeros((0, 0))
-        self.n_states = 0
-        self.rng = np.zeros((n, 4), np.uint64)
-        self.epsilon = np.zeros(n)
-        self.state = np.zeros(n, np.int64)
-        self.limit = np.full(n, self.max_steps, np.int64)
-        self.capture = np.zeros(n, np.bool_)
-        self.running = np.zeros(n, np.bool_)
-        self.steps = np.zeros(n, np.int64)
-        self.end = np.zeros(n, np.int64)
-        self.failed = np.zeros(n, np.bool_)
-        self._rows = np.zeros(n, np.int64)
-        self._proposed = np.zeros(n)
-        self._torques = np.zeros(n)
-        self._brakes = np.zeros(n)
-        self._v_record = np.zeros(n)
-        self._ok = np.ones(n, np.bool_)
-        self._scratch = lane_scratch()
-        self.trace = np.zeros((n * self.max_steps, N_TRACE))  # lane k: rows k * max_steps...
+        self.episode = Episode(np.zeros((n, first.sim.obs.size)), np.zeros(n, EPISODE_DTYPE),
+                               np.zeros((n, rw.N_TERMS)))
+        self.table = Table(np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0), np.int64),
+                           np.zeros((0, 0)), np.zeros((n, 4), np.uint64))
+        self.n_states = 0  # lane k: rows k * n_states to (k + 1) * n_states of the table
+        self.status = np.zeros(n, RUN_DTYPE)  # lane k's episode: settings, progress, result
+        self.status["max_steps"] = self.max_steps
+        self.out = Outputs(np.zeros((n, rw.N_TERMS)),
+                           np.zeros((n * self.max_steps, N_TRACE)))  # lane k: rows k * max_steps
+        self._scratch = LaneScratch(np.zeros(n, np.int64), np.zeros(n), np.zeros(n),
+                                    np.ones(n, np.bool_), lane_scratch())
         self.agents: list = [None] * n
         self._live = np.zeros(n, np.bool_)  # started and not yet returned by step()
         self._learning: tuple[float, float, bool] | None = None
+        self._learner = np.zeros((), LEARNER_DTYPE)
 
     def adopt(self, lane: int, agent) -> None:
         """Lane ``lane`` trains ``agent`` from now on: its arrays become views of the lane's."""
@@ -386,20 +501,23 @@ class LaneTrainer:
                               f"{learning} differ from the other lanes' {self._learning}; "
                               "lanes share them.")
         self._learning = learning
+        self._learner = learner_params(agent, True, self.extreme_reward, self.grid_min,
+                                       self.grid_step)
         if self.n_states != agent.q.shape[0]:
             n, ns = len(self.lanes), agent.q.shape[0]
             self.n_states = ns
-            self.q = np.zeros((n * ns, agent.q.shape[1]))
-            self.q_start = np.zeros_like(self.q)
-            self.tmax = np.zeros((n * ns, agent.tmax.shape[1]))
-            self.tcnt = np.zeros((n * ns, agent.tcnt.shape[1]), np.int64)
+            q = np.zeros((n * ns, agent.q.shape[1]))
+            self.table = Table(q, np.zeros((n * ns, agent.tmax.shape[1])),
+                               np.zeros((n * ns, agent.tcnt.shape[1]), np.int64),
+                               np.zeros_like(q), self.table.rng)
+        tb = self.table
         rows = slice(lane * self.n_states, (lane + 1) * self.n_states)
-        self.q[rows] = agent.q
-        self.tmax[rows] = agent.tmax
-        self.tcnt[rows] = agent.tcnt
-        self.rng[lane] = agent.rng
-        agent.q, agent.tmax, agent.tcnt = self.q[rows], self.tmax[rows], self.tcnt[rows]
-        agent.rng = self.rng[lane]
+        tb.q[rows] = agent.q
+        tb.tmax[rows] = agent.tmax
+        tb.tcnt[rows] = agent.tcnt
+        tb.rng[lane] = agent.rng
+        agent.q, agent.tmax, agent.tcnt = tb.q[rows], tb.tmax[rows], tb.tcnt[rows]
+        agent.rng = tb.rng[lane]
         self.agents[lane] = agent
 
     def start(self, lane: int, env_rng: np.random.Generator, epsilon: float,
@@ -410,52 +528,49 @@ class LaneTrainer:
         if agent is None:
             raise ConfigError(f"lane {lane} has no agent; adopt one first.")
         sim = self.lanes[lane].sim
-        self.state[lane] = sim.reset(env_rng)
+        status = self.status[lane]
+        status["state"] = sim.reset(env_rng)
         self.locos[lane] = sim.loco.state
         self.adh[lane] = sim.loco.adh
-        self.obs[lane] = sim.obs
-        self.ep[lane] = sim.ep
-        self.terms[lane] = sim.terms
-        self.epsilon[lane] = float(epsilon)
-        self.capture[lane] = bool(capture)
-        self.limit[lane] = (self.max_steps if max_steps is None
-                            else min(int(max_steps), self.max_steps))
-        self.steps[lane] = 0
-        self.running[lane] = True
+        self.episode.obs[lane] = sim.obs
+        self.episode.ep[lane] = sim.ep
+        self.episode.terms[lane] = sim.terms
+        status["epsilon"] = float(epsilon)
+        status["capture"] = bool(capture)
+        status["max_steps"] = (self.max_steps if max_steps is None
+                               else min(int(max_steps), self.max_steps))
+        status["steps"] = 0
+        status["running"] = True
         self._live[lane] = True
 
     def step(self) -> list[tuple[int, int, bool, int, np.ndarray | None]]:
         """Run the started lanes until at least one episode ends; [] if none is running."""
         if not self._live.any():
             return []
-        a = self._learning
-        lo, t = self.lanes[0].sim.loco, self.lanes[0].sim.task  # shared by every lane
-        fused_lanes(
-            self.locos, lo.p, self.adh, lo.track_array, lo.n_sub, lo.dt, self.obs, self.ep,
-            t.classifier, t.reward, t.task, t.modes, self.terms, self.q, self.tmax, self.tcnt,
-            self.q_start, self.rng, self.epsilon, a[0], a[1], a[2], True, self.state,
-            self.limit, self.grid_min, self.grid_step, self.extreme_reward, self.term_sums,
-            self.trace, self.capture, self.running, self.steps, self.end, self.failed,
-            self._rows, self._proposed, self._torques, self._brakes, self._v_record, self._ok,
-            self._scratch)
+        first = self.lanes[0].sim  # its physics parameters, track and task serve every lane
+        lo = first.loco
+        fused_lanes(self.locos, lo.p, self.adh, lo.track_array, lo.n_sub, lo.dt, first.task,
+                    self.episode, self._learner, self.table, self.status, self.out,
+                    self._scratch)
         done = []
-        for lane in np.flatnonzero(self._live & ~self.running):
+        for lane in np.flatnonzero(self._live & ~self.status["running"]):
             lane = int(lane)
             self._live[lane] = False
             trainer = self.lanes[lane]
             sim = trainer.sim
             sim.loco.state[:] = self.locos[lane]
-            sim.obs[:] = self.obs[lane]
-            sim.ep[:] = self.ep[lane]
-            sim.terms[:] = self.terms[lane]
-            trainer.term_sums[:] = self.term_sums[lane]
+            sim.obs[:] = self.episode.obs[lane]
+            sim.ep[...] = self.episode.ep[lane]
+            sim.terms[:] = self.episode.terms[lane]
+            trainer.term_sums[:] = self.out.term_sums[lane]
             st_ = sim.loco.state
             sim.time_s, sim.position_m, sim.speed_mps = (float(st_[S_T]), float(st_[S_X]),
                                                          float(st_[S_V]))
-            steps = int(self.steps[lane])
+            status = self.status[lane]
+            steps = int(status["steps"])
             t0 = lane * self.max_steps
-            rows = self.trace[t0:t0 + steps].copy() if self.capture[lane] else None
-            done.append((lane, int(self.end[lane]), bool(self.failed[lane]), steps, rows))
+            rows = self.out.trace[t0:t0 + steps].copy() if status["capture"] else None
+            done.append((lane, int(status["end"]), bool(status["failed"]), steps, rows))
         return done
 
     def close(self) -> None:

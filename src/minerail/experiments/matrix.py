@@ -33,7 +33,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
@@ -53,6 +53,7 @@ from minerail.control.shield import (
 )
 from minerail.control.task import END_LABELS, END_RUNNING, END_TIME_LIMIT, EP_LAST_GAP, task_step
 from minerail.errors import ConfigError
+from minerail.experiments.fused import Episode
 from minerail.physics.dynamics import S_T, S_V, S_X
 
 FAMILIES = ("none", "sudden", "leading", "standing")
@@ -82,32 +83,62 @@ SUMMARY_COLUMNS = (
 
 
 # --- the compiled episode ------------------------------------------------------------------
+class Policy(NamedTuple):
+    """What chooses the commands: a controller (``mode`` :data:`MODE_CONTROLLER`, its packed
+    parameters, state and schedule of :mod:`minerail.control.baselines`) or a greedy Q-table
+    (``mode`` :data:`MODE_QTABLE`: the table, its max tree, the generator breaking ties and the
+    torque grid)."""
+
+    mode: int
+    cp: np.ndarray
+    cs: np.ndarray
+    sched: np.ndarray
+    q: np.ndarray
+    tmax: np.ndarray
+    tcnt: np.ndarray
+    rng: np.ndarray
+    grid_min: float
+    grid_step: float
+
+
+class Shield(NamedTuple):
+    """The safety shield between the policy and the task: on or off, its packed parameters
+    (:func:`minerail.control.shield.shield_arrays`) and its counters."""
+
+    on: bool
+    params: np.ndarray
+    counters: np.ndarray
+
+
 @nb.njit(cache=True)
-def run_episode(mode, cp, cs, sched, q, tmax, tcnt, qrng, grid_min, grid_step, shield_on, sa,
-                counters, loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp, modes, terms,
-                state0, max_steps):
-    """One episode of a controller (``mode`` 0) or a greedy Q-table (``mode`` 1), optionally
-    behind the shield, from the task's reset. Returns (end code, steps)."""
-    state = state0
+def run_episode(policy, shield, loco, p, adh, track, n_sub, dt, task, episode, state, max_steps):
+    """One episode of ``policy`` (:class:`Policy`), optionally behind ``shield``
+    (:class:`Shield`), from the task's reset (state ``state``) on the physics ``loco``, ``p``,
+    ``adh``, ``track``, ``n_sub``, ``dt``: ``task`` a 0-d array of
+    :data:`~minerail.control.task.TASK_DTYPE`, ``episode`` the task's
+    :class:`~minerail.experiments.fused.Episode`. Returns (end code, steps)."""
+    obs, ep, terms = episode
+    e = ep[()]
     end = END_RUNNING
     steps = 0
-    n_actions = q.shape[1]
+    qtable = policy.mode == MODE_QTABLE
+    n_actions = policy.q.shape[1]
     while steps < max_steps:
-        if mode == MODE_QTABLE:
-            a = greedy_action(q, tmax, tcnt, state, qrng)
-            torque = grid_min + grid_step * a
+        if qtable:
+            a = greedy_action(policy.q, policy.tmax, policy.tcnt, state, policy.rng)
+            torque = policy.grid_min + policy.grid_step * a
             brake = 0.0
         else:
-            torque, brake = controller_command(cp, cs, sched, track, p, loco[S_X], loco[S_V],
-                                               ep[EP_LAST_GAP])
-        if shield_on:
-            torque, brake, _ = shielded_command(loco, obs, track, p, adh, sa, counters, torque,
-                                                brake)
-            if mode == MODE_QTABLE:  # on the agent's grid, rounded down (the safe side)
-                i = math.floor((torque - grid_min) / grid_step + 1e-9)
-                torque = grid_min + grid_step * min(max(i, 0), n_actions - 1)
-        state, _, end, _ = task_step(loco, p, adh, track, n_sub, dt, obs, ep, cls, rc, kp,
-                                     modes, torque, brake, terms)
+            torque, brake = controller_command(policy.cp, policy.cs, policy.sched, track, p,
+                                               loco[S_X], loco[S_V], e[EP_LAST_GAP])
+        if shield.on:
+            torque, brake, _ = shielded_command(loco, obs, track, p, adh, shield.params,
+                                                shield.counters, torque, brake)
+            if qtable:  # on the agent's grid, rounded down (the safe side)
+                i = math.floor((torque - policy.grid_min) / policy.grid_step + 1e-9)
+                torque = policy.grid_min + policy.grid_step * min(max(i, 0), n_actions - 1)
+        state, _, end, _ = task_step(loco, p, adh, track, n_sub, dt, task, obs, e, torque, brake,
+                                     terms)
         steps += 1
         if end != END_RUNNING:
             break
@@ -135,7 +166,7 @@ def run_cell(raw_config: dict, controller: str, mu0: float, family: str, scenari
 
     cfg = from_mapping(raw_config)
     sim = TaskSim(cfg, mu0=mu0)
-    lo, t = sim.loco, sim.task
+    lo = sim.loco
     shield_on = controller.endswith("+shield")
     base = controller.removesuffix("+shield")
     m = cfg.mdp
@@ -146,7 +177,6 @@ def run_cell(raw_config: dict, controller: str, mu0: float, family: str, scenari
         q = np.ascontiguousarray(qtable, dtype=np.float64)
         tmax, tcnt = new_tree(*q.shape)
         tree_build(q, tmax, tcnt)
-        policy = None
         cp = np.zeros(1)
         cs = np.zeros(1)
         sched = np.zeros((1, 3))
@@ -156,8 +186,8 @@ def run_cell(raw_config: dict, controller: str, mu0: float, family: str, scenari
                               f"has {m.action_grid().shape[0]}.")
     else:
         mode = MODE_CONTROLLER
-        policy = CONTROLLERS[base](cfg, mu0=mu0)
-        cp, cs, sched = policy.cp, policy.cs, policy.sched
+        ctrl = CONTROLLERS[base](cfg, mu0=mu0)
+        cp, cs, sched = ctrl.cp, ctrl.cs, ctrl.sched
         q = np.zeros((1, 1))
         tmax, tcnt = new_tree(1, 1)
         grid_min, grid_step = 0.0, 1.0
@@ -170,10 +200,11 @@ def run_cell(raw_config: dict, controller: str, mu0: float, family: str, scenari
         controller_reset(cs)
         reset_counters(counters)
         qrng = prng.seed_state(np.random.SeedSequence([int(seed), 7919, int(i)]))
-        end, _ = run_episode(mode, cp, cs, sched, q, tmax, tcnt, qrng, grid_min, grid_step,
-                             shield_on, sa, counters, lo.state, lo.p, lo.adh, lo.track_array,
-                             lo.n_sub, lo.dt, sim.obs, sim.ep, t.classifier, t.reward, t.task,
-                             t.modes, sim.terms, state0, max_steps)
+        policy = Policy(mode, cp, cs, sched, q, tmax, tcnt, qrng, float(grid_min),
+                        float(grid_step))
+        end, _ = run_episode(policy, Shield(shield_on, sa, counters), lo.state, lo.p, lo.adh,
+                             lo.track_array, lo.n_sub, lo.dt, sim.task,
+                             Episode(sim.obs, sim.ep, sim.terms), state0, max_steps)
         st = lo.state  # the compiled loop stepped the arrays; bring TaskSim's view along
         sim.time_s, sim.position_m, sim.speed_mps = float(st[S_T]), float(st[S_X]), float(st[S_V])
         shield = counters_dict(counters) if shield_on else None

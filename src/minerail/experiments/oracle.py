@@ -85,9 +85,10 @@ class TableScorer:
         from minerail.agents.qlearning import tree_build
         from minerail.control.shield import N_COUNTERS
         from minerail.control.task import EP_RETURN
-        from minerail.experiments.matrix import MODE_QTABLE, run_episode
+        from minerail.experiments.fused import Episode
+        from minerail.experiments.matrix import MODE_QTABLE, Policy, Shield, run_episode
 
-        sim, lo, t = self.sim, self.sim.loco, self.sim.task
+        sim, lo = self.sim, self.sim.loco
         tree_build(q, self.tmax, self.tcnt)
         m = self.cfg.mdp
         out = []
@@ -95,13 +96,13 @@ class TableScorer:
             rng = np.random.default_rng([self.seed, ORACLE_SEED_STREAM, i])
             state0 = sim.reset(rng, self.family, self.mu0)
             qrng = prng.seed_state(np.random.SeedSequence([self.seed, 7919, i]))
-            end, steps = run_episode(MODE_QTABLE, np.zeros(1), np.zeros(1), np.zeros((1, 3)),
-                                     q, self.tmax, self.tcnt, qrng, m.torque_min_nm,
-                                     m.torque_step_nm, False, np.zeros(1),
-                                     np.zeros(N_COUNTERS), lo.state, lo.p, lo.adh,
-                                     lo.track_array, lo.n_sub, lo.dt, sim.obs, sim.ep,
-                                     t.classifier, t.reward, t.task, t.modes, sim.terms,
-                                     state0, self.max_steps)
+            policy = Policy(MODE_QTABLE, np.zeros(1), np.zeros(1), np.zeros((1, 3)), q,
+                            self.tmax, self.tcnt, qrng, float(m.torque_min_nm),
+                            float(m.torque_step_nm))
+            end, steps = run_episode(policy, Shield(False, np.zeros(1), np.zeros(N_COUNTERS)),
+                                     lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt,
+                                     sim.task, Episode(sim.obs, sim.ep, sim.terms), state0,
+                                     self.max_steps)
             out.append({"return": float(sim.ep[EP_RETURN]), "end": int(end),
                         "steps": int(steps), "time_s": float(lo.state[0])})
         return out
