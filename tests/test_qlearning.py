@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as hs
 
 from minerail.agents import QLearningAgent, prng, run_episode, train_q_learning
@@ -105,6 +105,25 @@ def test_max_tree_equals_plain_scan(row, seed, updates):
         assert tcnt[0, 1] == int((q[0] == q[0].max()).sum())
         assert greedy_action(q, tmax, tcnt, 0, r1) == greedy_action_scan(q, 0, r2)
         assert np.array_equal(r1, r2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(hs.lists(hs.sampled_from([-2.0, -1.0, -0.0, 0.0, 0.5, 1.0]), min_size=1, max_size=40),
+       hs.lists(hs.tuples(hs.integers(0, 39), hs.sampled_from([-2.0, -0.0, 0.0, 0.5, 1.0, 3.0])),
+                max_size=40))
+@example([-0.0, 0.0, -1.0, -1.0], [(0, 0.0)])  # a zero max changes sign only
+def test_tree_set_stopping_early_leaves_the_bits_of_a_full_rebuild(row, updates):
+    """tree_set stops climbing where nothing changes; the tree must still hold, bit for bit,
+    what tree_build writes for the same table (signed zeros included)."""
+    n = len(row)
+    q = np.array([row], dtype=np.float64)
+    tmax, tcnt = new_tree(1, n)
+    tree_build(q, tmax, tcnt)
+    ref_max, ref_cnt = new_tree(1, n)
+    for a, value in updates:
+        q_update(q, tmax, tcnt, 0, a % n, value, 0, 1.0, 0.0, False)
+        tree_build(q, ref_max, ref_cnt)
+        assert tmax.tobytes() == ref_max.tobytes() and np.array_equal(tcnt, ref_cnt)
 
 
 def test_bad_agents_are_refused():

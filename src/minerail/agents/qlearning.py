@@ -88,13 +88,20 @@ def tree_build(q, tmax, tcnt):
 
 @nb.njit(cache=True, inline="always")
 def tree_set(q, tmax, tcnt, s, a, value):
-    """q[s, a] = value, keeping the tree in step."""
+    """q[s, a] = value, keeping the tree in step. The climb stops at the first node whose
+    (max, count) it leaves as they were, since no ancestor can change then; a zero max is
+    always climbed through, so that the tree holds exactly the bits a full climb would write
+    (0.0 == -0.0; for any other value, NaN aside, equal floats have equal bits)."""
     q[s, a] = value
     node = tmax.shape[1] // 2 + a
     tmax[s, node] = value
     node //= 2
     while node >= 1:
+        old_max = tmax[s, node]
+        old_cnt = tcnt[s, node]
         _combine(tmax, tcnt, s, node)
+        if tcnt[s, node] == old_cnt and tmax[s, node] == old_max and old_max != 0.0:
+            return
         node //= 2
 
 
