@@ -28,6 +28,7 @@ from minerail.control.shield import (
 )
 from minerail.control.sim import TaskSim
 from minerail.control.task import (
+    END_RUNNING,
     EP_COLLISIONS,
     EP_MAX_OVER,
     EP_MIN_GAP,
@@ -216,13 +217,13 @@ def test_gym_wrapper_is_deterministic():
 @nb.njit
 def _compiled_loop(loco, p, adh, track, n_sub, dt, task, obs, ep, terms, sa, counters, steps):
     """What a fused training loop does: propose, shield, step, all compiled."""
-    end = 0
+    end = END_RUNNING
     taken = 0
     while taken < steps:
         t, b, _ = shielded_command(loco, obs, track, p, adh, sa, counters, 300.0, 0.0)
         _, _, end, _ = task_step(loco, p, adh, track, n_sub, dt, task, obs, ep, t, b, terms)
         taken += 1
-        if end != 0:
+        if end != END_RUNNING:
             break
     return end, taken
 

@@ -1,4 +1,5 @@
-"""Exploration schedules: the probability of a random action in an episode (SPEC 4.5).
+"""Exploration schedules: the probability of a random action in an episode (paper eqs. 4 to 6;
+docs/learning.md, section 1).
 
 Let ``x = episode / max_episodes`` with the episode counted from 0, so the first episode has
 x = 0 and the last x = (N - 1) / N. The paper's eqs. (4) to (6) are

@@ -114,6 +114,26 @@ class LaneScratch(NamedTuple):
     physics: np.ndarray
 
 
+class _Learner(NamedTuple):
+    """The learner record's values, copied into one value at a loop's entry (compiled code):
+    the record's fields would be reloaded from memory after every store the loop makes."""
+
+    alpha: float
+    gamma: float
+    bootstrap_on_terminal: bool
+    learn: bool
+    extreme_reward: float
+    grid_min: float
+    grid_step: float
+
+
+@nb.njit(cache=True, inline="always")
+def _learner(learner):
+    a = learner[()]
+    return _Learner(a.alpha, a.gamma, a.bootstrap_on_terminal, a.learn, a.extreme_reward,
+                    a.grid_min, a.grid_step)
+
+
 def learner_params(agent, learn: bool, extreme_reward: float, grid_min: float,
                    grid_step: float) -> np.ndarray:
     """The learner record (a 0-d array of :data:`LEARNER_DTYPE`) of ``agent``."""
@@ -220,7 +240,7 @@ def fused_episode(loco, p, adh, track, n_sub, dt, task, episode, learner, table,
     :data:`RUN_DTYPE`: ``epsilon``, ``state``, ``max_steps``, ``capture`` in; ``steps``,
     ``end``, ``failed`` out), ``out`` (:class:`Outputs`, row 0). Returns (steps, end, failed)."""
     tk = task[()]
-    lr = learner[()]
+    lr = _learner(learner)
     rn = run[()]
     obs, terms = episode.obs, episode.terms
     ep = episode.ep[()]
@@ -235,15 +255,17 @@ def fused_episode(loco, p, adh, track, n_sub, dt, task, episode, learner, table,
     steps = 0
     state = rn.state
     epsilon = rn.epsilon
+    max_steps = rn.max_steps
+    capture = rn.capture
     ctrl_dt = dt * n_sub
-    while steps < rn.max_steps:
+    while steps < max_steps:
         proposed, applied = _act(table, state, epsilon, rng, ep, tk, lr)
         v_record = loco[S_V]
         ok = advance(loco, p, adh, track, applied, 0.0, n_sub, dt)
         s_next, r, end, ai = _post(loco[S_T], loco[S_X], loco[S_V], int(loco[S_SEC]), v_record,
                                    ok, ctrl_dt, applied, track, obs, ep, tk, terms, term_sums, 0,
                                    lr, q.shape[1])
-        if rn.capture:
+        if capture:
             _record(out.trace, steps, steps, loco[S_T], loco[S_X], loco[S_V], applied, proposed,
                     ai, s_next, r, ep.last_gap)
         end, failed = _learn(table, 0, state, ai, r, s_next, end, lr)
@@ -315,7 +337,7 @@ def fused_lanes(locos, p, adh, track, n_sub, dt, task, episode, learner, table, 
     is running. The other lanes pause mid-episode and continue on the next call exactly where
     they were."""
     tk = task[()]
-    lr = learner[()]
+    lr = _learner(learner)
     obs, eps, terms = episode
     q, tmax, tcnt, q_start, rng = table
     term_sums, trace = out
