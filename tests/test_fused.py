@@ -11,7 +11,6 @@ from minerail.control.task import END_SIM_ERROR
 from minerail.errors import ConfigError
 from minerail.experiments.fused import FusedTrainer, LaneTrainer
 from minerail.experiments.train import GymTrainer, train_group, train_run
-from minerail.physics.params import P_MASS
 
 FILES = ("metrics.parquet", "traces.parquet", "q_table.npz", "q_table.json")
 
@@ -67,7 +66,7 @@ def test_simulation_failure_is_rolled_back_and_recorded(kind):
     agent = _agent(tr)
     tr.run(agent, np.random.default_rng(0), 0.9)  # learn something first
     before = agent.q.copy()
-    tr.sim.loco.p[P_MASS] = np.nan  # the physics now fails at the first step
+    tr.sim.loco.p[0]["mass"] = np.nan  # the physics now fails at the first step
     end, failed, steps, _ = tr.run(agent, np.random.default_rng(1), 0.9)
     assert failed and end == END_SIM_ERROR and steps == 1
     assert np.array_equal(agent.q, before)
@@ -109,7 +108,7 @@ def test_external_backends_and_the_shield_take_the_gymnasium_path():
 
     def cfg(kind):
         return SimpleNamespace(training=SimpleNamespace(path="auto"),
-                               sections={"backend": SimpleNamespace(kind=kind)})
+                               backend=SimpleNamespace(kind=kind))
 
     assert choose_path(cfg("builtin"), None, False) == "fused"
     assert choose_path(cfg("fmu"), None, False) == "gym"

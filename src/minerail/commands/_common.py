@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import math
 import os
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -23,31 +22,21 @@ def add_config_options(parser: argparse.ArgumentParser, default: str = "paper") 
                         "(repeatable)")
 
 
+def defaults_of(options: type) -> dict[str, Any]:
+    """The field defaults of an options dataclass: a command's flags take their defaults from
+    it, so each default is written once."""
+    return {f.name: f.default for f in dataclasses.fields(options)
+            if f.default is not dataclasses.MISSING}
+
+
 def add_quiet(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress output")
-
-
-def resolve_config(args: argparse.Namespace):
-    from minerail.config import load_config
-
-    return load_config(args.config, args.overrides)
 
 
 def subparser(sub, name: str, help_text: str, examples: str) -> argparse.ArgumentParser:
     return sub.add_parser(name, help=help_text, description=help_text,
                           epilog="examples:\n" + examples,
                           formatter_class=argparse.RawDescriptionHelpFormatter)
-
-
-def print_json(data: Any) -> None:
-    json.dump(data, sys.stdout, indent=2, sort_keys=True, default=_json_default)
-    sys.stdout.write("\n")
-
-
-def _json_default(obj: Any) -> Any:
-    from minerail.experiments.manifest import json_default
-
-    return json_default(obj)
 
 
 #: positional and renamed arguments, for messages

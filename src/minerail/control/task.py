@@ -39,7 +39,6 @@ from minerail.control.ends import (  # noqa: F401 (re-exported: the task's end c
 from minerail.control.smoothing import smooth
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, advance, section_index
-from minerail.physics.track import T_LIMIT
 from minerail.records import param
 from minerail.scenarios.obstacles import gap_ahead, obstacle_step
 
@@ -361,7 +360,7 @@ def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
     end = _end_code(e, tk, x, state, gap)
     if end == END_COLLISION:
         e.collisions += 1.0
-    limit = track[sec, T_LIMIT]
+    limit = track[sec].limit
     if e.step <= tk.reward_free_steps:
         _zero(terms)
         r = 0.0

@@ -12,9 +12,9 @@ import math
 import numba as nb
 import numpy as np
 
+from minerail.config import Config
 from minerail.control.task import EP_PREV_TORQUE
 from minerail.physics.dynamics import section_index
-from minerail.physics.track import T_END, T_LIMIT, T_START
 from minerail.scenarios.obstacles import O_ACTIVE, O_POS, O_SPEED
 
 FEATURE_NAMES = (
@@ -47,7 +47,7 @@ SPEED_BOUND_MPS = 20.0  # the range of mdp.initial_speed_mps; far above any limi
 GAP_BELOW_M = 10.0  # gaps below -GAP_BELOW_M are clipped (a collision ends the episode at 0)
 
 
-def feature_bounds(cfg) -> tuple[np.ndarray, np.ndarray]:
+def feature_bounds(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) float32 bounds of the continuous observation for a config."""
     length = cfg.track.length_m
     vmax = max(s.speed_limit_mps for s in cfg.track.sections)
@@ -72,13 +72,13 @@ def features(x, v, track, obs, ep, dest, lo, hi):
     """The continuous observation at position ``x`` and speed ``v``, a new float32 array."""
     out = np.empty(N_FEATURES, dtype=np.float32)
     sec = section_index(track, x, 0)
-    lim = track[sec, T_LIMIT]
+    lim = track[sec].limit
     nxt = lim
-    nxt_dist = track[track.shape[0] - 1, T_END] - x
+    nxt_dist = track[track.shape[0] - 1].end - x
     for j in range(sec + 1, track.shape[0]):
-        if track[j, T_LIMIT] != lim:
-            nxt = track[j, T_LIMIT]
-            nxt_dist = track[j, T_START] - x
+        if track[j].limit != lim:
+            nxt = track[j].limit
+            nxt_dist = track[j].start - x
             break
     raw = np.empty(N_FEATURES)
     raw[F_POSITION] = x

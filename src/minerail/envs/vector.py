@@ -40,7 +40,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from minerail.config import Config
+from minerail.config import Config, resolve
 from minerail.control import rewards as rw
 from minerail.control.shield import (
     N_COUNTERS,
@@ -59,7 +59,7 @@ from minerail.control.task import (
     task_pre,
 )
 from minerail.envs.features import N_FEATURES, features
-from minerail.envs.mine_loco import MineLocoEnv, episode_steps, reset_options, resolve_config
+from minerail.envs.mine_loco import MineLocoEnv, episode_steps, reset_options
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, integrate_rows, lane_scratch
 
@@ -122,8 +122,8 @@ def lanes_step(locos, p, adh, track, n_sub, dt, task, obs, ep, terms, torques,
             k = active[i]
             tq = torques[k]
             if shield_on:
-                tq, brakes[k], flag = shielded_command(locos[k], obs[k], track, p, adh[k], sa[k],
-                                                       counters[k], tq, 0.0)
+                tq, brakes[k], flag = shielded_command(locos[k], obs[k], track, p, adh[k:k + 1],
+                                                       sa[k], counters[k], tq, 0.0)
                 if flag != 0:
                     tq = _on_action_space(tq, discrete, grid_min, grid_step, grid_max)
             applied[k] = task_pre(ep[k], tk, tq)
@@ -208,7 +208,7 @@ class MineLocoVectorEnv(VectorEnv):
         elif not isinstance(autoreset_mode, AutoresetMode):
             raise ConfigError(f"autoreset_mode = {autoreset_mode!r} is not allowed; choose "
                               f"one of {', '.join(_AUTORESET)}.")
-        cfg = resolve_config(config)
+        cfg = resolve(config)
         if cfg.backend.kind != "builtin":
             raise ConfigError(f"backend.kind = {cfg.backend.kind!r}: the vector env steps the "
                               "built-in physics only; use gymnasium.vector.SyncVectorEnv over "
@@ -262,7 +262,7 @@ class MineLocoVectorEnv(VectorEnv):
         else:
             self._flo = self._fhi = np.zeros(N_FEATURES, np.float32)
         self.locos = np.zeros((n, lo.state.size))
-        self.adh = np.zeros((n, lo.adh.size))
+        self.adh = np.zeros(n, lo.adh.dtype)
         self.obs = np.zeros((n, sim0.obs.size))
         self.ep = np.zeros(n, EPISODE_DTYPE)
         self.terms = np.zeros((n, rw.N_TERMS))
@@ -310,7 +310,7 @@ class MineLocoVectorEnv(VectorEnv):
         sim = env.sim
         state = sim.reset(env.np_random, scenario, mu0)
         self.locos[k] = sim.loco.state
-        self.adh[k] = sim.loco.adh
+        self.adh[k] = sim.loco.adh[0]
         self.obs[k] = sim.obs
         self.ep[k] = sim.ep
         self.terms[k] = 0.0

@@ -22,6 +22,7 @@ import numba as nb
 import numpy as np
 
 from minerail.agents.qlearning import q_update, select_action, tree_build
+from minerail.config import Config
 from minerail.control import rewards as rw
 from minerail.control import states as st
 from minerail.control.sim import TaskSim
@@ -413,7 +414,7 @@ class FusedTrainer:
 
     path = "fused"
 
-    def __init__(self, cfg, mu0: float | None = None, extreme_reward: float = math.inf):
+    def __init__(self, cfg: Config, mu0: float | None = None, extreme_reward: float = math.inf):
         from minerail.envs.mine_loco import MineLocoEnv
 
         self.env = MineLocoEnv(config=cfg, mu0=mu0)
@@ -480,7 +481,7 @@ class LaneTrainer:
 
     path = "fused"
 
-    def __init__(self, cfg, n_lanes: int, mu0: float | None = None,
+    def __init__(self, cfg: Config, n_lanes: int, mu0: float | None = None,
                  extreme_reward: float = math.inf):
         if n_lanes < 1:
             raise ConfigError(f"lanes = {n_lanes} must be >= 1.")
@@ -495,7 +496,7 @@ class LaneTrainer:
         lo = first.sim.loco
         n = n_lanes
         self.locos = np.zeros((n, lo.state.size))
-        self.adh = np.zeros((n, lo.adh.size))
+        self.adh = np.zeros(n, lo.adh.dtype)
         self.episode = Episode(np.zeros((n, first.sim.obs.size)), np.zeros(n, EPISODE_DTYPE),
                                np.zeros((n, rw.N_TERMS)))
         self.table = Table(np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0), np.int64),
@@ -553,7 +554,7 @@ class LaneTrainer:
         status = self.status[lane]
         status["state"] = sim.reset(env_rng)
         self.locos[lane] = sim.loco.state
-        self.adh[lane] = sim.loco.adh
+        self.adh[lane] = sim.loco.adh[0]
         self.episode.obs[lane] = sim.obs
         self.episode.ep[lane] = sim.ep
         self.episode.terms[lane] = sim.terms
