@@ -297,7 +297,7 @@ class MineLocoEnv(gym.Env):
         return self._observe(state), self._info(state, 0, 0.0)
 
     def step(self, action):
-        if self._needs_reset or self.sim.ep[EP_END] != 0:
+        if self._needs_reset or self.sim.ep[EP_END].item() != 0:
             raise RuntimeError("step() " + ("before reset()" if self._needs_reset else
                                f"after the episode ended ({END_NAMES[int(self.sim.ep[EP_END])]})")
                                + ": call reset() to start an episode.")
@@ -345,7 +345,7 @@ class MineLocoEnv(gym.Env):
 
     @property
     def previous_torque_nm(self) -> float:
-        return float(self.sim.ep[EP_PREV_TORQUE])
+        return self.sim.ep[EP_PREV_TORQUE].item()
 
     def render(self):
         if self.render_mode is None:
