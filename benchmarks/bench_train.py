@@ -13,6 +13,7 @@
    state, reward), so that fused = physics + task + learning can be read off the table.
 
     python benchmarks/bench_train.py [--episodes 500] [--schedule ieg] [--seed 0] [--lanes 20]
+                                      [--cpu]
 """
 
 from __future__ import annotations
@@ -33,6 +34,10 @@ from minerail.control.task import task_step
 from minerail.experiments.fused import TR_TORQUE, FusedTrainer, LaneTrainer
 from minerail.experiments.train import GymTrainer, train_group, train_run
 from minerail.physics.dynamics import advance
+
+# the clock of the bare loops and replays: wall time, or (--cpu) this thread's CPU time, which a
+# machine shared with other work inflates far less (train_run and train_group time themselves)
+CLOCK = time.perf_counter
 
 
 @nb.njit(cache=True)
@@ -57,10 +62,10 @@ def bare_fused(cfg, schedule: str, episodes: int, seed: int) -> tuple[float, int
     agent = QLearningAgent(16, trainer.n_actions, seed=seed)
     rng = np.random.default_rng(seed)
     steps = 0
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     for k in range(episodes):
         steps += trainer.run(agent, rng, exploration(schedule, k, episodes))[2]
-    return time.perf_counter() - t0, steps
+    return CLOCK() - t0, steps
 
 
 def lanes_rate(cfg, n_runs: int, episodes: int, out: Path) -> tuple[float, int]:
@@ -84,7 +89,7 @@ def bare_lanes(cfg, n_runs: int, episodes: int) -> tuple[float, int]:
         lt.adopt(lane, QLearningAgent(16, lt.n_actions, seed=seed))
         rngs.append(np.random.default_rng(seed))
     done = [0] * n_runs
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     for lane, (sched, _) in enumerate(runs):
         lt.start(lane, rngs[lane], exploration(sched, 0, episodes))
     steps = 0
@@ -94,7 +99,7 @@ def bare_lanes(cfg, n_runs: int, episodes: int) -> tuple[float, int]:
             done[lane] += 1
             if done[lane] < episodes:
                 lt.start(lane, rngs[lane], exploration(runs[lane][0], done[lane], episodes))
-    return time.perf_counter() - t0, steps
+    return CLOCK() - t0, steps
 
 
 def gym_rate(cfg, episodes: int, seed: int) -> tuple[float, int]:
@@ -103,10 +108,10 @@ def gym_rate(cfg, episodes: int, seed: int) -> tuple[float, int]:
     rng = np.random.default_rng(seed)
     trainer.run(QLearningAgent(16, trainer.n_actions), np.random.default_rng(1), 0.5)  # warm
     steps = 0
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     for k in range(episodes):
         steps += trainer.run(agent, rng, exploration("ieg", k, 500))[2]
-    return time.perf_counter() - t0, steps
+    return CLOCK() - t0, steps
 
 
 def kernel_rates(cfg, schedule: str, episodes: int, seed: int) -> tuple[float, float, int]:
@@ -127,14 +132,14 @@ def kernel_rates(cfg, schedule: str, episodes: int, seed: int) -> tuple[float, f
         for k in range(-1, episodes):  # episode -1 compiles or loads the kernel
             tq = torques[max(k, 0)][:2] if k < 0 else torques[k]
             sim.reset(np.random.default_rng(0) if k < 0 else rng)
-            t0 = time.perf_counter()
+            t0 = CLOCK()
             if which == "physics":
                 _physics_only(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, tq)
             else:
                 _task_only(lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, sim.task,
                            sim.obs, sim.ep, sim.terms, tq)
             if k >= 0:
-                elapsed += time.perf_counter() - t0
+                elapsed += CLOCK() - t0
         rates.append(steps / elapsed)
     return rates[0], rates[1], steps
 
@@ -147,7 +152,13 @@ def main() -> None:
     ap.add_argument("--gym-episodes", type=int, default=20)
     ap.add_argument("--lanes", type=int, default=20,
                     help="runs trained together in the lanes row (0: skip it)")
+    ap.add_argument("--cpu", action="store_true",
+                    help="time the bare loops and replays by this thread's CPU time, not wall "
+                    "time (for a machine busy with other work)")
     args = ap.parse_args()
+    global CLOCK
+    if args.cpu:
+        CLOCK = time.thread_time
     cfg = load_config("paper")
     rows = []
 
@@ -193,11 +204,12 @@ def main() -> None:
                  "(scale)"))
     rows.append(("the run replayed: task_step() alone", steps / task, steps, task, "(scale)"))
 
-    print(f"{'what':58s} {'wall s':>8s} {'steps':>10s} {'steps/s':>12s}  target")
+    print(f"{'what':58s} {'time s':>8s} {'steps':>10s} {'steps/s':>12s}  target")
     for what, wall, steps, rate, target in rows:
         w = "" if wall != wall else f"{wall:8.2f}"
         print(f"{what:58s} {w:>8s} {steps:10,d} {rate:12,.0f}  {target}")
-    print("(control steps of 10 ms, each ten 1 ms physics substeps; one core)")
+    print("(control steps of 10 ms, each ten 1 ms physics substeps; one core; the loops and "
+          f"replays timed by {'thread CPU' if args.cpu else 'wall'} time)")
 
 
 if __name__ == "__main__":
