@@ -13,6 +13,7 @@ import numba as nb
 import numpy as np
 
 from minerail.config import Config
+from minerail.control.limits import next_limit_section
 from minerail.control.task import EP_PREV_TORQUE
 from minerail.physics.dynamics import section_index
 from minerail.scenarios.obstacles import O_ACTIVE, O_POS, O_SPEED
@@ -75,11 +76,10 @@ def features(x, v, track, obs, ep, dest, lo, hi):
     lim = track[sec].limit
     nxt = lim
     nxt_dist = track[track.shape[0] - 1].end - x
-    for j in range(sec + 1, track.shape[0]):
-        if track[j].limit != lim:
-            nxt = track[j].limit
-            nxt_dist = track[j].start - x
-            break
+    j = next_limit_section(track, sec, lim, False)  # the next different limit
+    if j >= 0:
+        nxt = track[j].limit
+        nxt_dist = track[j].start - x
     raw = np.empty(N_FEATURES)
     raw[F_POSITION] = x
     raw[F_SPEED] = v

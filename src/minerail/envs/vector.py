@@ -28,7 +28,6 @@ array. ``info="full"`` adds per lane the reward terms (``terms``: an array (N, t
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -42,6 +41,7 @@ from gymnasium.vector.utils import batch_space
 
 from minerail.config import Config, resolve
 from minerail.control import rewards as rw
+from minerail.control.limits import GRID_FLOOR, GRID_HALF_EVEN, grid_action, grid_index
 from minerail.control.shield import (
     N_COUNTERS,
     ShieldParams,
@@ -74,9 +74,8 @@ def _on_action_space(torque, discrete, grid_min, grid_step, grid_max):
     """The torque the env applies for the action the shield wrapper would send for
     ``torque``: the grid torque below it, or the continuous action just below it (float32)."""
     if discrete:
-        n = int(round((grid_max - grid_min) / grid_step)) + 1
-        i = min(max(int(math.floor((torque - grid_min) / grid_step + 1e-9)), 0), n - 1)
-        return grid_min + i * grid_step
+        n = grid_index(grid_max, grid_min, grid_step, GRID_HALF_EVEN) + 1
+        return grid_min + grid_action(torque, grid_min, grid_step, n, GRID_FLOOR) * grid_step
     span = grid_max - grid_min
     u = np.float64(np.float32(min(max(2.0 * (torque - 1e-3 - grid_min) / span - 1.0, -1.0),
                                   1.0)))
@@ -235,7 +234,7 @@ class MineLocoVectorEnv(VectorEnv):
         self.single_observation_space = first.observation_space
         self._scale = None
         if scale_observation:
-            if not first._continuous_obs:
+            if not first.continuous_observation:
                 raise ConfigError("scale_observation = True needs observation='continuous'.")
             box = first.observation_space
             self._scale_lo = box.low.astype(np.float64)
@@ -245,10 +244,11 @@ class MineLocoVectorEnv(VectorEnv):
                                                        dtype=np.float32)
         self.action_space = batch_space(first.action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self._continuous_obs = first._continuous_obs
-        self._discrete_action = first._discrete_action
-        self._tmin, self._tmax, self._tstep = first._tmin, first._tmax, first._tstep
-        self._n_actions = first._n_actions
+        self._continuous_obs = first.continuous_observation
+        self._discrete_action = not first.continuous_action
+        self._tmin, self._tmax, self._tstep = (first.torque_min_nm, first.torque_max_nm,
+                                               first.torque_step_nm)
+        self._n_actions = first.n_actions
 
         sim0 = first.sim
         lo = sim0.loco
@@ -258,7 +258,7 @@ class MineLocoVectorEnv(VectorEnv):
         self._task = t
         self._dest = float(sim0.destination_m)
         if self._continuous_obs:
-            self._flo, self._fhi = first._flo, first._fhi
+            self._flo, self._fhi = first.feature_bounds
         else:
             self._flo = self._fhi = np.zeros(N_FEATURES, np.float32)
         self.locos = np.zeros((n, lo.state.size))
