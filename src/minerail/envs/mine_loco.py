@@ -358,7 +358,7 @@ class MineLocoEnv(gym.Env):
         return self._observe(state), self._info(state, 0, 0.0)
 
     def step(self, action):
-        if self._needs_reset or self.sim.ep[EP_END] != END_RUNNING:
+        if self._needs_reset or self.sim.ep[EP_END].item() != END_RUNNING:
             raise RuntimeError("step() " + ("before reset()" if self._needs_reset else
                                f"after the episode ended ({END_NAMES[int(self.sim.ep[EP_END])]})")
                                + ": call reset() to start an episode.")
@@ -397,8 +397,8 @@ class MineLocoEnv(gym.Env):
             "torque_nm": applied,
             "action_applied": (grid_index(applied, self._tmin, self._tstep, GRID_HALF_EVEN)
                                if self._discrete_action else self.action_of(applied)),
-            "gap_m": ep.item(EP_LAST_GAP),
-            "min_gap_m": ep.item(EP_MIN_GAP),
+            "gap_m": ep[EP_LAST_GAP].item(),
+            "min_gap_m": ep[EP_MIN_GAP].item(),
             "spin": sp is not None and sp.item(S_SPIN) > 0.0,
             "slide": sp is not None and sp.item(S_SLIDE) > 0.0,
             "end_reason": END_NAMES[end],
@@ -411,7 +411,7 @@ class MineLocoEnv(gym.Env):
 
     @property
     def previous_torque_nm(self) -> float:
-        return float(self.sim.ep[EP_PREV_TORQUE])
+        return self.sim.ep[EP_PREV_TORQUE].item()
 
     def render(self):
         if self.render_mode is None:
