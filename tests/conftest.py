@@ -14,7 +14,7 @@ registered vector env; no internal kernel is named, so it survives renames insid
 - ``minerail evaluate`` (the fused greedy evaluation);
 - ``minerail.experiments.train.train_group`` with 2 lanes, the function ``minerail reproduce``
   runs (the lanes loop and the batched physics; falls back to ``minerail reproduce`` if renamed);
-- ``minerail.experiments.matrix.run_cell``, the cells of ``minerail evaluate --matrix`` (the
+- ``minerail.experiments.cells.run_cell``, the cells of ``minerail evaluate --matrix`` (the
   greedy loop, the shield, the baselines, the minimum-time controllers; falls back to
   ``minerail evaluate --matrix`` on a tiny grid if renamed);
 - ``minerail braking-distance``;
@@ -89,7 +89,7 @@ def _warm_up_steps():
             import numpy as np
 
             from minerail.config import load_config
-            from minerail.experiments.matrix import run_cell
+            from minerail.experiments.cells import run_cell
 
             raw = load_config("paper", [short[1]]).raw
             q = np.load("tf/q_table.npz", allow_pickle=False)["q"]

@@ -67,3 +67,29 @@ def test_nothing_below_the_config_imports_it(module):
 
     graph = grimp.build_graph("minerail", cache_dir=None)
     assert "minerail.config" not in graph.find_upstream_modules(module)
+
+
+def _sibling_circles(graph) -> list[tuple[str, str]]:
+    """Pairs of modules in one package that reach each other (directly or through others)."""
+    out = []
+    mods = sorted(graph.modules)
+    for a in mods:
+        for b in mods:
+            if a < b and a.rpartition(".")[0] == b.rpartition(".")[0] \
+                    and graph.chain_exists(a, b) and graph.chain_exists(b, a):
+                out.append((a, b))
+    return out
+
+
+def test_sibling_modules_import_each_other_one_way():
+    import grimp
+
+    graph = grimp.build_graph("minerail", cache_dir=None)
+    assert _sibling_circles(graph) == []
+    # the circle the matrix's episode runner once closed: the matrix job trains tables
+    # (experiments.train), the trainer's greedy evaluations run the matrix's cells
+    graph.add_import(importer="minerail.experiments.cells",
+                     imported="minerail.experiments.matrix", line_number=1,
+                     line_contents="from minerail.experiments.matrix import x")
+    assert ("minerail.experiments.cells", "minerail.experiments.matrix") in \
+        _sibling_circles(graph)

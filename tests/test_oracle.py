@@ -8,7 +8,7 @@ from minerail.agents.qtable import load_qtable
 from minerail.config import load_config
 from minerail.control import states as st
 from minerail.errors import ConfigError
-from minerail.experiments.matrix import run_cell
+from minerail.experiments.cells import run_cell
 from minerail.experiments.oracle import (
     TableScorer,
     mode_table,

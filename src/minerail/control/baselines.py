@@ -4,7 +4,7 @@ Every controller is a :class:`Policy`: ``reset(info)`` at the start of an episod
 ``act(obs, info) -> torque`` (or ``(torque, brake)``) each step, reading only what the
 environment's ``info`` reports (time, position, speed, gap to the obstacle ahead, mu0). The
 control laws are compiled (:func:`controller_command`), so the Python classes, the Gymnasium
-environment and the compiled evaluation loops of :mod:`minerail.experiments.matrix` run the same
+environment and the compiled evaluation loops of :mod:`minerail.experiments.cells` run the same
 code.
 
 - :class:`PIController`: a PI speed controller with a torque feedforward (the inverse of the

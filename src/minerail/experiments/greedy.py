@@ -3,9 +3,9 @@ greedily (no exploration, no learning) on a fixed set of seeded scenarios.
 
 The scenarios are the same for every run, schedule, seed and evaluation point (scenario ``i``
 of a family is drawn from ``default_rng([EVAL_SEED, family, i])``, the robustness matrix's
-generator, :func:`minerail.experiments.matrix.scenario_rng`), so two evaluations differ only
+generator, :func:`minerail.experiments.cells.scenario_rng`), so two evaluations differ only
 in the table. The episodes run on the matrix's compiled greedy loop
-(:func:`minerail.experiments.matrix.run_cell`); each evaluation is saved in the run folder
+(:func:`minerail.experiments.cells.run_cell`); each evaluation is saved in the run folder
 as ``greedy/e<episode>.parquet`` (one row per scenario) and ``minerail reproduce`` gathers them
 into ``greedy.parquet``. Resume-safe: an evaluation depends only on the table at its episode,
 so one redone after a resume writes the same rows.
@@ -63,7 +63,7 @@ def greedy_spec(cfg: Config, every: int, scenarios: int) -> GreedySpec | None:
     if every == 0:
         return None
     from minerail.control.min_time import t_min
-    from minerail.experiments.matrix import FAMILIES
+    from minerail.experiments.cells import FAMILIES
 
     kind = cfg.scenario.kind
     families = FAMILIES if kind == "mixed" else (kind,)
@@ -73,7 +73,7 @@ def greedy_spec(cfg: Config, every: int, scenarios: int) -> GreedySpec | None:
 
 def evaluate(raw_config: dict, q: np.ndarray, spec: GreedySpec, episode: int) -> pd.DataFrame:
     """The greedy episodes of table ``q`` on the fixed scenarios, one row per scenario."""
-    from minerail.experiments.matrix import run_cell
+    from minerail.experiments.cells import run_cell
 
     rows = []
     for family in spec.families:  # "q_ieg": run_cell's name for a greedy Q-table, any schedule
@@ -101,7 +101,7 @@ def load_run(out_dir: Path) -> pd.DataFrame | None:
 
 def warm_up(raw_config: dict, n_actions: int) -> None:
     """Compile (or load) the greedy loop once in this process, before workers fork."""
-    from minerail.experiments.matrix import run_cell
+    from minerail.experiments.cells import run_cell
 
     short = {**raw_config, "mdp": {**raw_config.get("mdp", {}), "run_time_s": 0.1}}
     from minerail.control.states import N_STATES

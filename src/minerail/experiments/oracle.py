@@ -2,8 +2,8 @@
 
 A tabular policy on the paper's MDP is one torque per state. The oracle is the table found by a
 cross-entropy search over those 16 torques, each candidate run greedily through the compiled
-evaluation loop of :mod:`minerail.experiments.matrix` (exactly as a learned Q-table is
-evaluated: :func:`~minerail.experiments.matrix.run_episode` in Q-table mode, smoothing and
+evaluation loop of :mod:`minerail.experiments.cells` (exactly as a learned Q-table is
+evaluated: :func:`~minerail.experiments.cells.run_episode` in Q-table mode, smoothing and
 physics included) on seeded scenarios, scored by the task's own mean return:
 
 1. a Gaussian per state over the torque range, its mean at the table the reward's speed modes
@@ -86,8 +86,8 @@ class TableScorer:
         from minerail.agents.qlearning import tree_build
         from minerail.control.shield import N_COUNTERS
         from minerail.control.task import EP_RETURN
+        from minerail.experiments.cells import MODE_QTABLE, Policy, Shield, run_episode
         from minerail.experiments.fused import Episode
-        from minerail.experiments.matrix import MODE_QTABLE, Policy, Shield, run_episode
 
         sim, lo = self.sim, self.sim.loco
         tree_build(q, self.tmax, self.tcnt)
