@@ -117,3 +117,18 @@ def test_training_behind_the_shield_uses_the_gym_path(tmp_path, capsys):
     assert main(["train", "--shield", "--path", "fused", *SMALL, "--out",
                  str(tmp_path / "f")]) == 2
     assert "fused trainer" in capsys.readouterr().err
+
+
+def test_the_closing_summary_of_a_deep_rl_run_names_its_steps_and_its_files(tmp_path):
+    import json
+
+    from minerail.commands.train import closing_summary
+
+    for name in ("model.zip", "policy.pt", "metrics.parquet", "learning_curve.parquet"):
+        (tmp_path / name).write_bytes(b"x")
+    (tmp_path / "manifest.json").write_text(json.dumps({"env_steps": 6_000_019}))
+    text = closing_summary({"out_dir": str(tmp_path), "schedule": "ppo", "seed": 0,
+                            "episodes": 100, "path": "sb3", "timings": {"train_s": 505.4}})
+    assert "6,000,019 environment steps; greedy evaluation on 100 new scenarios" in text
+    assert "policy.pt" in text and "q_table" not in text and "traces" not in text
+    assert "compile/load" not in text and "0 steps" not in text

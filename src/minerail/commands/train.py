@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from minerail.commands._common import add_config_options, add_quiet, subparser
-from minerail.io import print_json
+from minerail.io import print_json, read_manifest
 
 
 def register(sub) -> None:
@@ -97,15 +98,23 @@ def _run(args: argparse.Namespace) -> int:
 def closing_summary(result: dict) -> str:
     s = result.get("summary") or {}
     tm = result.get("timings") or {}
-    lines = [f"trained {result.get('schedule')} seed {result.get('seed')}: "
-             f"{result.get('episodes')} episodes on the {result.get('path')} path"]
+    if result.get("path") == "sb3":  # deep RL: the budget in environment steps, then a test
+        steps = (read_manifest(Path(str(result.get("out_dir")))) or {}).get("env_steps", 0)
+        lines = [f"trained {result.get('schedule')} seed {result.get('seed')}: {steps:,} "
+                 f"environment steps; greedy evaluation on {result.get('episodes')} new "
+                 "scenarios"]
+    else:
+        lines = [f"trained {result.get('schedule')} seed {result.get('seed')}: "
+                 f"{result.get('episodes')} episodes on the {result.get('path')} path"]
     if tm:
-        rate = tm.get("steps_per_s")
-        lines.append(f"  time: {tm.get('train_s', 0):.2f} s training + "
-                     f"{tm.get('compile_s', 0):.2f} s compile/load, {tm.get('steps', 0):,} "
-                     f"steps" + (f" ({rate / 1e6:.2f} M steps/s)" if rate else "")
-                     + (f", resumed at episode {tm['resumed_from_episode']}"
-                        if tm.get("resumed_from_episode") else ""))
+        parts = [f"{tm.get('train_s', 0):.2f} s training"]
+        if "compile_s" in tm:  # the tabular paths; a deep RL run reports its steps itself
+            rate = tm.get("steps_per_s")
+            parts[0] += (f" + {tm['compile_s']:.2f} s compile/load, {tm.get('steps', 0):,} "
+                         "steps" + (f" ({rate / 1e6:.2f} M steps/s)" if rate else ""))
+        if tm.get("resumed_from_episode"):
+            parts.append(f"resumed at episode {tm['resumed_from_episode']}")
+        lines.append("  time: " + ", ".join(parts))
     if s:
         w = s.get("window") or ["?", "?"]
 
@@ -121,6 +130,7 @@ def closing_summary(result: dict) -> str:
         ends = ", ".join(f"{k} {v}" for k, v in sorted(s.get("end_reasons", {}).items()))
         lines.append(f"  all episodes: {ends}; failed (rolled back) "
                      f"{s.get('failed_episodes', 0)}")
-    lines.append(f"  wrote {result.get('out_dir')}/ (metrics.parquet, traces.parquet, "
-                 "q_table.npz + .json, manifest.json)")
+    out = Path(str(result.get("out_dir")))
+    names = sorted(f.name for f in out.iterdir() if f.is_file()) if out.is_dir() else []
+    lines.append(f"  wrote {out}/ ({', '.join(names)})")
     return "\n".join(lines)
