@@ -93,3 +93,31 @@ def test_sibling_modules_import_each_other_one_way():
                      line_contents="from minerail.experiments.matrix import x")
     assert ("minerail.experiments.cells", "minerail.experiments.matrix") in \
         _sibling_circles(graph)
+
+
+def test_the_configuration_is_the_typed_setup_each_lower_layer_declares():
+    """The physics and the control layer type what they read of a scenario as a Protocol of
+    their own (minerail.physics.setup.PhysicsSetup, minerail.control.task.TaskSetup), never as
+    the Config above them; a resolved Config must provide every member with its type."""
+    import typing
+
+    from minerail.config import resolve
+    from minerail.control.task import TaskSetup
+    from minerail.physics.setup import PhysicsSetup
+
+    cfg = resolve("paper")
+    for proto in (PhysicsSetup, TaskSetup):
+        members = {name: value for klass in proto.__mro__[::-1]
+                   if klass.__module__.startswith("minerail.")
+                   for name, value in vars(klass).items() if not name.startswith("_")}
+        assert members, proto
+        for name, member in members.items():
+            assert hasattr(cfg, name), f"Config lacks {proto.__name__}.{name}"
+            if isinstance(member, property):
+                want = typing.get_type_hints(member.fget)["return"]
+                want = typing.get_origin(want) or want
+                assert isinstance(getattr(cfg, name), want), (proto.__name__, name, want)
+            else:
+                assert callable(getattr(cfg, name)), (proto.__name__, name)
+    variant = cfg.replace(**{"mdp.destination_m": 100.0})
+    assert variant.mdp.destination_m == 100.0 and isinstance(variant, type(cfg))

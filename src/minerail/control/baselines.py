@@ -49,6 +49,7 @@ from minerail.control.limits import (
 )
 from minerail.control.min_time import minimum_time_profile, replay_schedule
 from minerail.control.sim import Command
+from minerail.control.task import TaskSetup
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
@@ -296,7 +297,7 @@ class CompiledPolicy:
     kind = KIND_PI
     name = "controller"
 
-    def __init__(self, cfg, mu0: float | None = None, adhesion_share: float = 0.85,
+    def __init__(self, cfg: TaskSetup, mu0: float | None = None, adhesion_share: float = 0.85,
                  decel_share: float = 0.8, decel_max_mps2: float = 1.6,
                  band_mps: float = 0.05, approach_m: float = 0.5, obstacle_margin_m: float = 1.0,
                  hold_brake: bool = True):
@@ -384,7 +385,8 @@ class PIController(CompiledPolicy):
     kind = KIND_PI
     name = "pi"
 
-    def __init__(self, cfg, mu0: float | None = None, bandwidth_radps: float = 2.0, **kw):
+    def __init__(self, cfg: TaskSetup, mu0: float | None = None, bandwidth_radps: float = 2.0,
+                 **kw):
         if not 0.0 < bandwidth_radps <= 50.0:
             raise ConfigError(f"bandwidth_radps = {bandwidth_radps} must lie in (0, 50].")
         self.bandwidth = bandwidth_radps
@@ -402,7 +404,7 @@ class CarFollowingController(CompiledPolicy):
     kind = KIND_FOLLOW
     name = "car_following"
 
-    def __init__(self, cfg, mu0: float | None = None, time_gap_s: float = 1.0,
+    def __init__(self, cfg: TaskSetup, mu0: float | None = None, time_gap_s: float = 1.0,
                  k_gap: float = 0.3, k_rel: float = 0.9, k_speed: float = 1.5,
                  lead_filter_s: float = 0.2, **kw):
         if time_gap_s < 0.0 or k_gap <= 0.0 or k_rel < 0.0 or k_speed <= 0.0:
@@ -476,7 +478,8 @@ CONTROLLERS = {"pi": PIController, "car_following": CarFollowingController,
                "min_time_open_loop": MinTimeOpenLoop, "min_time_tracking": MinTimeTracker}
 
 
-def make_controller(name: str, cfg, mu0: float | None = None, **kwargs) -> CompiledPolicy:
+def make_controller(name: str, cfg: TaskSetup, mu0: float | None = None,
+                    **kwargs) -> CompiledPolicy:
     try:
         cls = CONTROLLERS[name]
     except KeyError:

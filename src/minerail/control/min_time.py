@@ -37,6 +37,7 @@ import numba as nb
 import numpy as np
 
 from minerail.control.limits import adhesion_limit_secant, effective_mass, node_limits
+from minerail.control.task import TaskSetup
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
@@ -201,7 +202,7 @@ class MinTimeProfile:
         return ax
 
 
-def minimum_time_profile(cfg, mu0: float | None = None, use_brake: bool = False,
+def minimum_time_profile(cfg: TaskSetup, mu0: float | None = None, use_brake: bool = False,
                          grid_m: float = 0.05, torque_min_nm: float | None = None,
                          torque_max_nm: float | None = None) -> MinTimeProfile:
     """The minimum-time profile of ``cfg``'s route from ``[mdp] initial_position_m`` (at
@@ -268,7 +269,7 @@ def minimum_time_profile(cfg, mu0: float | None = None, use_brake: bool = False,
         reason=reason, use_brake=use_brake)
 
 
-def t_min(cfg, mu0: float | None = None, use_brake: bool = False) -> float:
+def t_min(cfg: TaskSetup, mu0: float | None = None, use_brake: bool = False) -> float:
     """T_min in seconds (inf if infeasible)."""
     return minimum_time_profile(cfg, mu0, use_brake).t_min_s
 
@@ -341,7 +342,7 @@ def centred_ramps(u: np.ndarray, rate: float) -> np.ndarray:
     return out
 
 
-def profiles_figure(cfg, mus, path, use_brake: bool = False) -> dict[float, float]:
+def profiles_figure(cfg: TaskSetup, mus, path, use_brake: bool = False) -> dict[float, float]:
     """Plot the minimum-time profiles of ``cfg`` at each mu0 in ``mus`` into ``path`` (PNG);
     returns {mu0: T_min}."""
     import matplotlib

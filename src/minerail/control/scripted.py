@@ -25,12 +25,13 @@ from collections.abc import Mapping
 from typing import Any
 
 from minerail.control.baselines import PIController
+from minerail.control.task import TaskSetup
 from minerail.errors import ConfigError
 
 SCRIPTED = ("pi", "timid", "stop_midway", "idle", "full_throttle", "reverser")
 
 
-def _half_limits(cfg):
+def _half_limits(cfg: TaskSetup):
     track = cfg.track.to_mapping()
     for sec in track["sections"]:
         sec["speed_limit_mps"] = 0.5 * float(sec["speed_limit_mps"])
@@ -56,7 +57,7 @@ class Reverser:
 
     name = "reverser"
 
-    def __init__(self, cfg, mu0: float | None = None, reverse_after_s: float = 10.0):
+    def __init__(self, cfg: TaskSetup, mu0: float | None = None, reverse_after_s: float = 10.0):
         self.pi = PIController(cfg, mu0)
         self.after = float(reverse_after_s)
         self.tmin = float(cfg.mdp.torque_min_nm)
@@ -80,7 +81,7 @@ class Reverser:
         return self.tmin, 0.0
 
 
-def make_scripted(name: str, cfg, mu0: float | None = None):
+def make_scripted(name: str, cfg: TaskSetup, mu0: float | None = None):
     """The scripted controller ``name`` (one of :data:`SCRIPTED`) for ``cfg``."""
     if name == "pi":
         return PIController(cfg, mu0)

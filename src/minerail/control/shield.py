@@ -63,6 +63,7 @@ from minerail.control.limits import (
 )
 from minerail.control.sim import Command
 from minerail.control.smoothing import smooth
+from minerail.control.task import TaskSetup
 from minerail.physics.adhesion import peak_creep
 from minerail.physics.dynamics import (
     N_STATE,
@@ -156,7 +157,8 @@ class ShieldParams:
     reverse_tolerance_mps: float = param(0.01, 0.0, 1.0, "backward speed a step may end with")
 
 
-def shield_arrays(cfg, mu0: float | None = None, params: ShieldParams | dict | None = None,
+def shield_arrays(cfg: TaskSetup, mu0: float | None = None,
+                  params: ShieldParams | dict | None = None,
                   smoothing_threshold_nm: float | None = None) -> np.ndarray:
     """The packed shield parameters for ``cfg`` at friction ``mu0`` (default adhesion.mu0)."""
     if params is None:
@@ -602,7 +604,8 @@ class ShieldWrapper(_gym_wrapper_base()):
     ``info["action_applied"]`` stays the action actually applied, which is what a learner should
     credit."""
 
-    def __init__(self, env, cfg=None, params: ShieldParams | dict | None = None):
+    def __init__(self, env, cfg: TaskSetup | None = None,
+                 params: ShieldParams | dict | None = None):
         super().__init__(env)
         base = env.unwrapped
         if not hasattr(base, "sim"):
@@ -637,6 +640,6 @@ class ShieldWrapper(_gym_wrapper_base()):
         return obs, reward, terminated, truncated, info
 
 
-def wrap_env(env, cfg=None, params: ShieldParams | dict | None = None):
+def wrap_env(env, cfg: TaskSetup | None = None, params: ShieldParams | dict | None = None):
     """``env`` behind the shield (the hook ``minerail train/evaluate --shield`` calls)."""
     return ShieldWrapper(env, cfg, params)

@@ -14,6 +14,7 @@ from minerail.control import states as st
 from minerail.control.task import (
     END_NAMES,
     EP_STATE,
+    TaskSetup,
     new_episode,
     task_params,
     task_post,
@@ -54,7 +55,7 @@ class TaskSim:
     ``mu0`` fixes the friction for every episode (otherwise the scenario's random range, or
     ``adhesion.mu0``). ``backend`` replaces the built-in physics (see :mod:`minerail.cosim`)."""
 
-    def __init__(self, cfg, mu0: float | None = None, backend: Backend | None = None,
+    def __init__(self, cfg: TaskSetup, mu0: float | None = None, backend: Backend | None = None,
                  smoothing_threshold_nm: float | None = None):
         self.cfg = cfg
         self.fixed_mu0 = mu0

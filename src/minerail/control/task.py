@@ -14,7 +14,9 @@ registration (``max_episode_steps``), not to this module; trainers record it as
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numba as nb
 import numpy as np
@@ -39,8 +41,9 @@ from minerail.control.ends import (  # noqa: F401 (re-exported: the task's end c
 from minerail.control.smoothing import smooth
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, advance, section_index
+from minerail.physics.setup import PhysicsSetup
 from minerail.records import param
-from minerail.scenarios.obstacles import gap_ahead, obstacle_step
+from minerail.scenarios.obstacles import ScenarioParams, gap_ahead, obstacle_step
 
 READINGS = ("mine", "paper-literal")
 
@@ -132,7 +135,7 @@ class MDPParams:
     initial_speed_mps: float = param(0.0, -20.0, 20.0, "speed at reset")
     initial_position_m: float = param(0.0, -1e5, 1e5, "position at reset")
 
-    def check_against(self, cfg) -> None:
+    def check_against(self, cfg: TaskSetup) -> None:
         length = cfg.track.length_m
         if not math.isnan(self.destination_m) and self.destination_m > length:
             raise ConfigError(f"mdp.destination_m = {self.destination_m} lies beyond the end "
@@ -183,7 +186,33 @@ class RewardParams:
                                    "positive below this |acceleration| (mine reading)")
 
 
-def task_params(cfg, smoothing_threshold_nm: float | None = None) -> np.ndarray:
+class TaskSetup(PhysicsSetup, Protocol):
+    """What the control layer reads of a scenario: the physics' sections
+    (:class:`~minerail.physics.setup.PhysicsSetup`) plus the MDP, the reward and the obstacle
+    scenario. ``raw`` is the scenario as its tables were written (the obstacle options a reset
+    may override); ``replace`` and ``with_track`` give a variant of the same scenario (the
+    scripted controllers' views). The task step, :class:`minerail.control.sim.TaskSim`, the
+    minimum-time profile, the baselines, the shield and the scripted controllers take one;
+    :class:`minerail.config.Config` is one, and the control layer never imports it."""
+
+    @property
+    def mdp(self) -> MDPParams: ...
+
+    @property
+    def reward(self) -> RewardParams: ...
+
+    @property
+    def scenario(self) -> ScenarioParams: ...
+
+    @property
+    def raw(self) -> dict[str, Any]: ...
+
+    def replace(self, **overrides: Any) -> TaskSetup: ...
+
+    def with_track(self, track: Mapping[str, Any]) -> TaskSetup: ...
+
+
+def task_params(cfg: TaskSetup, smoothing_threshold_nm: float | None = None) -> np.ndarray:
     """The task's settings from ``cfg`` (``[mdp]`` and ``[reward]``), one record: a 0-d array
     of :data:`TASK_DTYPE` (an array, so that a compiled call takes it as fast as any array).
     ``smoothing_threshold_nm`` replaces the config's threshold."""

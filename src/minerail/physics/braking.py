@@ -26,6 +26,7 @@ import numpy as np
 from minerail.physics import dynamics as dyn
 from minerail.physics.adhesion import JIT, peak_creep_force
 from minerail.physics.envelope import electric_brake_limit
+from minerail.physics.setup import PhysicsSetup
 
 LIMITS_M = {"material": 40.0, "people": 20.0}  # Coal Mine Safety Regulations (2016)
 WSP_SHARE = 0.95  # braking held at this share of the adhesion peak
@@ -103,8 +104,8 @@ def braking_track(grade_permille: float, length_m: float = 1000.0):
                                    speed_limit_mps=20.0),), name=f"grade {grade_permille:g}")
 
 
-def braking_distance(cfg, speed_mps: float, grade_permille: float, mu0: float | None = None,
-                     load: str = "material", share: float = WSP_SHARE,
+def braking_distance(cfg: PhysicsSetup, speed_mps: float, grade_permille: float,
+                     mu0: float | None = None, load: str = "material", share: float = WSP_SHARE,
                      max_time_s: float = 300.0) -> dict:
     """The braking distance of ``cfg``'s locomotive and consist from ``speed_mps`` on a grade,
     with the strongest permitted braking, against the regulation's limit for ``load``."""
@@ -131,7 +132,7 @@ def braking_distance(cfg, speed_mps: float, grade_permille: float, mu0: float | 
             "vehicle_model": cfg.vehicle.model, "config": cfg.name}
 
 
-def braking_sweep(cfg, speeds=(1.0, 2.0, 2.83), grades=(0.0, -5.0, -10.0),
+def braking_sweep(cfg: PhysicsSetup, speeds=(1.0, 2.0, 2.83), grades=(0.0, -5.0, -10.0),
                   cars=(0, 5, 10), mus=(0.2, 0.4)):
     """:func:`braking_distance` over speeds, grades (per mille), car counts and mu0: a table."""
     import dataclasses

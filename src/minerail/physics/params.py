@@ -132,7 +132,7 @@ class VehicleParams:
         "spin-critical option, docs/model.md)"
     )
 
-    def check_against(self, cfg) -> None:
+    def check_against(self, cfg: object) -> None:  # the whole scenario; this check needs none of it
         if self.speed_taper_mps >= self.max_speed_mps or (
                 self.speed_taper_mps >= self.reverse_speed_mps):
             raise ConfigError(

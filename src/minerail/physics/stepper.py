@@ -27,6 +27,7 @@ from minerail.physics.params import (
     VehicleParams,
     polach_coefficients,
 )
+from minerail.physics.setup import PhysicsSetup
 from minerail.physics.track import Track
 
 # --- summary of an open-loop run (filled by the compiled driver) ---------------------------
@@ -275,7 +276,7 @@ class Locomotive:
         self.reset()
 
     @classmethod
-    def from_config(cls, cfg, mu0: float | None = None) -> Locomotive:
+    def from_config(cls, cfg: PhysicsSetup, mu0: float | None = None) -> Locomotive:
         return cls(vehicle=cfg.vehicle, track=cfg.track,
                    mu0=cfg.adhesion.mu0 if mu0 is None else mu0,
                    integrator=cfg.integrator, adhesion=cfg.adhesion,
