@@ -97,19 +97,19 @@ class MineLocoSB3VecEnv(VecEnv):
         obs_space = self.venv.single_observation_space
         self.near = bool(near)
         if self.near:
-            if self.venv._scale is None:
+            if self.venv.observation_scaling is None:
                 raise ConfigError("near features need observation='continuous' and "
                                   "scale_observation=True.")
             obs_space = near_space(obs_space)
         super().__init__(self.venv.num_envs, obs_space, self.venv.single_action_space)
         self._actions: np.ndarray | None = None
-        self._discrete = self.venv._discrete_action
+        self._discrete = self.venv.discrete_action
 
     def _obs(self, obs: np.ndarray) -> np.ndarray:
         if not self.near:
             return obs
-        return near_features(obs, self.venv._scale_lo, self.venv._scale,
-                             self.venv.cfg.mdp.s_safe_m)
+        lo, factor = self.venv.observation_scaling
+        return near_features(obs, lo, factor, self.venv.cfg.mdp.s_safe_m)
 
     # --- the VecEnv interface ----------------------------------------------------------------
     def reset(self) -> np.ndarray:

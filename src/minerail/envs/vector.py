@@ -500,6 +500,18 @@ class MineLocoVectorEnv(VectorEnv):
     def term_names(self) -> tuple[str, ...]:
         return rw.TERM_NAMES
 
+    @property
+    def observation_scaling(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(low, factor) of the affine map ``scale_observation`` applies to the continuous
+        observation, ``scaled = (obs - low) * factor - 1`` onto [-1, 1]; None without it."""
+        return None if self._scale is None else (self._scale_lo, self._scale)
+
+    @property
+    def discrete_action(self) -> bool:
+        """True if an action is an index into the torque grid (paper mode), False if it is a
+        torque in [-1, 1] of the torque range."""
+        return self._discrete_action
+
     def close_extras(self, **kwargs: Any) -> None:
         for env in self.envs:
             env.close()

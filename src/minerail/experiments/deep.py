@@ -259,8 +259,10 @@ def evaluate_model(model, manifest: dict[str, Any], cfg: Config,
         from minerail.envs.sb3_vec import near_features
 
     def observe(o):
-        return (near_features(o, venv._scale_lo, venv._scale, cfg.mdp.s_safe_m) if near
-                else o)
+        if not near:
+            return o
+        lo, factor = venv.observation_scaling
+        return near_features(o, lo, factor, cfg.mdp.s_safe_m)
 
     obs, _ = venv.reset(options=options or None)
     obs = observe(obs)
