@@ -69,10 +69,6 @@ def atomic_write(path: str | Path, data: bytes) -> None:
         os.close(dfd)
 
 
-#: the same function under the name the run-folder writers use
-atomic_write_bytes = atomic_write
-
-
 def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write(path, text.encode("utf-8"))
 
@@ -103,8 +99,6 @@ def atomic_write_json(path: str | Path, data: Any, indent: int = 2) -> None:
     atomic_write(path, json_text(data, indent).encode("utf-8"))
 
 
-#: the same function under the name the training-run writers use
-write_json = atomic_write_json
 
 MANIFEST = "manifest.json"
 
@@ -148,10 +142,6 @@ def write_parquet(path: str | Path, frame) -> dict[str, Any]:
     blob = parquet_bytes(frame)
     atomic_write(path, blob)
     return {"sha256": hashlib.sha256(blob).hexdigest(), "bytes": len(blob), "rows": len(frame)}
-
-
-#: the same function under the name the result writers use
-atomic_write_parquet = write_parquet
 
 
 def read_table(path: str | Path, **kwargs):

@@ -21,7 +21,7 @@ import numpy as np
 from minerail.agents import prng
 from minerail.agents.qlearning import greedy_action, new_tree, tree_build
 from minerail.errors import ConfigError
-from minerail.io import atomic_write, load_npz, npz_bytes
+from minerail.io import atomic_write, atomic_write_json, load_npz, npz_bytes
 
 FORMAT = "minerail-qtable"
 VERSION = 1
@@ -48,7 +48,7 @@ def save_qtable(path: str | Path, q: np.ndarray, meta: dict[str, Any],
             "npz_file": path.name, "npz_sha256": hashlib.sha256(blob).hexdigest()}
     atomic_write(path, blob)
     mpath = meta_path(path)
-    atomic_write(mpath, (json.dumps(full, indent=2, sort_keys=True) + "\n").encode())
+    atomic_write_json(mpath, full)
     return path, mpath
 
 

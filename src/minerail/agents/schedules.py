@@ -77,10 +77,9 @@ def schedule_array(kind: str, max_episodes: int, eps_initial: float = 0.01,
 def plot_schedules(max_episodes: int = 500, eps_initial: float = 0.01, eps_final: float = 1.0,
                    kinds: tuple[str, ...] = KINDS, **kwargs):
     """Figure of the schedules against the episode (matplotlib Figure, Agg backend)."""
-    import matplotlib
+    from minerail.io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     styles = {"ieg": ("#d62728", "-"), "linear": ("#1f77b4", "-"),
               "constant": ("#2ca02c", "--"), "exponential": ("#9467bd", ":")}

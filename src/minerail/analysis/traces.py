@@ -74,14 +74,14 @@ def _check_writable(path: Path, option: str) -> None:
 
 def write_trace(frame: pd.DataFrame, path: str | Path) -> Path:
     """Write the trace as CSV or Parquet (by suffix), atomically: readers never see a part."""
-    from minerail.io import atomic_write_bytes, atomic_write_parquet
+    from minerail.io import atomic_write, write_parquet
 
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".csv":
-        atomic_write_bytes(path, frame.to_csv(index=False, float_format="%.10g").encode())
+        atomic_write(path, frame.to_csv(index=False, float_format="%.10g").encode())
     elif suffix == ".parquet":
-        atomic_write_parquet(path, frame)
+        write_parquet(path, frame)
     else:
         raise ConfigError(f"unknown trace suffix {suffix!r}; allowed: {', '.join(TRACE_SUFFIXES)}.")
     return path
@@ -179,10 +179,10 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     """Save a figure as PNG atomically and close it."""
     import io
 
-    from minerail.io import atomic_write_bytes
+    from minerail.io import atomic_write
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     pyplot().close(fig)
-    atomic_write_bytes(Path(path), buf.getvalue())
+    atomic_write(Path(path), buf.getvalue())
     return Path(path)

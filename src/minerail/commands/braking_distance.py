@@ -86,11 +86,11 @@ def _run(args: argparse.Namespace) -> int:
     res = braking_distance(cfg, args.speed, args.grade, args.mu0, args.load)
     if out is not None:
         from minerail.analysis.traces import save_figure
-        from minerail.io import atomic_write_bytes
+        from minerail.io import atomic_write
 
         out.mkdir(parents=True, exist_ok=True)
         table = braking_sweep(cfg)
-        atomic_write_bytes(out / "table.csv",
+        atomic_write(out / "table.csv",
                            table.to_csv(index=False, float_format="%.6g").encode())
         save_figure(sweep_figure(table), out / "figure.png")
         res["sweep_out"] = str(out)

@@ -140,7 +140,7 @@ def export_workbook(run_dir: Path, out: Path) -> dict[str, Any]:
 
     from minerail.analysis.report import GREEDY_FILE
     from minerail.errors import ConfigError
-    from minerail.io import atomic_write_bytes, read_manifest
+    from minerail.io import atomic_write, read_manifest
 
     run_dir = Path(run_dir)
     if not (run_dir / "metrics.parquet").exists():
@@ -173,7 +173,7 @@ def export_workbook(run_dir: Path, out: Path) -> dict[str, Any]:
         ws.append(list(row))
     tmp = out.with_name(f".{out.name}.tmp")
     wb.save(tmp)
-    atomic_write_bytes(out, tmp.read_bytes())
+    atomic_write(out, tmp.read_bytes())
     tmp.unlink()
     return {"sheets": written, "rows": dict(sheets.rows),
             "empty_cells": sum(sum(c.values()) for c in sheets.empty.values())}

@@ -345,10 +345,9 @@ def centred_ramps(u: np.ndarray, rate: float) -> np.ndarray:
 def profiles_figure(cfg: TaskSetup, mus, path, use_brake: bool = False) -> dict[float, float]:
     """Plot the minimum-time profiles of ``cfg`` at each mu0 in ``mus`` into ``path`` (PNG);
     returns {mu0: T_min}."""
-    import matplotlib
+    from minerail.io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7.5, 3.4))
     out = {}

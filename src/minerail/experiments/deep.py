@@ -37,7 +37,7 @@ from minerail.envs.mine_loco import episode_steps
 from minerail.envs.vector import MineLocoVectorEnv
 from minerail.errors import ConfigError
 from minerail.experiments.runio import environment_record
-from minerail.io import file_sha256, pyplot, write_json, write_parquet
+from minerail.io import atomic_write_json, file_sha256, pyplot, write_parquet
 
 EVAL_EPISODES = 5
 METRICS = "metrics.parquet"
@@ -153,7 +153,7 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
     manifest["complete"] = True
     manifest["env_steps"] = int(venv.venv.env_steps)
     manifest["timings"] = {"train_s": train_s}
-    write_json(out / MANIFEST, manifest)  # evaluation below loads the run through it
+    atomic_write_json(out / MANIFEST, manifest)  # evaluation below loads the run through it
     rng = np.random.default_rng(int(seed) + 10**6)  # scenarios not seen in training
     rngs = [np.random.default_rng(rng.integers(2**63)) for _ in range(eval_episodes)]
     results = evaluate_batch(out, cfg, rngs, shield=shield)
@@ -164,7 +164,7 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
     summary = summarize(frame, last=len(frame))
     manifest["summary"] = summary
     manifest["timings"]["wall_s"] = time.perf_counter() - t0
-    write_json(out / MANIFEST, manifest)
+    atomic_write_json(out / MANIFEST, manifest)
     venv.close()
     if not quiet:
         print(f"{algo}: {venv.venv.env_steps:,} environment steps in {train_s:.0f} s; greedy "

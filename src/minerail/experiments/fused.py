@@ -4,8 +4,9 @@ Per episode, Python resets the task through :meth:`TaskSim.reset` with the scena
 (so the scenario draws are exactly those the environment would make), then
 :func:`fused_episode` runs every step without returning to Python: epsilon-greedy selection
 (the same compiled function and generator as :class:`~minerail.agents.qlearning.QLearningAgent`),
-:func:`~minerail.control.task.task_step` (smoothing, physics, obstacle, state, reward, episode
-end: the environment's own step), the Q update with the action actually applied, the reward-term
+the pieces of :func:`~minerail.control.task.task_step` (smoothing, physics, obstacle, state,
+reward, episode end: the environment's own step, with the proposed and applied actions kept
+apart for the trace and the update), the Q update with the action actually applied, the reward-term
 sums, the optional trace, and truncation at the run time. Nothing is allocated per step.
 
 An episode whose simulation failed (``sim_error``), or whose reward is non-finite or beyond

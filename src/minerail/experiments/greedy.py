@@ -85,10 +85,10 @@ def evaluate(raw_config: dict, q: np.ndarray, spec: GreedySpec, episode: int) ->
 
 
 def save(out_dir: Path, frame: pd.DataFrame) -> None:
-    from minerail.io import atomic_write_parquet
+    from minerail.io import write_parquet
 
     episode = int(frame["episode"].iloc[0])
-    atomic_write_parquet(Path(out_dir) / GREEDY_DIR / f"e{episode:06d}.parquet", frame)
+    write_parquet(Path(out_dir) / GREEDY_DIR / f"e{episode:06d}.parquet", frame)
 
 
 def load_run(out_dir: Path) -> pd.DataFrame | None:

@@ -136,10 +136,9 @@ def _fmt(x, spec: str) -> str:
 def matrix_figure(summary, path: Path) -> None:
     """Heatmaps (controllers x family and mu0) of reached %, trip time / T_min, violation
     rate and collision rate."""
-    import matplotlib
+    from minerail.io import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     controllers = list(dict.fromkeys(summary["controller"]))
     cols = [(f, mu) for f in FAMILIES for mu in sorted(summary["mu0"].unique())
@@ -340,7 +339,7 @@ def run_matrix(opts: dict[str, Any]) -> dict[str, Any]:
     from minerail.control.min_time import profiles_figure
     from minerail.experiments.parallel import Job, run_jobs
     from minerail.experiments.runio import environment_record
-    from minerail.io import write_json, write_parquet
+    from minerail.io import atomic_write_json, write_parquet
 
     out: Path = opts["out"]
     out.mkdir(parents=True, exist_ok=True)
@@ -353,7 +352,7 @@ def run_matrix(opts: dict[str, Any]) -> dict[str, Any]:
     cfg = opts["cfg"]
     wall0 = time.perf_counter()
     t_mins = profiles_figure(cfg, opts["mu0"], out / "min_time.png")
-    write_json(out / "t_min.json", {f"{mu:g}": t for mu, t in t_mins.items()})
+    atomic_write_json(out / "t_min.json", {f"{mu:g}": t for mu, t in t_mins.items()})
     qtables = _qtables(opts, log)
     raw = cfg.raw
     jobs = []
@@ -411,7 +410,7 @@ def run_matrix(opts: dict[str, Any]) -> dict[str, Any]:
                   "min_time_figure": "min_time.png"},
         "created_unix": time.time(), **environment_record(),
     }
-    write_json(out / "manifest.json", manifest)
+    atomic_write_json(out / "manifest.json", manifest)
     return {"out_dir": str(out), "episodes": int(len(frame)), "summary": summary,
             "table": table, "manifest": manifest}
 

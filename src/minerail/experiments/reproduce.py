@@ -31,7 +31,7 @@ from minerail.errors import ConfigError
 from minerail.experiments import runio
 from minerail.experiments.manifest import command_line, git_commit, package_versions
 from minerail.experiments.parallel import Job, default_workers, run_jobs
-from minerail.io import atomic_write_json, atomic_write_parquet, check_folder, read_manifest
+from minerail.io import atomic_write_json, check_folder, read_manifest, write_parquet
 
 DONE_MARK = "done.json"
 
@@ -249,7 +249,7 @@ def reproduce(cfg: Config, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
             bar.close()
     train_wall = time.perf_counter() - t0
 
-    atomic_write_parquet(out / "metrics.parquet", gather(out, opts.schedules, seeds))
+    write_parquet(out / "metrics.parquet", gather(out, opts.schedules, seeds))
     gather_greedy(out, opts.schedules, seeds)
     from minerail.analysis.report import build_report
 
@@ -286,7 +286,7 @@ def gather_greedy(out: Path, schedules, seeds) -> None:
             if g is not None:
                 frames.append(_tagged(g, schedule, seed))
     if frames:
-        atomic_write_parquet(out / GREEDY_FILE, pd.concat(frames, ignore_index=True))
+        write_parquet(out / GREEDY_FILE, pd.concat(frames, ignore_index=True))
 
 
 def read_done(run_dir: Path, schedule: str, seed: int, episodes: int) -> dict[str, Any] | None:

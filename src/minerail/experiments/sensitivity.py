@@ -311,14 +311,14 @@ def write_outputs(result: dict[str, Any], out: Path) -> None:
 
     from minerail.io import (
         atomic_save_figure,
-        atomic_write_bytes,
+        atomic_write,
         atomic_write_json,
         atomic_write_text,
     )
 
     atomic_write_json(out / "sensitivity.json", result)
     frame = pd.DataFrame(result["rows"])
-    atomic_write_bytes(out / "sensitivity.csv", frame.to_csv(index=False).encode())
+    atomic_write(out / "sensitivity.csv", frame.to_csv(index=False).encode())
     atomic_write_text(out / "sensitivity.md", "# IEG against linear: sensitivity\n\n"
                       + sensitivity_markdown(result) + "\n")
     fig = forest_figure(result)

@@ -30,11 +30,11 @@ from minerail.experiments.reproduce import training_jobs, verified_runs, warm_up
 from minerail.io import (
     atomic_save_figure,
     atomic_write_json,
-    atomic_write_parquet,
     atomic_write_text,
     check_folder,
     pyplot,
     read_manifest,
+    write_parquet,
 )
 
 SHORTCUTS = {
@@ -191,7 +191,7 @@ def run_sweep(base_cfg: Config, grid: dict[str, list[Any]], seeds: list[int], ep
                          "collisions": int(m["collisions"].sum()),
                          "failed_episodes": int(m["failed"].sum())})
     results = pd.DataFrame(rows)
-    atomic_write_parquet(out / "results.parquet", results)
+    write_parquet(out / "results.parquet", results)
     atomic_write_text(out / "results.csv", results.to_csv(index=False))
     summary = summarise(results, list(grid))
     atomic_write_text(out / "summary.csv", summary.to_csv(index=False))

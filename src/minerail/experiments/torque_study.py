@@ -621,17 +621,17 @@ def write_study(out_dir: Path, table: pd.DataFrame, traces: pd.DataFrame, claims
     its claims, with ``sens`` the sensitivity table (sensitivity.csv)."""
     from minerail.analysis.traces import save_figure
     from minerail.io import (
-        atomic_write_bytes,
+        atomic_write,
         atomic_write_json,
-        atomic_write_parquet,
         atomic_write_text,
+        write_parquet,
     )
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out_dir / "table.csv",
+    atomic_write(out_dir / "table.csv",
                        table.to_csv(index=False, float_format="%.6g").encode())
-    atomic_write_parquet(out_dir / "traces.parquet", traces)
+    write_parquet(out_dir / "traces.parquet", traces)
     rec = {**recommended_range(table), "per_mu0": {f"{m:g}": recommended_range(table, (m,))
                                                      for m in MU0S}}
     files = {}
@@ -647,14 +647,14 @@ def write_study(out_dir: Path, table: pd.DataFrame, traces: pd.DataFrame, claims
     extra = []
     if ideal is not None:
         i_table, i_claims = ideal
-        atomic_write_bytes(out_dir / "table_paper_ideal.csv",
+        atomic_write(out_dir / "table_paper_ideal.csv",
                            i_table.to_csv(index=False, float_format="%.6g").encode())
         doc["paper_ideal"] = {"claims": i_claims,
                               "recommended_range_nm": recommended_range(i_table)}
         extra += ["", "## Claims under paper-ideal (the ideal reversible torque source)", ""]
         extra += [f"{c['id']}. **{c['verdict']}**: {c['claim']}. {c['why']}" for c in i_claims]
     if sens is not None:
-        atomic_write_bytes(out_dir / "sensitivity.csv", sens.to_csv(index=False).encode())
+        atomic_write(out_dir / "sensitivity.csv", sens.to_csv(index=False).encode())
         doc["sensitivity"] = sens.to_dict(orient="records")
         extra += ["", "## Sensitivity of the verdicts to the spin-critical options", "",
                   "H: holds, -: does not hold.", "", sensitivity_markdown(sens)]

@@ -38,7 +38,7 @@ from minerail.errors import ConfigError
 from minerail.experiments import checkpoint as ck
 from minerail.experiments import runio
 from minerail.experiments.fused import N_TRACE, TRACE_FIELDS, FusedTrainer
-from minerail.io import check_folder, file_record, read_manifest, write_json, write_parquet
+from minerail.io import atomic_write_json, check_folder, file_record, read_manifest, write_parquet
 
 ALGOS = ("qlearning", "dqn", "ppo", "sac")
 
@@ -607,7 +607,7 @@ def _finish(cfg: Config, task_cfg: Config, path: str, out: Path, ident, run: _Ru
         "created_unix": time.time(),
         **runio.environment_record(),
     }
-    write_json(out / runio.MANIFEST, manifest)
+    atomic_write_json(out / runio.MANIFEST, manifest)
     ck.remove_checkpoint(out)
     return _result(manifest, out)
 
