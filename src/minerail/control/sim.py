@@ -1,4 +1,4 @@
-"""The task simulation: a backend, the packed task arrays, the obstacle and the episode
+"""The task simulation: a backend, the task record, the obstacle and the episode
 accumulators, reset and stepped together. The Gymnasium environment wraps it; the fused trainer
 resets episodes through it and then runs its compiled loop on the same arrays."""
 
@@ -42,8 +42,11 @@ class Command(NamedTuple):
     the vehicle applies at most ``vehicle.hydraulic_brake_max_nm``, built up at its rate, see
     docs/model.md section 3). ``env.step(Command(a, b))`` is ``env.step(a)`` with that brake
     for this step only; a plain action brakes with nothing. The shield, the classical
-    controllers and :func:`~minerail.control.baselines.run_policy` step the env this way, and
-    Gymnasium's wrappers pass it through unchanged."""
+    controllers and :func:`~minerail.control.baselines.run_policy` step the env this way.
+    Wrappers that leave the action alone (TimeLimit, OrderEnforcing, the env checker, the
+    shield) pass it through unchanged; wrappers that transform the action (RescaleAction,
+    ClipAction) take a plain action only, so to brake through them, transform the action
+    yourself and step the env below them with a Command."""
 
     action: Any
     brake_nm: float = 0.0

@@ -96,8 +96,9 @@ class MineLocoEnv(gym.Env):
 
     ``step(Command(action, brake_nm))`` (``minerail.control.sim.Command``) steps with the
     action and a hydraulic brake command of ``brake_nm`` per axle (N m, >= 0) for that step; a
-    plain action applies no hydraulic brake. The grid is public as ``torque_min_nm``,
-    ``torque_max_nm``, ``torque_step_nm`` and ``n_actions``.
+    plain action applies no hydraulic brake (an action-transforming wrapper such as
+    ``RescaleAction`` takes plain actions only: see ``Command``). The grid is public as
+    ``torque_min_nm``, ``torque_max_nm``, ``torque_step_nm`` and ``n_actions``.
 
     A positive torque drives, a negative one brakes electrically (and, held at standstill,
     reverses). With smoothing on (default), the applied torque moves from the previous one

@@ -245,8 +245,9 @@ def axle_loads(vehicle, q_total, accel_mps2):
 
 # --- the quantities of a substep, as named tuples ----------------------------------------
 # Values, not arrays: after inlining they live in registers, and the pieces below read them by
-# name. Each is built in one place (:func:`_vehicle`, :func:`_grip`, :func:`_section`,
-# :func:`_load`, :func:`_forces`, :func:`_update`, :func:`_accumulate`).
+# name. The single-vehicle passes build them in :func:`_vehicle`, :func:`_grip`,
+# :func:`_section`, :func:`_load`, :func:`_forces`, :func:`_update` and :func:`_accumulate`;
+# the lanes kernel fills the same tuples from its scratch rows (``_lane_*``).
 _Vehicle = namedtuple("_Vehicle", (
     "mass",  # the mass the body equation accelerates, kg
     "inertia",  # one wheelset, kg m^2
@@ -950,7 +951,7 @@ def integrate_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n
     """:func:`advance` on each row ``rows[:n_rows]`` of ``states``, byte for byte, with the
     vehicles in the inner loop so that the compiler vectorises the fast pass across them.
 
-    The fast pass of :func:`_integrate` runs for every lane at once (:func:`_lane_substep`),
+    The fast pass (:func:`_fast_pass`) runs for every lane at once (:func:`_lane_substep`),
     as the same operations in the same order (its branches as selects), with no brake, no
     stop and every linearisation check passing. A row that starts spinning or sliding, or
     braking, never enters a lane (:func:`_lane_fill`); a lane where a check fails or the
