@@ -18,7 +18,7 @@ import minerail  # noqa: F401  (registers the env)
 import minerail.envs as menvs
 from minerail.config import load_config
 from minerail.control import states as st
-from minerail.control.sim import Command, TaskSim
+from minerail.control.sim import Command, TaskSim, permitted_speed
 from minerail.control.task import END_NAMES
 from minerail.envs.features import FEATURE_NAMES
 from minerail.envs.mine_loco import MineLocoEnv
@@ -419,6 +419,50 @@ def test_reset_options_fix_the_scenario():
     assert 0.2 <= info["mu0"] <= 0.4
 
 
+def test_spread_starts_lie_short_of_the_zone_and_below_the_braking_curves():
+    env = MineLocoEnv(config="mixed", observation="continuous", action="continuous")
+    m, track = env.cfg.mdp, env.sim.loco.track_array
+    dest = env.sim.destination_m
+    starts = []
+    for kind in ("none", "sudden", "leading", "standing"):
+        for seed in range(40):
+            _, info = env.reset(seed=seed, options={"scenario": kind, "start": "spread"})
+            x, v = info["position_m"], info["speed_mps"]
+            starts.append((x, v))
+            assert m.initial_position_m <= x <= dest - m.dest_tolerance_m
+            stop_at = np.inf
+            if math.isfinite(info["gap_m"]):  # standing obstacle or leading vehicle at reset
+                assert kind in ("leading", "standing")
+                assert info["gap_m"] >= m.s_safe_m + 1.0 - 1e-9
+                stop_at = x + info["gap_m"] - m.s_safe_m - 1.0
+            assert 0.0 <= v <= permitted_speed(track, x, dest, stop_at, m.plan_decel_mps2) + 1e-12
+            assert info["state_name"] != "to_the_end"
+    xs = np.array(starts)
+    assert xs[:, 0].max() > 100.0 and xs[:, 1].max() > 1.0  # spread along the route
+    # an episode from a spread start runs: a braking-curve speed at 120 m stops in the zone
+    ob, info = env.reset(seed=1, options={"scenario": "none", "start": (120.0, 2.0)})
+    assert (info["position_m"], info["speed_mps"]) == (120.0, 2.0)
+    assert ob[0] == pytest.approx(120.0) and ob[1] == pytest.approx(2.0)
+
+
+def test_start_spread_draws_one_coin_before_the_scenario():
+    spread = MineLocoEnv(config="mixed", start_spread=0.5)
+    kinds = {"route": 0, "spread": 0}
+    for seed in range(30):
+        spread.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        start = "spread" if rng.random() < 0.5 else "route"
+        sim = TaskSim(spread.cfg)
+        sim.reset(rng, start=start)
+        assert spread.np_random.bit_generator.state == rng.bit_generator.state
+        assert sim.position_m == spread.sim.position_m and sim.speed_mps == spread.sim.speed_mps
+        kinds[start] += 1
+    assert min(kinds.values()) >= 5
+    always = MineLocoEnv(config="mixed", start_spread=1.0)
+    _, info = always.reset(seed=2, options={"start": "route"})  # the option wins
+    assert info["position_m"] == 0.0 and info["speed_mps"] == 0.0
+
+
 @pytest.mark.parametrize("preset", ["paper", "paper-45s", "clear", "standing", "car-following",
                                     "wet", "mixed"])
 def test_presets_run(preset):
@@ -498,9 +542,9 @@ def test_reset_calls_sim_reset_exactly_once(monkeypatch):
     calls = []
     real = env.sim.reset
 
-    def spy(rng, scenario=None, mu0=None):
+    def spy(rng, scenario=None, mu0=None, start=None, spread=0.0):
         calls.append((rng, scenario, mu0))
-        return real(rng, scenario, mu0)
+        return real(rng, scenario, mu0, start, spread)
 
     monkeypatch.setattr(env.sim, "reset", spy)
     env.reset(seed=3, options={"scenario": "leading", "mu0": 0.35})
@@ -596,6 +640,8 @@ def test_pickle_round_trip_continues_identically():
         ({"smoothing_threshold_nm": 0}, "smoothing_threshold_nm"),
         ({"smoothing": "yes"}, "smoothing"),
         ({"render_mode": "human"}, "render_mode"),
+        ({"start_spread": 1.5}, "start_spread"),
+        ({"start_spread": True}, "start_spread"),
     ],
 )
 def test_bad_arguments_name_the_problem(kwargs, fragment):
@@ -628,6 +674,10 @@ def test_bad_config_files(tmp_path):
         ({"mu0": 0.0}, "mu0"),
         ({"mu0": 2.0}, "mu0"),
         ({"seed": 3}, "unknown reset option 'seed'"),
+        ({"start": "middle"}, "start = 'middle' is not allowed"),
+        ({"start": (500.0, 0.0)}, "must lie on the track"),
+        ({"start": (10.0, 30.0)}, "speed within"),
+        ({"start": (1.0,)}, "pair of numbers"),
     ],
 )
 def test_bad_reset_options(options, fragment):

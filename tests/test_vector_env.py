@@ -24,11 +24,12 @@ def _actions(mode: str, steps: int, seed: int = 1) -> np.ndarray:
     return rng.uniform(-0.3, 1.0, (steps, N, 1)).astype(np.float32)
 
 
-def _single_rollout(k, mode, acts, seed, repeat=1, scale=False, config="mixed"):
+def _single_rollout(k, mode, acts, seed, repeat=1, scale=False, config="mixed",
+                    start_spread=0.0):
     from minerail.agents.sb3 import ActionRepeat, ScaledObservation
 
-    env = gym.wrappers.TimeLimit(MineLocoEnv(config, observation=mode, action=mode),
-                                 LIMIT)
+    env = gym.wrappers.TimeLimit(MineLocoEnv(config, observation=mode, action=mode,
+                                             start_spread=start_spread), LIMIT)
     if repeat > 1:
         env = ActionRepeat(env, repeat)
     if scale:
@@ -116,6 +117,27 @@ def test_disabled_autoreset_needs_a_masked_reset():
         venv.step(np.array([400, 400]))
     venv.reset(options={"reset_mask": np.array([True, True])})
     venv.step(np.array([400, 400]))
+
+
+def test_spread_start_lanes_equal_single_envs():
+    steps = 700
+    acts = _actions("continuous", steps)
+    venv = MineLocoVectorEnv(N, "mixed", observation="continuous", action="continuous",
+                             max_episode_steps=LIMIT, start_spread=0.5)
+    obs, _ = venv.reset(seed=40)
+    rows = [(obs, np.zeros(N), np.zeros(N, bool), np.zeros(N, bool))]
+    for a in acts:
+        rows.append(venv.step(a)[:4])
+    starts = [o[k, 0] for o, *_ in rows for k in range(N)]
+    assert max(starts) > 20.0  # some episodes started along the route
+    for k in range(N):
+        single = _single_rollout(k, "continuous", acts, 40, start_spread=0.5)
+        for t, (ob, r, te, tr) in enumerate(single):
+            o, rv, tev, trv = rows[t]
+            assert np.array_equal(ob, o[k]), (k, t)
+            assert r == rv[k] and te == tev[k] and tr == trv[k], (k, t)
+    with pytest.raises(ConfigError, match="start_spread"):
+        MineLocoVectorEnv(2, start_spread=-0.1)
 
 
 def test_same_seed_same_bytes():

@@ -171,11 +171,11 @@ def default_envs(algo: str) -> int:
 def make_vec_env(cfg: Config, algo: str, n_envs: int | None = None, mu0: float | None = None,
                  action_repeat: int | None = None, shield: bool = False,
                  max_episode_steps: int | None = None, reward_scale: float = 1.0,
-                 near: bool = True):
+                 near: bool = True, start_spread: float = 0.0):
     """The training env of ``algo``: ``n_envs`` lanes of the native vector env
     (:class:`~minerail.envs.sb3_vec.MineLocoSB3VecEnv`, one process), with the same action
     grid, action repeat and observation scaling as :func:`make_env`, behind the shield if
-    asked."""
+    asked, with ``start_spread`` of its episodes started along the route."""
     from minerail.envs.sb3_vec import MineLocoSB3VecEnv
 
     if algo not in ALGOS:
@@ -187,7 +187,8 @@ def make_vec_env(cfg: Config, algo: str, n_envs: int | None = None, mu0: float |
     return MineLocoSB3VecEnv(n, cfg, observation="continuous", action=action, mu0=mu0,
                              action_repeat=repeat, scale_observation=True,
                              shield=shield, max_episode_steps=max_episode_steps,
-                             reward_scale=reward_scale, near=near)
+                             reward_scale=reward_scale, near=near,
+                             start_spread=start_spread)
 
 
 def _policy_spaces(cfg: Config, algo: str, near: bool):

@@ -11,6 +11,7 @@ import numpy as np
 
 from minerail.control import rewards as rw
 from minerail.control import states as st
+from minerail.control.limits import braking_curve_speed, stopping_curve_speed
 from minerail.control.task import (
     END_NAMES,
     EP_STATE,
@@ -28,12 +29,47 @@ from minerail.physics.stepper import Locomotive
 from minerail.records import build
 from minerail.scenarios.obstacles import (
     KINDS,
+    O_ACTIVE,
+    O_POS,
     ScenarioParams,
     empty_obstacle,
     sample_scenario,
 )
 
 SCENARIO_KINDS = (*KINDS, "mixed")
+START_MODES = ("route", "spread")
+
+
+def permitted_speed(track, x: float, destination_m: float, stop_at_m: float,
+                    decel: float) -> float:
+    """The highest speed at ``x`` from which braking at ``decel`` keeps every limit ahead,
+    stops by ``destination_m`` and by ``stop_at_m`` (an obstacle's safe distance, inf if none):
+    the lowest of the braking curves to the limit in force at ``x``, to each section ahead
+    and to a stop at the two points."""
+    v = stopping_curve_speed(decel, min(destination_m, stop_at_m) - x)
+    for start, end, limit in zip(track["start"], track["end"], track["limit"], strict=True):
+        if end >= x - 1e-9:
+            v = min(v, braking_curve_speed(float(limit), decel, float(start) - x))
+    return v
+
+
+def spread_start(rng: np.random.Generator, track, obstacle: np.ndarray, x_start: float,
+                 destination_m: float, dest_tolerance_m: float, s_safe_m: float,
+                 decel: float) -> tuple[float, float]:
+    """A start drawn along the route (for training only, docs/learning.md section 10): the
+    position uniform between ``x_start`` and the near edge of the arrival zone (and short of
+    an obstacle standing on the track at reset by ``s_safe_m`` plus a metre), the speed uniform
+    between 0 and :func:`permitted_speed` there. Two draws from ``rng``, always."""
+    u_x, u_v = rng.random(), rng.random()
+    x_hi = destination_m - dest_tolerance_m
+    stop_at = np.inf
+    if obstacle[O_ACTIVE] > 0.0:
+        stop_at = float(obstacle[O_POS]) - s_safe_m - 1.0
+        x_hi = min(x_hi, stop_at)
+    if x_hi <= x_start:
+        return x_start, 0.0
+    x = x_start + u_x * (x_hi - x_start)
+    return x, u_v * permitted_speed(track, x, destination_m, stop_at, decel)
 
 
 class Command(NamedTuple):
@@ -114,25 +150,60 @@ class TaskSim:
         sp.check_route(self.destination_m)
         return sp, None
 
-    def reset(self, rng: np.random.Generator, scenario=None, mu0: float | None = None) -> int:
-        """Draw a scenario from ``rng`` and restart the episode. Returns the state index."""
+    def reset(self, rng: np.random.Generator, scenario=None, mu0: float | None = None,
+              start: str | tuple[float, float] | None = None, spread: float = 0.0) -> int:
+        """Draw a scenario from ``rng`` and restart the episode. Returns the state index.
+
+        ``start``: ``"route"`` (``mdp.initial_position_m`` and ``initial_speed_mps``, the
+        task's start), ``"spread"`` (:func:`spread_start`, two more draws from ``rng`` after
+        the scenario's) or a (position m, speed m/s) pair; None: ``"spread"`` with probability
+        ``spread`` (one draw from ``rng`` before the scenario's when ``spread`` > 0), else
+        ``"route"``."""
+        if start is None:
+            start = "route"
+            if spread > 0.0 and rng.random() < spread:
+                start = "spread"
         sp, kind = self.scenario_params(scenario)
         obs, mu0_drawn, self.scenario_kind = sample_scenario(
             rng, sp, self.destination_m, self.cfg.adhesion.mu0, kind)
         if mu0 is None:
             mu0 = self.fixed_mu0 if self.fixed_mu0 is not None else mu0_drawn
         self.mu0 = float(mu0)
-        m = self.cfg.mdp
+        x0, v0 = self.start_of(start, rng, obs)
         self.backend_counts_at_reset = self.backend_counts()
-        self.backend.reset(m.initial_position_m, m.initial_speed_mps, self.mu0)
+        self.backend.reset(x0, v0, self.mu0)
         if not self.builtin:  # the task's bookkeeping still reads the built-in state layout
-            self.loco.reset(m.initial_position_m, m.initial_speed_mps)
+            self.loco.reset(x0, v0)
         self.obs[:] = obs
         self.terms[:] = 0.0
-        self.time_s, self.position_m, self.speed_mps = 0.0, m.initial_position_m, \
-            m.initial_speed_mps
+        self.time_s, self.position_m, self.speed_mps = 0.0, x0, v0
         return int(task_reset(self.loco.state, self.loco.track_array, self.obs, self.ep,
                               self.task))
+
+    def start_of(self, start, rng: np.random.Generator, obstacle: np.ndarray
+                 ) -> tuple[float, float]:
+        """(position, speed) of a reset's ``start`` (see :meth:`reset`), checked."""
+        m = self.cfg.mdp
+        if isinstance(start, str):
+            if start == "route":
+                return float(m.initial_position_m), float(m.initial_speed_mps)
+            if start == "spread":
+                return spread_start(rng, self.loco.track_array, obstacle, m.initial_position_m,
+                                    self.destination_m, m.dest_tolerance_m, m.s_safe_m,
+                                    m.plan_decel_mps2)
+            raise ConfigError(f"start = {start!r} is not allowed; choose one of "
+                              f"{', '.join(START_MODES)} or a (position_m, speed_mps) pair.")
+        try:
+            x0, v0 = (float(v) for v in start)
+        except (TypeError, ValueError):
+            raise ConfigError(f"start = {start!r} must be one of {', '.join(START_MODES)} or "
+                              "a (position_m, speed_mps) pair of numbers.") from None
+        track = self.loco.track_array
+        lo, hi = float(track["start"][0]), float(track["end"][-1])
+        if not (lo <= x0 <= hi) or not abs(v0) <= 20.0:
+            raise ConfigError(f"start = ({x0}, {v0}): the position must lie on the track "
+                              f"[{lo}, {hi}] m and the speed within [-20, 20] m/s.")
+        return x0, v0
 
     def step(self, torque_nm: float, brake_nm: float = 0.0) -> tuple[int, float, int, float]:
         """One control step. Returns (state index, reward, end code, torque applied)."""

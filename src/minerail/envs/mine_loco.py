@@ -65,6 +65,15 @@ def reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...] = ()
     return options.get("scenario"), mu0
 
 
+def check_start_spread(value: Any) -> float:
+    """``start_spread`` checked: a number in [0, 1]."""
+    if isinstance(value, bool) or not isinstance(
+            value, int | float | np.integer | np.floating) or not 0.0 <= float(value) <= 1.0:
+        raise ConfigError(f"start_spread = {value!r} must be a number in [0, 1] (the share of "
+                          "episodes started along the route).")
+    return float(value)
+
+
 def episode_steps(cfg: Config) -> int:
     """Control steps in the run time ``mdp.run_time_s`` (the registration's time limit)."""
     dt = cfg.integrator.dt_control_s
@@ -134,7 +143,12 @@ class MineLocoEnv(gym.Env):
     obstacle 5 m ahead at a random time, ``leading`` vehicle, ``standing`` obstacle, ``none``;
     or ``mixed``) with its random times and positions, and mu0 when ``[scenario] mu0_min``,
     ``mu0_max`` are set. ``reset(options={"scenario": kind or {key: value}, "mu0": x})`` fixes
-    them for evaluation.
+    them for evaluation. ``options={"start": "spread"}`` starts the episode along the route
+    instead, at a random position short of the arrival zone and a random speed below the
+    braking curves there (a training aid, docs/learning.md section 10);
+    ``{"start": (position_m, speed_mps)}`` starts it where given; ``"route"`` at the start.
+    Without the option, ``start_spread`` (default 0) is the share of episodes started along
+    the route (one draw from the env's generator before the scenario's, when above 0).
 
     ## Episode End
 
@@ -185,8 +199,10 @@ class MineLocoEnv(gym.Env):
         smoothing: bool | None = None,
         smoothing_threshold_nm: float | None = None,
         backend=None,
+        start_spread: float = 0.0,
     ):
         cfg = resolve(config)
+        self.start_spread = check_start_spread(start_spread)
         if observation not in OBSERVATION_MODES:
             raise ConfigError(f"observation = {observation!r} is not allowed; choose one of "
                               f"{', '.join(map(repr, OBSERVATION_MODES))}.")
@@ -350,8 +366,9 @@ class MineLocoEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None):
         self._needs_reset = True  # cleared when this reset succeeds
         super().reset(seed=seed)
-        scenario, mu0 = reset_options(options)
-        state = self.sim.reset(self.np_random, scenario, mu0)
+        scenario, mu0 = reset_options(options, ("start",))
+        state = self.sim.reset(self.np_random, scenario, mu0, (options or {}).get("start"),
+                               self.start_spread)
         self._last = (state, END_NAMES[0], 0.0)
         if self.render_mode is not None:
             self._trace = [(self.sim.position_m, self.sim.speed_mps)]

@@ -59,7 +59,12 @@ from minerail.control.task import (
     task_pre,
 )
 from minerail.envs.features import N_FEATURES, features
-from minerail.envs.mine_loco import MineLocoEnv, episode_steps, reset_options
+from minerail.envs.mine_loco import (
+    MineLocoEnv,
+    check_start_spread,
+    episode_steps,
+    reset_options,
+)
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, integrate_rows, lane_scratch
 
@@ -166,6 +171,9 @@ class MineLocoVectorEnv(VectorEnv):
     control step filtered by the safety shield, as
     :class:`~minerail.control.shield.ShieldWrapper` inside the action repeat does; the agent
     is credited with the action applied),
+    ``start_spread`` (the share of episodes, drawn per reset from the lane's generator before
+    its scenario, that start along the route: ``reset(options={"start": "spread"})`` of
+    :class:`MineLocoEnv`; a training aid, 0 by default),
     ``autoreset_mode`` (``"next_step"``, ``"same_step"``, ``"disabled"`` or an
     ``AutoresetMode``) and ``info`` (``"lean"`` or ``"full"``). Spaces are the single env's,
     batched: ``MultiDiscrete`` for the grid actions and the paper's states, ``Box`` of shape
@@ -181,7 +189,7 @@ class MineLocoVectorEnv(VectorEnv):
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  info: str = "lean", action_repeat: int = 1, scale_observation: bool = False,
                  shield: bool | Mapping[str, Any] | ShieldParams = False,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, start_spread: float = 0.0):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or not (
                 1 <= num_envs <= MAX_ENVS):
             raise ConfigError(f"num_envs = {num_envs!r} must be an integer in [1, {MAX_ENVS}].")
@@ -194,6 +202,7 @@ class MineLocoVectorEnv(VectorEnv):
                               "False.")
         if info not in INFO_MODES:
             raise ConfigError(f"info = {info!r} is not allowed; choose 'lean' or 'full'.")
+        self.start_spread = check_start_spread(start_spread)
         if render_mode is not None:
             raise ConfigError("render_mode: the vector env does not render; render a single "
                               "MineLocoEnv (render_mode='rgb_array') instead.")
@@ -303,12 +312,12 @@ class MineLocoVectorEnv(VectorEnv):
         self._counters = np.zeros((n, N_COUNTERS))
 
     # --- lanes ---------------------------------------------------------------------------------
-    def _reset_lane(self, k: int, seed: int | None, scenario, mu0) -> None:
+    def _reset_lane(self, k: int, seed: int | None, scenario, mu0, start=None) -> None:
         env = self.envs[k]
         if seed is not None:
             env._np_random, env._np_random_seed = gym.utils.seeding.np_random(seed)
         sim = env.sim
-        state = sim.reset(env.np_random, scenario, mu0)
+        state = sim.reset(env.np_random, scenario, mu0, start, self.start_spread)
         self.locos[k] = sim.loco.state
         self.adh[k] = sim.loco.adh[0]
         self.obs[k] = sim.obs
@@ -373,8 +382,8 @@ class MineLocoVectorEnv(VectorEnv):
         """Reset the lanes (all, or ``options["reset_mask"]``'s). ``seed``: an int seeds lane
         ``i`` with ``seed + i``; a list gives one seed (or None) per lane; a lane without a seed
         draws from its generator as it stands (``envs[i].np_random``, which a caller may set to
-        a generator of its own first). ``options`` may fix ``scenario`` and ``mu0`` for the
-        lanes reset, as in :meth:`MineLocoEnv.reset`."""
+        a generator of its own first). ``options`` may fix ``scenario``, ``mu0`` and ``start``
+        for the lanes reset, as in :meth:`MineLocoEnv.reset`."""
         n = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * n
@@ -384,7 +393,8 @@ class MineLocoVectorEnv(VectorEnv):
             seeds = list(seed)
         else:
             raise ValueError(f"seed = {seed!r} must be None, an int or a list of {n} seeds.")
-        scenario, mu0 = reset_options(options, ("reset_mask",))
+        scenario, mu0 = reset_options(options, ("reset_mask", "start"))
+        start = (options or {}).get("start")
         mask = (options or {}).get("reset_mask")
         if mask is None:
             lanes = range(n)
@@ -396,7 +406,7 @@ class MineLocoVectorEnv(VectorEnv):
                 raise ValueError("the first reset must reset every lane (no reset_mask).")
             lanes = np.flatnonzero(m).tolist()
         for k in lanes:
-            self._reset_lane(k, seeds[k], scenario, mu0)
+            self._reset_lane(k, seeds[k], scenario, mu0, start)
         self._started = True
         info = self._info(np.zeros(n, np.int64))
         return self._observations(), info

@@ -69,7 +69,8 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
               n_envs: int | None = None, curve_points: int = 10,
               curve_scenarios: int = CURVE_SCENARIOS,
               hyper: dict[str, Any] | None = None,
-              reward_scale: float | None = None, near: bool = True) -> dict[str, Any]:
+              reward_scale: float | None = None, near: bool = True,
+              start_spread: float = 0.0) -> dict[str, Any]:
     """Train ``algo`` on ``cfg``'s task for ``timesteps`` environment steps (10 ms control
     steps, summed over the lanes; each decision of the agent is ``action_repeat`` of them) on
     the native vector env, behind the shield if ``shield``; write ``model.zip``,
@@ -93,7 +94,7 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
     torch.set_num_threads(1)  # one core per run: runs are parallel, not threads
     scale = default_reward_scale(algo) if reward_scale is None else float(reward_scale)
     venv = make_vec_env(cfg, algo, n_envs, action_repeat=action_repeat, shield=shield,
-                        reward_scale=scale, near=near)
+                        reward_scale=scale, near=near, start_spread=start_spread)
     venv.seed(int(seed))
     venv.action_space.seed(int(seed))
     hyper = {**hyperparameters(algo), **(hyper or {})}
