@@ -186,6 +186,50 @@ def test_initial_state_needs_a_mapping(fmus):
     with pytest.raises(ConfigError, match=r"mdp.initial_speed_mps = 1 needs "
                        r"backend.mapping.speed_start"):
         fmu_config(fmus["loco"], "mdp.initial_speed_mps=1.0", 'backend.mapping.speed_start=""')
+    with pytest.raises(ConfigError, match=r"mdp.initial_position_m = 2 needs "
+                       r"backend.mapping.position_start: the FMU variable that sets it"):
+        fmu_config(fmus["loco"], "mdp.initial_position_m=2.0", "mdp.initial_speed_mps=1.0",
+                   'backend.mapping.position_start=""', 'backend.mapping.speed_start=""')
+    # the FMU is checked first: a missing file is the error reported, as it always was
+    with pytest.raises(ConfigError, match="no such file"):
+        fmu_config("/nonexistent/loco.fmu", "mdp.initial_speed_mps=1.0",
+                   'backend.mapping.speed_start=""')
+    # the built-in physics starts anywhere
+    assert load_config("paper", ["mdp.initial_speed_mps=1.0",
+                                 'backend.mapping.speed_start=""']).mdp.initial_speed_mps == 1.0
+
+
+def _setup_view(cfg, members):
+    """A stand-in holding only ``members`` of ``cfg``: what a lower layer's Protocol declares."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(**{name: getattr(cfg, name) for name in members})
+
+
+PHYSICS = ("name", "vehicle", "consist", "adhesion", "integrator", "track")
+
+
+def test_the_cosim_layer_reads_only_its_setup(fmus):
+    """The co-simulation reads the physics' tables and [backend] (cosim.setup.CosimSetup), never
+    the control task's: a stand-in without [mdp] gives the same plan and the same export."""
+    import json
+
+    from minerail.cosim.export import physics_mapping
+    from minerail.cosim.setup import CosimSetup
+    from minerail.cosim.validate import check_backend
+
+    assert set(PHYSICS) | {"backend"} == {n for k in CosimSetup.__mro__
+                                          if k.__module__.startswith("minerail.")
+                                          for n in vars(k) if not n.startswith("_")}
+    cfg = fmu_config(fmus["loco"], "backend.communication_step_s=0.002")
+    view = _setup_view(cfg, (*PHYSICS, "backend"))
+    assert plan_from_config(view).to_json() == plan_from_config(cfg).to_json()
+    check_backend(view)
+    for preset in ("paper", "wet"):
+        full = load_config(preset)
+        assert json.dumps(physics_mapping(_setup_view(full, PHYSICS))) == \
+            json.dumps(physics_mapping(full))
+    assert backend_from_config(_setup_view(load_config("paper"), ("backend",))) is None
 
 
 # --- running the FMU -------------------------------------------------------------------------

@@ -61,7 +61,8 @@ def test_an_upward_import_is_caught_even_inside_a_function():
 
 
 @pytest.mark.parametrize("module", ["minerail.physics.dynamics", "minerail.control.task",
-                                    "minerail.cosim.backend", "minerail.scenarios.obstacles"])
+                                    "minerail.cosim.backend", "minerail.cosim.fmu",
+                                    "minerail.cosim.export", "minerail.scenarios.obstacles"])
 def test_nothing_below_the_config_imports_it(module):
     import grimp
 
@@ -96,17 +97,20 @@ def test_sibling_modules_import_each_other_one_way():
 
 
 def test_the_configuration_is_the_typed_setup_each_lower_layer_declares():
-    """The physics and the control layer type what they read of a scenario as a Protocol of
-    their own (minerail.physics.setup.PhysicsSetup, minerail.control.task.TaskSetup), never as
-    the Config above them; a resolved Config must provide every member with its type."""
+    """The physics, the co-simulation and the control layer type what they read of a scenario
+    as a Protocol of their own (minerail.physics.setup.PhysicsSetup,
+    minerail.cosim.setup.CosimSetup, minerail.control.task.TaskSetup), never as the Config
+    above them; a resolved Config must provide every member with its type."""
     import typing
 
     from minerail.config import resolve
     from minerail.control.task import TaskSetup
+    from minerail.cosim.setup import CosimSetup
     from minerail.physics.setup import PhysicsSetup
 
     cfg = resolve("paper")
-    for proto in (PhysicsSetup, TaskSetup):
+    assert "backend" in vars(CosimSetup) and "mdp" not in dir(CosimSetup)
+    for proto in (PhysicsSetup, CosimSetup, TaskSetup):
         members = {name: value for klass in proto.__mro__[::-1]
                    if klass.__module__.startswith("minerail.")
                    for name, value in vars(klass).items() if not name.startswith("_")}

@@ -27,7 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from minerail.control.task import MDPParams, RewardParams
-from minerail.cosim.backend import BackendParams
+from minerail.cosim.params import BackendParams
+from minerail.cosim.validate import check_backend
 from minerail.errors import ConfigError
 from minerail.physics.params import (
     AdhesionParams,
@@ -277,8 +278,22 @@ def from_mapping(raw: dict[str, Any], name: str | None = None) -> Config:
         check = getattr(rec, "check_against", None)
         if check is not None:
             check(cfg)
+    _check_scenario_and_backend(cfg)
     _check_sizes(cfg)
     return cfg
+
+
+def _check_scenario_and_backend(cfg: Config) -> None:
+    """The checks of ``[scenario]`` and ``[backend]`` that their records cannot run: the route's
+    end and the reset are the control task's, passed down (nothing below the control layer
+    reads ``[mdp]``), and the backend's check against its FMU lives in ``cosim.validate``, above
+    the record. Run after the ``check_against`` loop, in the tables' order as before (the first
+    problem is the one reported)."""
+    m = cfg.mdp
+    cfg.scenario.check_route(m.destination(cfg.track))
+    check_backend(cfg)
+    cfg.backend.check_start(("mdp.initial_position_m", m.initial_position_m),
+                            ("mdp.initial_speed_mps", m.initial_speed_mps))
 
 
 def _check_sizes(cfg: Config) -> None:

@@ -26,6 +26,8 @@ import zipfile
 from pathlib import Path
 
 from minerail.errors import ConfigError
+from minerail.physics.setup import PhysicsSetup
+from minerail.records import to_dict
 
 MODEL_SCRIPT = Path(__file__).with_name("fmu_model.py")
 
@@ -39,17 +41,16 @@ def _require_pythonfmu():
     return FmuBuilder
 
 
-def physics_mapping(cfg) -> dict:
+def physics_mapping(cfg: PhysicsSetup) -> dict:
     """The physics part of a config (vehicle, adhesion, integrator, consist, track) as plain
     JSON data."""
-    out = cfg.to_dict()
 
-    def finite(table: dict) -> dict:  # nan means "use the default rule": leave it out
-        return {k: v for k, v in table.items() if not (isinstance(v, float) and v != v)}
+    def finite(record) -> dict:  # nan means "use the default rule": leave it out
+        return {k: v for k, v in to_dict(record).items() if not (isinstance(v, float) and v != v)}
 
-    return {"vehicle": finite(out["vehicle"]), "adhesion": finite(out["adhesion"]),
-            "integrator": finite(out["integrator"]), "consist": finite(out["consist"]),
-            "track": out["track"]}
+    return {"vehicle": finite(cfg.vehicle), "adhesion": finite(cfg.adhesion),
+            "integrator": finite(cfg.integrator), "consist": finite(cfg.consist),
+            "track": cfg.track.to_mapping()}
 
 
 def _copy_sources(dest: Path) -> None:
@@ -132,7 +133,7 @@ def build_fmu(script: str | Path, dest: str | Path, project_files: list[Path] = 
     return Path(out)
 
 
-def export_fmu(cfg, dest: str | Path, script: str | Path | None = None,
+def export_fmu(cfg: PhysicsSetup, dest: str | Path, script: str | Path | None = None,
                bundle_sources: bool = True, precompile: bool = True) -> Path:
     """The built-in locomotive of ``cfg`` as an FMI 2.0 co-simulation FMU at ``dest``.
 

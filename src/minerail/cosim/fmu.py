@@ -26,6 +26,8 @@ import weakref
 from dataclasses import dataclass
 
 from minerail.cosim import worker as W
+from minerail.cosim.params import BackendParams
+from minerail.cosim.setup import CosimSetup
 from minerail.cosim.validate import Plan, plan_from_config
 from minerail.errors import SimulationError
 
@@ -117,7 +119,7 @@ class FMUBackend:
 
     kind = "fmu"
 
-    def __init__(self, plan: Plan, params, workdir: str | None = None):
+    def __init__(self, plan: Plan, params: BackendParams, workdir: str | None = None):
         from fmpy import extract
 
         self.plan = plan
@@ -180,7 +182,7 @@ class FMUBackend:
             self.log_path = path
         return path
     @classmethod
-    def from_config(cls, cfg) -> FMUBackend:
+    def from_config(cls, cfg: CosimSetup) -> FMUBackend:
         """Validate ``cfg.backend`` against the FMU (ConfigError on any mismatch) and open it."""
         return cls(plan_from_config(cfg), cfg.backend)
 

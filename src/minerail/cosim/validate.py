@@ -5,7 +5,9 @@ version, co-simulation support, a binary for this platform, every mapped variabl
 causality, type, variability, unit) and the step sizes, and returns a :class:`Plan`: plain
 value references, types and unit conversions that the worker process needs (JSON, no pickles).
 Any problem is one :class:`~minerail.errors.ConfigError` naming the field, the variable and
-what is allowed.
+what is allowed. :func:`check_backend` runs these checks when a scenario is loaded. Both read
+a :class:`~minerail.cosim.setup.CosimSetup` (the physics' tables and ``[backend]``), never the
+control task's.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import os
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from minerail.cosim.setup import CosimSetup
 from minerail.errors import ConfigError
 
 REAL_TYPES = ("Real", "Float64", "Float32")
@@ -250,8 +253,9 @@ def _platform_binary(path: str, md) -> None:
             "source and compile it.")
 
 
-def plan_from_config(cfg) -> Plan:
-    """Validate ``cfg.backend`` (kind = fmu) against its FMU; the worker's plan."""
+def plan_from_config(cfg: CosimSetup) -> Plan:
+    """Validate ``cfg.backend`` (kind = fmu) against its FMU and the control step
+    ``cfg.integrator.dt_control_s``; the worker's plan."""
     b = cfg.backend
     ctrl = cfg.integrator.dt_control_s
     path = b.fmu_path
@@ -328,12 +332,18 @@ def plan_from_config(cfg) -> Plan:
         plan.settings.append(ck.setting(f"backend.parameters.{name}", name, value, True))
     for name, value in b.start_values.items():
         plan.settings.append(ck.setting(f"backend.start_values.{name}", name, value, False))
-
-    mdp = cfg.mdp
-    for label, value, var, key in (
-            ("initial_position_m", mdp.initial_position_m, plan.position_start, "position_start"),
-            ("initial_speed_mps", mdp.initial_speed_mps, plan.speed_start, "speed_start")):
-        if var is None and value != 0.0:
-            raise ConfigError(f"mdp.{label} = {value:g} needs backend.mapping.{key}: the FMU "
-                              "variable that sets it (the FMU must start there).")
     return plan
+
+
+def check_backend(cfg: CosimSetup) -> None:
+    """The ``[backend]`` table against the scenario's control step and, for an FMU, the FMU's
+    model description against the mapping: one ConfigError naming the field, before any work
+    starts (the configuration runs it when a scenario is loaded). Whether the FMU can start
+    where the task resets it is :meth:`~minerail.cosim.params.BackendParams.check_start`."""
+    b = cfg.backend
+    if b.kind == "builtin":
+        return
+    if not b.fmu_path:
+        raise ConfigError("backend.fmu_path must name the FMU file when backend.kind = "
+                          "\"fmu\".")
+    plan_from_config(cfg)

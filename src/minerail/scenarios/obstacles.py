@@ -103,7 +103,8 @@ class ScenarioParams:
     def check_route(self, destination_m: float, kind: str | None = None,
                     where: str = "scenario") -> None:
         """Reject obstacles that could only be placed beyond the route, for the families that
-        ``kind`` (default: ``self.kind``; ``mixed`` means all) can draw."""
+        ``kind`` (default: ``self.kind``; ``mixed`` means all) can draw. ``destination_m`` comes
+        from the caller: the route's end is the control task's (``[mdp]``), above this layer."""
         kind = self.kind if kind is None else kind
         kinds = KINDS if kind == "mixed" else (kind,)
         d = destination_m
@@ -119,9 +120,6 @@ class ScenarioParams:
             raise ConfigError(
                 f"{where}.appear_ahead_m = {self.appear_ahead_m:g} is not shorter than the route "
                 f"({d:g} m); allowed [0, {d:g}).")
-
-    def check_against(self, cfg) -> None:
-        self.check_route(cfg.mdp.destination(cfg.track))
 
     @property
     def random_friction(self) -> bool:
