@@ -326,6 +326,16 @@ def test_end_sim_error(exc):
     assert math.isfinite(info["position_m"]) and info["spin"] is False
 
 
+def test_starts_off_the_route_need_the_builtin_physics():
+    env = MineLocoEnv(config="clear", backend=FailingBackend(10, False))
+    env.reset(seed=0, options={"start": "route"})
+    for start in ("spread", (20.0, 1.0)):
+        with pytest.raises(ConfigError, match="built-in physics"):
+            env.reset(seed=0, options={"start": start})
+    with pytest.raises(ConfigError, match="start_spread > 0 needs the built-in physics"):
+        MineLocoEnv(config="clear", backend=FailingBackend(10, False), start_spread=0.5)
+
+
 def test_end_run_time_is_a_truncation():
     env = menvs.make("paper-45s")
     env.reset(seed=0, options={"scenario": "none"})

@@ -61,6 +61,7 @@ def test_tiny_training_saves_and_evaluates(algo, tmp_path):
     assert (run / "model.zip").exists() and res["files"]["model"].endswith("model.zip")
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["algo"] == algo and manifest["timesteps"] == 300
+    assert manifest["start_spread"] == 0.5 and manifest["near_features"] == 2
     policy, _ = deep.load_agent(run)
     assert type(policy).__name__ == {"dqn": "DQNPolicy", "ppo": "ActorCriticPolicy",
                                      "sac": "SACPolicy"}[algo]
@@ -113,7 +114,8 @@ def test_loading_is_weights_only_and_refuses_foreign_folders(tmp_path, monkeypat
     monkeypatch.setattr(torch, "load", spy)
     policy, manifest = deep.load_agent(run)
     assert calls == [True]
-    obs = np.random.default_rng(0).uniform(-1, 1, (8, 16)).astype(np.float32)
+    assert policy.observation_space.shape == (18,)  # near features, version 2
+    obs = np.random.default_rng(0).uniform(-1, 1, (8, 18)).astype(np.float32)
     assert np.array_equal(policy.predict(obs, deterministic=True)[0],
                           sb3_model.predict(obs, deterministic=True)[0])
     # tampered weights, an unfinished run or someone else's folder are refused
@@ -139,8 +141,29 @@ def test_cli_dispatch(tmp_path):
                 "--quiet"]) == 2  # refuses to overwrite a run
 
 
+def test_a_version_1_run_loads_with_its_own_features(tmp_path):
+    cfg = load_config("paper")
+    run = tmp_path / "v1"
+    train_sb3(cfg, "ppo", seed=3, out_dir=run, timesteps=256, quiet=True, eval_episodes=1,
+              near=1, start_spread=0.0)
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["near_features"] == 1 and manifest["start_spread"] == 0.0
+    manifest["near_features"] = True  # what the manifests before version 2 hold
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    policy, _ = deep.load_agent(run)
+    assert policy.observation_space.shape == (16,)
+    rows = evaluate_batch(run, cfg, [np.random.default_rng(1)])
+    assert rows[0][0]["steps"] > 0
+
+
 def test_bad_input(tmp_path):
     cfg = load_config("paper")
+    with pytest.raises(ConfigError, match="learning_rate"):
+        train_sb3(cfg, "ppo", out_dir=tmp_path / "lr", timesteps=10,
+                  hyper={"learning_rate": "cosine:3e-4"})
+    with pytest.raises(ConfigError, match="start_spread"):
+        train_sb3(cfg, "ppo", out_dir=tmp_path / "sp", timesteps=10, start_spread=1.5)
+    assert not (tmp_path / "lr").exists() and not (tmp_path / "sp").exists()
     with pytest.raises(ConfigError, match="algo"):
         deep.make_env(cfg, "a2c")
     with pytest.raises(ConfigError, match="timesteps"):
@@ -150,7 +173,12 @@ def test_bad_input(tmp_path):
 
 
 def test_near_features_and_reward_scale_in_the_adapter():
-    from minerail.envs.sb3_vec import NEAR_FEATURE_NAMES, MineLocoSB3VecEnv, near_features
+    from minerail.envs.sb3_vec import (
+        NEAR_FEATURE_NAMES,
+        MineLocoSB3VecEnv,
+        near_features,
+        near_version,
+    )
     from minerail.envs.vector import MineLocoVectorEnv
 
     kw = dict(observation="continuous", action="continuous", action_repeat=5,
@@ -176,6 +204,20 @@ def test_near_features_and_reward_scale_in_the_adapter():
     d, v = si[:, 8], si[:, 1]
     assert np.allclose(o_near[:, 10], np.tanh(d / 5.0), atol=1e-6)
     assert np.allclose(o_near[:, 12], np.clip(v**2 / (2 * d), 0, 3) / 1.5 - 1.0, atol=1e-6)
+    # version 2: the speed over the current limit in max bands, the speed over the top limit
+    assert np.allclose(o_near[:, 16], np.tanh((v - si[:, 2]) / 0.15), atol=1e-6)
+    assert np.allclose(o_near[:, 17], v / 2.83, atol=1e-6)
+    # just under the limit: a difference the scaled speed shows 100 times smaller
+    under = si[:, 2] - v
+    assert np.all((under > 0.0) & (under < 0.05))
+    assert np.all(-o_near[:, 16] > 100 * under / 20.0)
+    # version 1 (manifests written before version 2: near_features true) is the first 6
+    v1 = near_features(o_plain, plain._scale_lo, plain._scale, 5.0, version=1)
+    assert np.array_equal(v1, o_near[:, :16])
+    assert (near_version(True), near_version(False), near_version(2)) == (1, 0, 2)
+    for bad in (3, "yes", 1.5):
+        with pytest.raises(ConfigError, match="near_features"):
+            near_version(bad)
     with pytest.raises(ConfigError, match="reward_scale"):
         MineLocoSB3VecEnv(1, "paper", reward_scale=0.0, **kw)
     with pytest.raises(ConfigError, match="near features"):

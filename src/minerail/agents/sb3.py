@@ -110,10 +110,17 @@ def hyperparameters(algo: str) -> dict[str, Any]:
       discount's horizon 1 / (1 - gamma) = 200 decisions is 40 s, which spans a braking
       manoeuvre and the wait behind a sudden obstacle; 0.99 and 0.995 behaved alike without
       the shield (both overran the destination), behind it 0.995 arrives.
-    - networks: SB3's defaults (64 x 64 for PPO, 256 x 256 for SAC and DQN); 16 inputs, and
+    - networks: SB3's defaults (64 x 64 for PPO, 256 x 256 for SAC and DQN); 18 inputs, and
       the runs' limit was never the network's size.
-    - SAC and DQN share the discount, reward scale, repeat and features; they were not
-      tuned (see the docs).
+    - PPO: the learning rate falls linearly from 3e-4 to 0 (``"linear:3e-4"``) and the
+      policy's initial log standard deviation is -1.5 (a torque noise of 0.22 x 300 N m):
+      with SB3's constant rate and log std 0, unshielded greedy policies crept at 1 m/s
+      (300 N m of noise per decision makes holding a speed within 0.15 m/s of the limit
+      impossible, and overspeed costs 100 per m/s per second), and with the constant rate
+      the greedy arrival of the learning curve flipped between 0 and 100 % from one point to
+      the next; with both, three seeds arrived on every new scenario (docs/learning.md).
+    - SAC and DQN share the discount, reward scale, repeat, features and spread starts; SAC
+      arrived with SB3's other defaults, DQN was not tuned (see the docs).
     """
     if algo == "dqn":
         # one gradient step per 4 vector steps (8 lanes: 32 decisions); epsilon falls over the
@@ -127,8 +134,9 @@ def hyperparameters(algo: str) -> dict[str, Any]:
         # 256-sample minibatches (an update every ~2 s of wall time); ent_coef 0.001: a
         # little entropy; with 0 (and repeat 10) the greedy policy braked to a standstill at
         # the curve and stayed there, with 0.01 (and gamma 0.999) its return stayed flat
-        return {"learning_rate": 3e-4, "n_steps": 256, "batch_size": 256, "n_epochs": 10,
-                "gamma": 0.995, "gae_lambda": 0.95, "ent_coef": 0.001}
+        return {"learning_rate": "linear:3e-4", "n_steps": 256, "batch_size": 256,
+                "n_epochs": 10, "gamma": 0.995, "gae_lambda": 0.95, "ent_coef": 0.001,
+                "policy_kwargs": {"log_std_init": -1.5}}
     # one gradient step per vector step (8 lanes: 8 decisions = 160 env steps)
     return {"learning_rate": 3e-4, "buffer_size": 300_000, "learning_starts": 2000,
             "batch_size": 256, "gamma": 0.995, "tau": 0.005, "train_freq": 1,
@@ -145,13 +153,28 @@ def default_action_repeat(algo: str) -> int:
 
 def default_timesteps(algo: str) -> int:
     """The environment-step budget (10 ms control steps, summed over the lanes) of
-    ``minerail train --algo`` without ``--timesteps``. PPO: 20 M, about 14 minutes behind the
-    shield at the 24 k env steps/s measured on this project's loaded 2-core machine (its
-    training episodes arrived 96 % of the time after 2 M and 100 % from 4 M;
-    docs/learning.md, "Deep RL"). SAC: 6 M, about 9 minutes at its unshielded 11 k env
-    steps/s. DQN: 6 M, about a minute at its 110 k env steps/s; 12 M made it worse (its greedy
-    return fell from 35 at 3 M to -2406). Neither was seen to learn the task untuned."""
-    return {"ppo": 20_000_000, "sac": 6_000_000, "dqn": 6_000_000}[algo]
+    ``minerail train --algo`` without ``--timesteps``. PPO: 30 M, 225 to 430 s unshielded on
+    this project's 2-core machine (two or three runs at a time); its greedy policy arrived on
+    every curve scenario from 7.5 to 11 M on (docs/learning.md, "Deep RL"). SAC: 6 M, about
+    10 minutes on a core of its own (its greedy policy arrived on every curve scenario at
+    4.5 M). DQN: 6 M, about a minute at its 110 k env steps/s; 12 M made it worse before the
+    spread starts (its greedy return fell from 35 at 3 M to -2406)."""
+    return {"ppo": 30_000_000, "sac": 6_000_000, "dqn": 6_000_000}[algo]
+
+
+def default_start_spread(algo: str) -> float:
+    """The share of training episodes started along the route (``start_spread`` of the vector
+    env; evaluation always starts at the route's start): 0.5. Without it no unshielded agent
+    stopped in the arrival zone: the destination is 75 to 100 s of driving away, and a policy
+    that has never stopped there learns to crawl, or stops 0.5 to 11 m short and stands.
+    With spread starts half of the episodes begin somewhere before the arrival zone at a
+    speed below the braking curves, so stopping in the zone is met from the first updates.
+    PPO with 0.3 stopped 1.3 m short after 30 M steps; with 0.5 three seeds arrived
+    (docs/learning.md, "Deep RL")."""
+    if algo not in ALGOS:
+        raise ConfigError(f"--algo {algo!r} is not allowed here; choose one of "
+                          f"{', '.join(ALGOS)}.")
+    return 0.5
 
 
 def default_reward_scale(algo: str) -> float:
@@ -171,7 +194,7 @@ def default_envs(algo: str) -> int:
 def make_vec_env(cfg: Config, algo: str, n_envs: int | None = None, mu0: float | None = None,
                  action_repeat: int | None = None, shield: bool = False,
                  max_episode_steps: int | None = None, reward_scale: float = 1.0,
-                 near: bool = True, start_spread: float = 0.0):
+                 near: bool | int = True, start_spread: float = 0.0):
     """The training env of ``algo``: ``n_envs`` lanes of the native vector env
     (:class:`~minerail.envs.sb3_vec.MineLocoSB3VecEnv`, one process), with the same action
     grid, action repeat and observation scaling as :func:`make_env`, behind the shield if
@@ -191,7 +214,7 @@ def make_vec_env(cfg: Config, algo: str, n_envs: int | None = None, mu0: float |
                              start_spread=start_spread)
 
 
-def _policy_spaces(cfg: Config, algo: str, near: bool):
+def _policy_spaces(cfg: Config, algo: str, near: int):
     """(observation space, action space) of the policy of ``algo`` on ``cfg``'s task."""
     from minerail.envs.vector import MineLocoVectorEnv
 
@@ -202,7 +225,7 @@ def _policy_spaces(cfg: Config, algo: str, near: bool):
     if near:
         from minerail.envs.sb3_vec import near_space
 
-        obs_space = near_space(obs_space)
+        obs_space = near_space(obs_space, near)
     spaces = obs_space, venv.single_action_space
     venv.close()
     return spaces
@@ -253,8 +276,10 @@ def load_agent(run_dir: str | Path):
     if not set(kwargs) <= allowed:
         raise ConfigError(f"manifest policy_kwargs {sorted(set(kwargs) - allowed)} are not "
                           f"supported; allowed: {sorted(allowed)}.")
+    from minerail.envs.sb3_vec import near_version
+
     obs_space, act_space = _policy_spaces(from_mapping(manifest["config"]), algo,
-                                          bool(manifest.get("near_features", False)))
+                                          near_version(manifest.get("near_features", False)))
     policy = cls.policy_aliases["MlpPolicy"](obs_space, act_space, lambda _: 0.0, **kwargs)
     try:
         state = torch.load(wpath, map_location="cpu", weights_only=True)

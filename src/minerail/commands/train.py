@@ -15,7 +15,8 @@ def register(sub) -> None:
                   "  minerail train --schedule linear --config paper-45s --out runs/lin45\n"
                   "  minerail train --out runs/ieg0 --resume          continue a killed run\n"
                   "  minerail train --set training.alpha=0.1 --set adhesion.mu0=0.2 --out r\n"
-                  "  minerail train --algo ppo --timesteps 200000 --out runs/ppo0")
+                  "  minerail train --algo ppo --seed 0 --out runs/ppo0     (30 M env steps)\n"
+                  "  minerail train --algo sac --timesteps 3000000 --start-spread 0 --out r")
     p.add_argument("--schedule", choices=("ieg", "linear", "constant", "exponential"),
                    default=None, help="exploration schedule (default: training.schedule, ieg)")
     p.add_argument("--episodes", type=int, default=None,
@@ -34,6 +35,10 @@ def register(sub) -> None:
                    help="deep RL only: environment steps (10 ms control steps, summed over "
                         "the vector env's lanes) to train (default per algorithm: "
                         "minerail.agents.sb3.default_timesteps)")
+    p.add_argument("--start-spread", type=float, default=None, metavar="P",
+                   help="deep RL only: the share of training episodes started along the "
+                        "route, in [0, 1] (default: minerail.agents.sb3.default_start_spread, "
+                        "0.5); evaluation starts at the route's start")
     p.add_argument("--shield", action="store_true",
                    help="train behind the safety shield (minerail.control.shield)")
     p.add_argument("--path", choices=("auto", "fused", "gym"), default=None,
@@ -65,6 +70,8 @@ def _run(args: argparse.Namespace) -> int:
                               f"{1 if name in ('episodes', 'timesteps') else 0}.")
     check_count("--episodes", args.episodes, 1, MAX_EPISODES)
     check_count("--timesteps", args.timesteps, 1, 10_000_000_000)
+    if args.start_spread is not None and not 0.0 <= args.start_spread <= 1.0:
+        raise ConfigError(f"--start-spread = {args.start_spread} must be in [0, 1].")
     overrides = list(args.overrides)
     if args.checkpoint_every is not None:
         overrides.append(f"training.checkpoint_every={args.checkpoint_every}")
@@ -79,7 +86,7 @@ def _run(args: argparse.Namespace) -> int:
     check_out_dir(out)
     result = train_run(cfg, schedule, args.episodes, seed, out, resume=args.resume,
                        quiet=args.quiet, path=args.path, algo=args.algo, shield=args.shield,
-                       timesteps=args.timesteps)
+                       timesteps=args.timesteps, start_spread=args.start_spread)
     if args.json:
         print_json(result)
     elif not args.quiet:

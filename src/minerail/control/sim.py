@@ -184,6 +184,11 @@ class TaskSim:
                  ) -> tuple[float, float]:
         """(position, speed) of a reset's ``start`` (see :meth:`reset`), checked."""
         m = self.cfg.mdp
+        if not (isinstance(start, str) and start == "route") and not self.builtin:
+            # an FMU's start is checked against the task's reset when the config loads
+            # (BackendParams.check_start); another start could fail inside the FMU's reset
+            raise ConfigError(f"start = {start!r}: starts other than 'route' need the built-in "
+                              "physics (backend.kind = 'builtin').")
         if isinstance(start, str):
             if start == "route":
                 return float(m.initial_position_m), float(m.initial_speed_mps)

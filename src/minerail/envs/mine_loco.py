@@ -203,6 +203,9 @@ class MineLocoEnv(gym.Env):
     ):
         cfg = resolve(config)
         self.start_spread = check_start_spread(start_spread)
+        if self.start_spread > 0.0 and (backend is not None or cfg.backend.kind != "builtin"):
+            raise ConfigError("start_spread > 0 needs the built-in physics (backend.kind = "
+                              "'builtin'): an external backend starts where the task does.")
         if observation not in OBSERVATION_MODES:
             raise ConfigError(f"observation = {observation!r} is not allowed; choose one of "
                               f"{', '.join(map(repr, OBSERVATION_MODES))}.")

@@ -33,48 +33,77 @@ except ModuleNotFoundError as exc:  # the optional extra
 
 
 NEAR_FEATURE_NAMES = ("dest_5m", "dest_25m", "brake_need", "gap_excess_5m", "next_limit_5m",
-                      "speed_over_next_limit")
+                      "speed_over_next_limit", "speed_over_limit", "speed_fine")
+# the feature sets by version: a run folder's manifest names the one its policy was trained on
+# (``near_features``: false, true = 1 from before version 2 existed, or the version number)
+NEAR_VERSIONS = {1: 6, 2: 8}
+NEAR_VERSION = 2
+
+
+def near_version(value: Any) -> int:
+    """The feature-set version of a ``near`` argument or manifest entry: False or 0 none, True
+    the first set (what manifests written before version 2 mean by it), 1 or 2 that set."""
+    if value is True:
+        return 1
+    if value is False or value is None:
+        return 0
+    if isinstance(value, int | np.integer) and (value == 0 or int(value) in NEAR_VERSIONS):
+        return int(value)
+    raise ConfigError(f"near_features = {value!r} is not allowed; choose false, true (version 1) "
+                      f"or a version in {sorted(NEAR_VERSIONS)}.")
 
 
 def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray,
-                  s_safe_m: float) -> np.ndarray:
-    """``obs`` (the continuous observation scaled to [-1, 1], one row per lane) with six
-    columns appended that resolve what matters near a stop, all in [-1, 1]: the distance to
-    the destination as tanh(d / 5 m) and tanh(d / 25 m), the deceleration needed to stop
-    there, v^2 / (2 d), over 1.5 m/s^2 (clipped, mapped from [0, 3] m/s^2), the gap beyond
-    s_safe as tanh((gap - s_safe) / 5 m) (1 with no obstacle), the distance to the next limit
-    as tanh(d / 5 m) and the speed over it as tanh((v - v_next) / 0.5 m/s).
+                  s_safe_m: float, band_mps: float = 0.15,
+                  version: int = NEAR_VERSION) -> np.ndarray:
+    """``obs`` (the continuous observation scaled to [-1, 1], one row per lane) with columns
+    appended that resolve what matters near a stop and near a limit, all in [-1, 1]. Version 1
+    (six): the distance to the destination as tanh(d / 5 m) and tanh(d / 25 m), the
+    deceleration needed to stop there, v^2 / (2 d), over 1.5 m/s^2 (clipped, mapped from
+    [0, 3] m/s^2), the gap beyond s_safe as tanh((gap - s_safe) / 5 m) (1 with no obstacle),
+    the distance to the next limit as tanh(d / 5 m) and the speed over it as
+    tanh((v - v_next) / 0.5 m/s). Version 2 adds the speed over the current limit in units of
+    the "max" speed band, tanh((v - limit) / ``band_mps``) (``mdp.max_band_mps``: the band
+    where the task pays for holding the speed), and the speed over the highest limit, clipped
+    to [-1, 1].
 
-    The fixed affine scaling maps 5 m of a 600 m distance range onto 0.017 of the input,
-    which a small network cannot resolve: a stop within 0.5 m of the destination is what the
-    task asks. Computed from the observation alone, so evaluation applies the same map."""
+    The fixed affine scaling maps 5 m of a 600 m distance range onto 0.017 of the input and
+    the 0.15 m/s band onto 0.0075 (speed bounds +-20 m/s), which a small network cannot
+    resolve: a stop within 0.5 m of the destination and a speed held within the band are what
+    the task asks. Computed from the observation alone, so evaluation applies the same map."""
     from minerail.envs.features import (
         F_DEST_DIST,
         F_GAP,
+        F_LIMIT,
         F_NEXT_DIST,
         F_NEXT_LIMIT,
         F_OBS_PRESENT,
         F_SPEED,
     )
 
+    if version not in NEAR_VERSIONS:
+        raise ConfigError(f"near feature version {version!r} is not one of "
+                          f"{sorted(NEAR_VERSIONS)}.")
     o = np.asarray(obs, dtype=np.float64)
-    si = (o + 1.0) / np.where(scale > 0.0, scale, 1.0) + lo
+    safe = np.where(scale > 0.0, scale, 1.0)
+    si = (o + 1.0) / safe + lo
     d = si[:, F_DEST_DIST]
     v = si[:, F_SPEED]
     need = np.where(d > 0.0, np.maximum(v, 0.0) ** 2 / (2.0 * np.maximum(d, 0.05)), 3.0)
     gap = np.where(si[:, F_OBS_PRESENT] > 0.5, np.tanh((si[:, F_GAP] - s_safe_m) / 5.0), 1.0)
-    extra = np.stack([np.tanh(d / 5.0), np.tanh(d / 25.0),
-                      np.clip(need, 0.0, 3.0) / 1.5 - 1.0, gap,
-                      np.tanh(si[:, F_NEXT_DIST] / 5.0),
-                      np.tanh((v - si[:, F_NEXT_LIMIT]) / 0.5)], axis=1)
-    return np.concatenate([o, extra], axis=1).astype(np.float32)
+    cols = [np.tanh(d / 5.0), np.tanh(d / 25.0), np.clip(need, 0.0, 3.0) / 1.5 - 1.0, gap,
+            np.tanh(si[:, F_NEXT_DIST] / 5.0), np.tanh((v - si[:, F_NEXT_LIMIT]) / 0.5)]
+    if version >= 2:
+        v_top = 2.0 / safe[F_LIMIT] + lo[F_LIMIT]  # the highest limit: the feature's bound
+        cols += [np.tanh((v - si[:, F_LIMIT]) / band_mps), np.clip(v / v_top, -1.0, 1.0)]
+    return np.concatenate([o, np.stack(cols, axis=1)], axis=1).astype(np.float32)
 
 
-def near_space(space):
+def near_space(space, version: int = NEAR_VERSION):
     """The observation space of :func:`near_features` on a scaled observation ``space``."""
     import gymnasium as gym
 
-    n = space.shape[0] + len(NEAR_FEATURE_NAMES)
+    n = space.shape[0] + NEAR_VERSIONS[version]
     return gym.spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
 
 
@@ -82,10 +111,12 @@ class MineLocoSB3VecEnv(VecEnv):
     """``num_envs`` lanes of the native vector env as an SB3 ``VecEnv``; the keyword arguments
     are :class:`MineLocoVectorEnv`'s (``autoreset_mode`` is fixed to same-step, SB3's).
     ``reward_scale`` multiplies every reward the learner sees (a fixed factor, so a saved
-    model needs no running statistics; episode metrics are not affected)."""
+    model needs no running statistics; episode metrics are not affected). ``near`` appends
+    :func:`near_features`: False none, True the current set (``NEAR_VERSION``), or a set's
+    version number (``self.near`` holds the version, 0 for none)."""
 
     def __init__(self, num_envs: int, config: Any = "paper", reward_scale: float = 1.0,
-                 near: bool = False, **kwargs: Any):
+                 near: bool | int = False, **kwargs: Any):
         if "autoreset_mode" in kwargs:
             raise ConfigError("autoreset_mode: SB3 resets a lane in the step that ended it; "
                               "the adapter sets it.")
@@ -95,12 +126,12 @@ class MineLocoSB3VecEnv(VecEnv):
         self.venv = MineLocoVectorEnv(num_envs, config, autoreset_mode="same_step", **kwargs)
         self.render_mode = None
         obs_space = self.venv.single_observation_space
-        self.near = bool(near)
+        self.near = NEAR_VERSION if near is True else near_version(near)
         if self.near:
             if self.venv.observation_scaling is None:
                 raise ConfigError("near features need observation='continuous' and "
                                   "scale_observation=True.")
-            obs_space = near_space(obs_space)
+            obs_space = near_space(obs_space, self.near)
         super().__init__(self.venv.num_envs, obs_space, self.venv.single_action_space)
         self._actions: np.ndarray | None = None
         self._discrete = self.venv.discrete_action
@@ -109,7 +140,8 @@ class MineLocoSB3VecEnv(VecEnv):
         if not self.near:
             return obs
         lo, factor = self.venv.observation_scaling
-        return near_features(obs, lo, factor, self.venv.cfg.mdp.s_safe_m)
+        m = self.venv.cfg.mdp
+        return near_features(obs, lo, factor, m.s_safe_m, m.max_band_mps, self.near)
 
     # --- the VecEnv interface ----------------------------------------------------------------
     def reset(self) -> np.ndarray:

@@ -24,6 +24,7 @@ from minerail.agents.sb3 import (
     algo_class,
     default_action_repeat,
     default_reward_scale,
+    default_start_spread,
     default_timesteps,
     hyperparameters,
     load_agent,
@@ -33,7 +34,7 @@ from minerail.agents.sb3 import (
 from minerail.analysis.metrics import CODES, episode_metrics, summarize
 from minerail.config import Config
 from minerail.control.rewards import N_TERMS
-from minerail.envs.mine_loco import episode_steps
+from minerail.envs.mine_loco import check_start_spread, episode_steps
 from minerail.envs.vector import MineLocoVectorEnv
 from minerail.errors import ConfigError
 from minerail.experiments.runio import environment_record
@@ -69,14 +70,17 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
               n_envs: int | None = None, curve_points: int = 10,
               curve_scenarios: int = CURVE_SCENARIOS,
               hyper: dict[str, Any] | None = None,
-              reward_scale: float | None = None, near: bool = True,
-              start_spread: float = 0.0) -> dict[str, Any]:
+              reward_scale: float | None = None, near: bool | int = True,
+              start_spread: float | None = None) -> dict[str, Any]:
     """Train ``algo`` on ``cfg``'s task for ``timesteps`` environment steps (10 ms control
     steps, summed over the lanes; each decision of the agent is ``action_repeat`` of them) on
     the native vector env, behind the shield if ``shield``; write ``model.zip``,
     ``learning_curve.parquet`` and ``.png`` (greedy outcomes on ``curve_scenarios`` fixed
     scenarios at ``curve_points`` points of the training), ``metrics.parquet`` (greedy
-    evaluation on ``eval_episodes`` new scenarios) and ``manifest.json`` into ``out_dir``."""
+    evaluation on ``eval_episodes`` new scenarios) and ``manifest.json`` into ``out_dir``.
+    ``start_spread`` of the training episodes start along the route (None:
+    :func:`~minerail.agents.sb3.default_start_spread`); ``near``: the feature set of
+    :func:`~minerail.envs.sb3_vec.near_features` (True the current one)."""
     import torch
 
     cls = algo_class(algo)
@@ -87,6 +91,10 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
         raise ConfigError(f"--timesteps = {steps} must be at least 1.")
     if curve_points < 0 or curve_scenarios < 1:
         raise ConfigError("curve_points must be >= 0 and curve_scenarios >= 1.")
+    hyper = {**hyperparameters(algo), **(hyper or {})}
+    sb3_kwargs = sb3_arguments(hyper)  # checked before anything is written
+    start_spread = check_start_spread(default_start_spread(algo) if start_spread is None
+                                      else start_spread)
     out = Path(out_dir)
     if (out / MANIFEST).exists():
         raise ConfigError(f"--out {str(out)!r} already holds a run; choose another --out.")
@@ -97,8 +105,7 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
                         reward_scale=scale, near=near, start_spread=start_spread)
     venv.seed(int(seed))
     venv.action_space.seed(int(seed))
-    hyper = {**hyperparameters(algo), **(hyper or {})}
-    model = cls("MlpPolicy", venv, seed=int(seed), device="cpu", verbose=0, **hyper)
+    model = cls("MlpPolicy", venv, seed=int(seed), device="cpu", verbose=0, **sb3_kwargs)
     manifest = {
         "kind": "minerail-sb3", "complete": False, "algo": algo, "seed": int(seed),
         "timesteps": steps, "timesteps_unit": "environment steps (10 ms control steps)",
@@ -107,7 +114,7 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
         "action": "grid" if algo == "dqn" else "continuous",
         "dqn_grid_nm": DQN_GRID_NM if algo == "dqn" else None,
         "observation": "continuous, scaled to [-1, 1] from the feature bounds",
-        "near_features": bool(near),
+        "near_features": venv.near, "start_spread": venv.venv.start_spread,
         "hyperparameters": hyper, "config": cfg.to_dict(), "config_hash": cfg.hash(),
         "files": {"model": MODEL_FILE, "metrics": METRICS, "learning_curve": CURVE},
         "created_unix": time.time(), **environment_record(),
@@ -177,6 +184,25 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
             "timings": manifest["timings"],
             "files": {"model": str(out / MODEL_FILE), "metrics": str(out / METRICS),
                       "learning_curve": str(out / CURVE), "manifest": str(out / MANIFEST)}}
+
+
+def sb3_arguments(hyper: dict[str, Any]) -> dict[str, Any]:
+    """SB3's keyword arguments from the JSON settings ``hyper``: a ``learning_rate`` written
+    ``"linear:X"`` is X falling linearly to 0 over the training (SB3 calls the schedule with
+    the share of the training still to come, 1 -> 0)."""
+    out = dict(hyper)
+    lr = out.get("learning_rate")
+    if isinstance(lr, str):
+        kind, _, value = lr.partition(":")
+        try:
+            lr0 = float(value)
+        except ValueError:
+            lr0 = math.nan
+        if kind != "linear" or not (math.isfinite(lr0) and lr0 > 0.0):
+            raise ConfigError(f"learning_rate = {lr!r} is not allowed; give a positive number "
+                              "or 'linear:X' (X falling linearly to 0).")
+        out["learning_rate"] = lambda remaining: lr0 * remaining
+    return out
 
 
 def _budget_callback(venv, budget: int, every: float, point, ends: dict[str, int]):
@@ -255,15 +281,15 @@ def evaluate_model(model, manifest: dict[str, Any], cfg: Config,
     for env, rng in zip(venv.envs, rngs, strict=True):
         env.np_random = rng
     options = {k: v for k, v in (("scenario", scenario), ("mu0", mu0)) if v is not None}
-    near = bool(manifest.get("near_features", False))
-    if near:
-        from minerail.envs.sb3_vec import near_features
+    from minerail.envs.sb3_vec import near_features, near_version
+
+    near = near_version(manifest.get("near_features", False))
 
     def observe(o):
         if not near:
             return o
         lo, factor = venv.observation_scaling
-        return near_features(o, lo, factor, cfg.mdp.s_safe_m)
+        return near_features(o, lo, factor, cfg.mdp.s_safe_m, cfg.mdp.max_band_mps, near)
 
     obs, _ = venv.reset(options=options or None)
     obs = observe(obs)
