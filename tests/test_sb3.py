@@ -17,7 +17,7 @@ from minerail.analysis.metrics import COLUMN_NAMES  # noqa: E402
 from minerail.cli import main as cli  # noqa: E402
 from minerail.config import load_config  # noqa: E402
 from minerail.errors import ConfigError  # noqa: E402
-from minerail.experiments.deep import evaluate_batch, train_sb3  # noqa: E402
+from minerail.experiments.deep import evaluate_batch, seeds_figure, train_sb3  # noqa: E402
 
 
 @pytest.mark.parametrize("algo", deep.ALGOS)
@@ -154,6 +154,23 @@ def test_a_version_1_run_loads_with_its_own_features(tmp_path):
     assert policy.observation_space.shape == (16,)
     rows = evaluate_batch(run, cfg, [np.random.default_rng(1)])
     assert rows[0][0]["steps"] > 0
+
+
+def test_report_draws_the_curves_of_several_runs(tmp_path):
+    cfg = load_config("paper")
+    for seed in (0, 1):
+        train_sb3(cfg, "ppo", seed=seed, out_dir=tmp_path / f"s{seed}", timesteps=600,
+                  quiet=True, eval_episodes=1, curve_points=2, curve_scenarios=2)
+    png = tmp_path / "curves.png"
+    assert cli(["report", str(tmp_path / "s0"), str(tmp_path / "s1"), "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    drawn = seeds_figure([tmp_path / "s0", tmp_path / "s1"], tmp_path / "again.png")
+    assert [(r["seed"], r["points"]) for r in drawn["runs"]] == [(0, 2), (1, 2)]
+    (tmp_path / "empty").mkdir()
+    assert cli(["report", str(tmp_path / "s0"), str(tmp_path / "empty"),
+                "--out", str(tmp_path / "x.png")]) == 2
+    assert cli(["report", str(tmp_path / "s0"), "--out", str(tmp_path / "x.txt")]) == 2
+    assert not (tmp_path / "x.png").exists()
 
 
 def test_bad_input(tmp_path):

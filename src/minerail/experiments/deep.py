@@ -246,6 +246,59 @@ def curve_figure(frame, path: str | Path, title: str) -> None:
     plt.close(fig)
 
 
+def seeds_figure(run_dirs: Sequence[str | Path], path: str | Path) -> dict[str, Any]:
+    """The learning curves of several runs of one algorithm (e.g. seeds) in one figure:
+    greedy arrival (solid) and the training episodes' arrival (dashed), greedy collisions and
+    the greedy mean return, against environment steps. Reads each run's manifest and
+    ``learning_curve.parquet``; returns what was drawn (run, algo, seed, shield, points)."""
+    import pandas as pd
+
+    from minerail.io import read_manifest
+
+    runs = []
+    for d in run_dirs:
+        folder = Path(d)
+        manifest = read_manifest(folder) if (folder / MANIFEST).exists() else None
+        if not isinstance(manifest, dict) or manifest.get("kind") != "minerail-sb3":
+            raise ConfigError(f"{str(folder)!r} is not a run folder of 'minerail train --algo' "
+                              f"(no {MANIFEST} of a deep RL run).")
+        if not (folder / CURVE).exists():
+            raise ConfigError(f"{str(folder)!r} has no {CURVE} (trained with curve_points 0 "
+                              "or unfinished).")
+        runs.append((folder, manifest, pd.read_parquet(folder / CURVE)))
+    if not runs:
+        raise ConfigError("no run folders given.")
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), constrained_layout=True)
+    drawn = []
+    for i, (folder, m, frame) in enumerate(runs):
+        x = frame["env_steps"] / 1e6
+        label = f"{m['algo']} seed {m['seed']}" + (" (shield)" if m.get("shield") else "")
+        c = f"C{i}"
+        axes[0].plot(x, 100 * frame["arrival_rate"], "o-", color=c, label=label)
+        if "train_arrival_rate" in frame:
+            axes[0].plot(x, 100 * frame["train_arrival_rate"], "--", color=c, alpha=0.6)
+        axes[1].plot(x, 100 * frame["collision_rate"], "s-", color=c, label=label)
+        axes[2].plot(x, frame["mean_return"], "o-", color=c, label=label)
+        drawn.append({"run": str(folder), "algo": m["algo"], "seed": m["seed"],
+                      "shield": bool(m.get("shield")), "points": len(frame)})
+    n = int(runs[0][2]["episodes"].iloc[0])
+    axes[0].set(xlabel="environment steps (millions)", ylim=(-3, 103),
+                ylabel="% arriving", title=f"arrival: greedy on {n} fixed scenarios (solid); "
+                "training episodes, spread starts included (dashed)")
+    axes[1].set(xlabel="environment steps (millions)", ylabel="% of greedy episodes",
+                ylim=(-3, 103), title="greedy collisions")
+    axes[2].set(xlabel="environment steps (millions)", ylabel="mean return (greedy)",
+                title="greedy return")
+    axes[0].title.set_fontsize(9)
+    axes[2].legend(loc="lower right", fontsize=8)
+    from minerail.io import atomic_save_figure
+
+    atomic_save_figure(Path(path), fig, dpi=110)
+    plt.close(fig)
+    return {"figure": str(path), "runs": drawn}
+
+
 def evaluate_batch(run_dir: str | Path, cfg: Config, rngs: Sequence[np.random.Generator],
                    scenario: str | None = None, mu0: float | None = None,
                    shield: bool | None = None
