@@ -26,6 +26,13 @@ module is collected (its time then shows on that module's tests, which is where 
 with ``MINERAIL_TEST_WARMUP=0``; ``MINERAIL_TEST_WARMUP=1`` forces it. A failure in the warm-up
 is reported in one line and does not stop the session: the tests that use the broken entry point
 fail on their own, with their own messages.
+
+Threads: the session runs torch (and OpenMP/BLAS) on one thread (``OMP_NUM_THREADS=1`` unless
+already set, inherited by the processes the tests start), as ``minerail train --algo`` and the
+deep RL evaluation do themselves (``torch.set_num_threads(1)``). The tests that drive
+Stable-Baselines3 directly would otherwise run torch's two-thread pool on networks too small to
+split: on two cores shared with other work that cost about 7 s of CPU time in tests/test_sb3.py
+and tests/test_env_sb3.py (21.5 s against 14.5 s), and no test reads a thread count.
 """
 
 from __future__ import annotations
@@ -35,6 +42,9 @@ import io
 import os
 import tempfile
 import time
+
+# before any test module imports torch or NumPy (both read it when their thread pools start)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def pytest_configure(config):
