@@ -6,6 +6,8 @@ a controller that reverses or rolls back below standing still. On every preset a
 family, in both observation modes; the paper's literal reading ranks them the other way, which
 is why it is not the default."""
 
+from functools import cache
+
 import pytest
 
 from minerail.config import load_config, preset_names
@@ -14,6 +16,13 @@ from minerail.experiments.ranking import scripted_returns
 SEEDS = (0, 1)
 PRESETS = [p for p in preset_names() if p != "paper-literal"]
 FAMILIES = ("none", "sudden", "leading", "standing", "mixed")
+
+
+@cache
+def _family_returns(family):
+    # the same episodes (paper, SEEDS, every scripted controller) feed the family ranking and
+    # the PI arrival check: run once per module, read by both (they only read it)
+    return scripted_returns(load_config("paper"), seeds=SEEDS, scenario=family)
 
 
 def _assert_ranked(r, where):
@@ -53,8 +62,7 @@ def test_every_preset_ranks_controllers_as_a_mine_would(preset):
 
 @pytest.mark.parametrize("family", FAMILIES)
 def test_every_obstacle_family_ranks_controllers_as_a_mine_would(family):
-    _assert_ranked(scripted_returns(load_config("paper"), seeds=SEEDS, scenario=family),
-                   f"paper/{family}")
+    _assert_ranked(_family_returns(family), f"paper/{family}")
 
 
 @pytest.mark.parametrize("family", FAMILIES)
@@ -66,7 +74,7 @@ def test_the_continuous_modes_rank_the_same(family):
 
 
 def test_pi_arrives_where_the_scripted_failures_do_not():
-    r = scripted_returns(load_config("paper"), seeds=SEEDS, scenario="sudden")
+    r = _family_returns("sudden")
     assert r["pi"]["ends"] == ["destination"] * len(SEEDS)
 
 
