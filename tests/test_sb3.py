@@ -171,6 +171,20 @@ def test_report_draws_the_curves_of_several_runs(tmp_path):
                 "--out", str(tmp_path / "x.png")]) == 2
     assert cli(["report", str(tmp_path / "s0"), "--out", str(tmp_path / "x.txt")]) == 2
     assert not (tmp_path / "x.png").exists()
+    # in the matrix each run folder is a row of its own, named by the folder
+    m = tmp_path / "m"
+    assert cli(["evaluate", "--matrix", "--controllers", "pi", "--sb3", str(tmp_path / "s0"),
+                "--sb3", str(tmp_path / "s1"), "--mu0-list", "0.4", "--families", "none",
+                "--scenarios", "2", "--jobs", "1", "--quiet", "--out", str(m)]) == 0
+    import pandas as pd
+
+    rows = sorted(pd.read_parquet(m / "summary.parquet")["controller"])
+    assert rows == ["pi", "sb3_ppo[s0]", "sb3_ppo[s1]"]
+    other = tmp_path / "other" / "s0"
+    other.parent.mkdir()
+    __import__("shutil").copytree(tmp_path / "s0", other)
+    assert cli(["evaluate", "--matrix", "--controllers", "pi", "--sb3", str(tmp_path / "s0"),
+                "--sb3", str(other), "--out", str(tmp_path / "m2")]) == 2
 
 
 def test_bad_input(tmp_path):

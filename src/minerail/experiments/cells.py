@@ -215,7 +215,9 @@ def run_sb3_cell(raw_config: dict, model_dir: str, mu0: float, family: str, scen
     results = evaluate_batch(model_dir, cfg, rngs, family, mu0)
     rows = []
     run = json.loads((Path(model_dir) / "manifest.json").read_text())
-    name = f"sb3_{run['algo']}" + ("+shield" if run.get("shield") else "")  # behind its shield
+    # one row per run folder (seeds apart), behind its shield if trained behind it
+    name = (f"sb3_{run['algo']}[{Path(model_dir).resolve().name}]"
+            + ("+shield" if run.get("shield") else ""))
     for i, (row, shield) in enumerate(results):
         rows.append(_finish_row(row, name, mu0, family, i, t_min_s, cfg.mdp.s_safe_m, shield,
                                 KINDS))

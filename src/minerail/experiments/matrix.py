@@ -255,6 +255,11 @@ def _resolve_args(args) -> dict[str, Any]:
         from minerail.agents.sb3 import load_agent
 
         load_agent(d)  # checked before any work (weights only, hash verified)
+    names = [Path(d).resolve().name for d in sb3]
+    if len(set(names)) < len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise ConfigError(f"--sb3: two run folders are named {dup!r}; their matrix rows are "
+                          "named by the folder, so give folders of different names.")
     for name in ("qtable_ieg", "qtable_linear", "qtable_oracle"):
         path = getattr(args, name, None)
         if path is not None and not Path(path).exists():
