@@ -167,9 +167,14 @@ def default_start_spread(algo: str) -> float:
     env; evaluation always starts at the route's start): 0.5. Without it no unshielded agent
     stopped in the arrival zone: the destination is 75 to 100 s of driving away, and a policy
     that has never stopped there learns to crawl, or stops 0.5 to 11 m short and stands.
-    With spread starts half of the episodes begin somewhere before the arrival zone at a
-    speed below the braking curves, so stopping in the zone is met from the first updates.
-    PPO with 0.3 stopped 1.3 m short after 30 M steps; with 0.5 three seeds arrived
+    With spread starts many episodes begin somewhere before the arrival zone at a speed below
+    the braking curves, so stopping in the zone is met from the first updates. PPO, 30 M
+    steps, three seeds, greedy on 100 new sudden-obstacle scenarios at mu0 0.4: with 0.5 two
+    seeds arrived in all 100 with no collision and the third stopped 7 cm short of the zone
+    and stood; with 0.8 two arrived in all 100 and the third, the fastest (1.10 T_min),
+    collided in 27 (a spread episode that starts near the destination arrives before the
+    sudden obstacle appears, so fewer episodes meet it). 0.5 keeps every seed collision-free.
+    SAC arrived with 0.5 (seed 0, 6 M). DQN did not learn the task with it
     (docs/learning.md, "Deep RL")."""
     if algo not in ALGOS:
         raise ConfigError(f"--algo {algo!r} is not allowed here; choose one of "
