@@ -284,13 +284,14 @@ def seeds_figure(run_dirs: Sequence[str | Path], path: str | Path) -> dict[str, 
                       "shield": bool(m.get("shield")), "points": len(frame)})
     n = int(runs[0][2]["episodes"].iloc[0])
     axes[0].set(xlabel="environment steps (millions)", ylim=(-3, 103),
-                ylabel="% arriving", title=f"arrival: greedy on {n} fixed scenarios (solid); "
-                "training episodes, spread starts included (dashed)")
+                ylabel="% arriving",
+                title=f"arrival: greedy, {n} fixed scenarios (solid);\ntraining episodes, "
+                "spread starts included (dashed)")
     axes[1].set(xlabel="environment steps (millions)", ylabel="% of greedy episodes",
                 ylim=(-3, 103), title="greedy collisions")
     axes[2].set(xlabel="environment steps (millions)", ylabel="mean return (greedy)",
                 title="greedy return")
-    axes[0].title.set_fontsize(9)
+    axes[0].title.set_fontsize(10)
     axes[2].legend(loc="lower right", fontsize=8)
     from minerail.io import atomic_save_figure
 
