@@ -62,6 +62,7 @@ def test_tiny_training_saves_and_evaluates(algo, tmp_path):
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["algo"] == algo and manifest["timesteps"] == 300
     assert manifest["start_spread"] == 0.5 and manifest["near_features"] == 2
+    assert manifest["kept"]["rule"] == "best"
     policy, _ = deep.load_agent(run)
     assert type(policy).__name__ == {"dqn": "DQNPolicy", "ppo": "ActorCriticPolicy",
                                      "sac": "SACPolicy"}[algo]
@@ -100,7 +101,7 @@ def test_loading_is_weights_only_and_refuses_foreign_folders(tmp_path, monkeypat
 
     cfg = load_config("paper")
     run = tmp_path / "run"
-    train_sb3(cfg, "ppo", seed=2, out_dir=run, timesteps=256, quiet=True,
+    train_sb3(cfg, "ppo", seed=2, out_dir=run, timesteps=256, quiet=True, keep="last",
                    eval_episodes=1, hyper={"policy_kwargs": {"net_arch": [16, 16]}})
     sb3_model = PPO.load(run / "model.zip", device="cpu")  # the reference: SB3's own loader
     (run / "model.zip").unlink()  # never needed to load a run
@@ -139,6 +140,37 @@ def test_cli_dispatch(tmp_path):
     assert (out / "policy.pt").exists()
     assert cli(["train", "--algo", "ppo", "--timesteps", "128", "--out", str(out),
                 "--quiet"]) == 2  # refuses to overwrite a run
+
+
+def test_the_best_curve_point_is_kept(tmp_path):
+    import pandas as pd
+    import torch
+
+    cfg = load_config("paper")
+    kw = dict(seed=5, timesteps=3000, quiet=True, eval_episodes=1, curve_points=4,
+              curve_scenarios=2, n_envs=2,
+              hyper={"learning_rate": 3e-3, "n_steps": 16, "batch_size": 32})
+    train_sb3(cfg, "ppo", out_dir=tmp_path / "best", **kw)
+    train_sb3(cfg, "ppo", out_dir=tmp_path / "last", keep="last", **kw)
+    curve = pd.read_parquet(tmp_path / "best" / "learning_curve.parquet")
+    other = pd.read_parquet(tmp_path / "last" / "learning_curve.parquet")
+    drop = ["wall_s", "kept"]  # the same training either way
+    assert curve.drop(columns=drop).equals(other.drop(columns=drop))
+    score = list(zip(curve["arrival_rate"] - curve["collision_rate"], curve["mean_return"],
+                     strict=True))
+    i = max(range(len(score)), key=lambda j: (score[j], -j))  # the first of the best
+    best = json.loads((tmp_path / "best" / "manifest.json").read_text())["kept"]
+    last = json.loads((tmp_path / "last" / "manifest.json").read_text())["kept"]
+    assert best["curve_point"] == i and curve["kept"].tolist() == [j == i for j in
+                                                                     range(len(curve))]
+    assert best["env_steps"] == curve["env_steps"][i] and last["curve_point"] is None
+    a = torch.load(tmp_path / "best" / "policy.pt", weights_only=True)
+    b = torch.load(tmp_path / "last" / "policy.pt", weights_only=True)
+    same = all(torch.equal(a[k], b[k]) for k in a)
+    assert same == (i == len(curve) - 1)
+    with pytest.raises(ConfigError, match="keep"):
+        train_sb3(cfg, "ppo", out_dir=tmp_path / "bad", keep="median", **kw)
+    assert not (tmp_path / "bad").exists()
 
 
 def test_a_version_1_run_loads_with_its_own_features(tmp_path):

@@ -39,6 +39,9 @@ def register(sub) -> None:
                    help="deep RL only: the share of training episodes started along the "
                         "route, in [0, 1] (default: minerail.agents.sb3.default_start_spread, "
                         "0.5); evaluation starts at the route's start")
+    p.add_argument("--keep", choices=("best", "last"), default=None,
+                   help="deep RL only: the policy the run folder keeps, the best point of "
+                        "the learning curve (default) or the last")
     p.add_argument("--shield", action="store_true",
                    help="train behind the safety shield (minerail.control.shield)")
     p.add_argument("--path", choices=("auto", "fused", "gym"), default=None,
@@ -86,7 +89,8 @@ def _run(args: argparse.Namespace) -> int:
     check_out_dir(out)
     result = train_run(cfg, schedule, args.episodes, seed, out, resume=args.resume,
                        quiet=args.quiet, path=args.path, algo=args.algo, shield=args.shield,
-                       timesteps=args.timesteps, start_spread=args.start_spread)
+                       timesteps=args.timesteps, start_spread=args.start_spread,
+                       keep=args.keep)
     if args.json:
         print_json(result)
     elif not args.quiet:

@@ -45,6 +45,7 @@ METRICS = "metrics.parquet"
 CURVE = "learning_curve.parquet"
 CURVE_PNG = "learning_curve.png"
 CURVE_SCENARIOS = 10
+KEEP_RULES = ("best", "last")
 
 
 def _curve_point(model, cfg: Config, manifest, rngs, env_steps: int,
@@ -71,7 +72,7 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
               curve_scenarios: int = CURVE_SCENARIOS,
               hyper: dict[str, Any] | None = None,
               reward_scale: float | None = None, near: bool | int = True,
-              start_spread: float | None = None) -> dict[str, Any]:
+              start_spread: float | None = None, keep: str = "best") -> dict[str, Any]:
     """Train ``algo`` on ``cfg``'s task for ``timesteps`` environment steps (10 ms control
     steps, summed over the lanes; each decision of the agent is ``action_repeat`` of them) on
     the native vector env, behind the shield if ``shield``; write ``model.zip``,
@@ -80,7 +81,11 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
     evaluation on ``eval_episodes`` new scenarios) and ``manifest.json`` into ``out_dir``.
     ``start_spread`` of the training episodes start along the route (None:
     :func:`~minerail.agents.sb3.default_start_spread`); ``near``: the feature set of
-    :func:`~minerail.envs.sb3_vec.near_features` (True the current one)."""
+    :func:`~minerail.envs.sb3_vec.near_features` (True the current one). ``keep``: which
+    policy ``policy.pt`` holds and the evaluation runs, ``"best"`` (the curve point that
+    arrived most often net of collisions, then with the highest mean return; the last policy
+    without curve points) or ``"last"``; ``model.zip`` always holds the end of the training
+    (to resume it)."""
     import torch
 
     cls = algo_class(algo)
@@ -91,6 +96,9 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
         raise ConfigError(f"--timesteps = {steps} must be at least 1.")
     if curve_points < 0 or curve_scenarios < 1:
         raise ConfigError("curve_points must be >= 0 and curve_scenarios >= 1.")
+    if keep not in KEEP_RULES:
+        raise ConfigError(f"keep = {keep!r} is not allowed; choose one of "
+                          f"{', '.join(KEEP_RULES)}.")
     hyper = {**hyperparameters(algo), **(hyper or {})}
     sb3_kwargs = sb3_arguments(hyper)  # checked before anything is written
     start_spread = check_start_spread(default_start_spread(algo) if start_spread is None
@@ -126,6 +134,7 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
     t0 = time.perf_counter()
 
     ends: dict[str, int] = {}  # training episodes' ends since the last curve point
+    best: dict[str, Any] = {}  # the kept curve point: its score, index and weights
 
     def point() -> None:
         rngs = [np.random.default_rng(s) for s in curve_seeds]
@@ -136,8 +145,13 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
         curve[-1]["train_arrival_rate"] = ends.get("destination", 0) / done if done else math.nan
         curve[-1]["train_ends"] = json.dumps(dict(sorted(ends.items())))
         ends.clear()
+        c = curve[-1]
+        score = (c["arrival_rate"] - c["collision_rate"], c["mean_return"])
+        if keep == "best" and ("score" not in best or score > best["score"]):
+            best.update(score=score, index=len(curve) - 1, env_steps=c["env_steps"],
+                        weights={k: v.detach().clone()
+                                 for k, v in model.policy.state_dict().items()})
         if not quiet:
-            c = curve[-1]
             print(f"{algo}: {c['env_steps']:,} env steps, {c['wall_s']:.0f} s: greedy arrival "
                   f"{c['arrival_rate']:.0%}, collisions {c['collision_rate']:.0%}, return "
                   f"{c['mean_return']:.1f}; training episodes {c['train_ends']}",
@@ -149,6 +163,12 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
         point()
     train_s = time.perf_counter() - t0
     model.save(out / MODEL_FILE)  # SB3's format, to resume with SB3; never loaded here
+    manifest["kept"] = {"rule": keep, "curve_point": None, "env_steps": venv.venv.env_steps}
+    if best:
+        model.policy.load_state_dict(best["weights"])
+        manifest["kept"].update(curve_point=best["index"], env_steps=best["env_steps"])
+    for i, c in enumerate(curve):
+        c["kept"] = best.get("index", len(curve) - 1) == i
     save_policy(model, out / POLICY_FILE)
     manifest["files"]["policy"] = POLICY_FILE
     manifest["files"]["policy_sha256"] = file_sha256(out / POLICY_FILE)
@@ -280,6 +300,10 @@ def seeds_figure(run_dirs: Sequence[str | Path], path: str | Path) -> dict[str, 
             axes[0].plot(x, 100 * frame["train_arrival_rate"], "--", color=c, alpha=0.6)
         axes[1].plot(x, 100 * frame["collision_rate"], "s-", color=c, label=label)
         axes[2].plot(x, frame["mean_return"], "o-", color=c, label=label)
+        if "kept" in frame and frame["kept"].any():  # the policy the run folder holds
+            k = frame["kept"].to_numpy()
+            axes[2].plot(x[k], frame["mean_return"][k], "*", color="k", markersize=13,
+                         zorder=5, label="kept" if i == 0 else None)
         drawn.append({"run": str(folder), "algo": m["algo"], "seed": m["seed"],
                       "shield": bool(m.get("shield")), "points": len(frame)})
     n = int(runs[0][2]["episodes"].iloc[0])
