@@ -142,6 +142,17 @@ def test_cli_dispatch(tmp_path):
                 "--quiet"]) == 2  # refuses to overwrite a run
 
 
+def test_worker_pools_spawn_once_torch_is_loaded():
+    # a forked child using torch after its parent did can hang in torch's thread pool (the
+    # matrix with --sb3 and --jobs 2 did): with torch loaded the local pool spawns
+    import sys
+
+    from minerail.experiments.parallel import _pool_context
+
+    assert "torch" in sys.modules
+    assert _pool_context().get_start_method() == "spawn"
+
+
 def test_the_best_curve_point_is_kept(tmp_path):
     import pandas as pd
     import torch
@@ -207,7 +218,7 @@ def test_report_draws_the_curves_of_several_runs(tmp_path):
     m = tmp_path / "m"
     assert cli(["evaluate", "--matrix", "--controllers", "pi", "--sb3", str(tmp_path / "s0"),
                 "--sb3", str(tmp_path / "s1"), "--mu0-list", "0.4", "--families", "none",
-                "--scenarios", "2", "--jobs", "1", "--quiet", "--out", str(m)]) == 0
+                "--scenarios", "2", "--jobs", "2", "--quiet", "--out", str(m)]) == 0
     import pandas as pd
 
     rows = sorted(pd.read_parquet(m / "summary.parquet")["controller"])

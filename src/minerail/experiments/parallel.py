@@ -13,6 +13,7 @@ import inspect
 import multiprocessing as mp
 import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -70,6 +71,17 @@ def run_jobs(jobs: Sequence[Job], backend: str = "local", workers: int | None = 
     raise ConfigError(f"--backend {backend!r} is not allowed; choose local or ray.")
 
 
+def _pool_context():
+    """The local pool's start method: fork (fast, the compiled code already loaded) unless
+    torch is loaded in this process, then spawn: a forked child that uses torch after its
+    parent did can hang for good in torch's thread pool (seen: ``evaluate --matrix --sb3 DIR
+    --jobs 2`` stalled with its workers asleep, because checking the run folder had loaded the
+    policy)."""
+    if "fork" in mp.get_all_start_methods() and "torch" not in sys.modules:
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
+
+
 def _run_local(jobs, workers, on_progress, on_done) -> dict[str, Any]:
     results: dict[str, Any] = {}
     if not jobs:
@@ -84,7 +96,7 @@ def _run_local(jobs, workers, on_progress, on_done) -> dict[str, Any]:
             if on_done:
                 on_done(job.key, res)
         return results
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    ctx = _pool_context()
     manager_q = ctx.Queue() if on_progress else None
     stop = threading.Event()
 
