@@ -169,11 +169,12 @@ def default_start_spread(algo: str) -> float:
     that has never stopped there learns to crawl, or stops 0.5 to 11 m short and stands.
     With spread starts many episodes begin somewhere before the arrival zone at a speed below
     the braking curves, so stopping in the zone is met from the first updates. PPO, 30 M
-    steps, three seeds, greedy on 100 new sudden-obstacle scenarios at mu0 0.4: with 0.5 two
-    seeds arrived in all 100 with no collision and the third stopped 7 cm short of the zone
-    and stood; with 0.8 two arrived in all 100 and the third, the fastest (1.10 T_min),
-    collided in 27 (a spread episode that starts near the destination arrives before the
-    sudden obstacle appears, so fewer episodes meet it). 0.5 keeps every seed collision-free.
+    steps, three seeds, the last policies, greedy on 100 new sudden-obstacle scenarios at mu0
+    0.4: with 0.5 two seeds arrived in all 100 with no collision and the third stopped 7 cm
+    short of the zone and stood (keeping the best curve point, all three arrive); with 0.8
+    two arrived in all 100 and the third, the fastest (1.10 T_min), collided in 27 (a spread
+    episode that starts near the destination arrives before the sudden obstacle appears, so
+    fewer episodes meet it). 0.5 keeps every seed collision-free.
     SAC arrived with 0.5 (seed 0, 6 M). DQN did not learn the task with it
     (docs/learning.md, "Deep RL")."""
     if algo not in ALGOS:
