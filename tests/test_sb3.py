@@ -184,6 +184,25 @@ def test_the_best_curve_point_is_kept(tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
+def test_ppo_on_the_torque_grid(tmp_path):
+    import gymnasium as gym
+
+    cfg = load_config("paper")
+    run = tmp_path / "grid"
+    train_sb3(cfg, "ppo", seed=1, out_dir=run, timesteps=400, quiet=True, eval_episodes=1,
+              action="grid")
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["action"] == "grid" and manifest["dqn_grid_nm"] == deep.DQN_GRID_NM
+    policy, _ = deep.load_agent(run)
+    assert policy.action_space == gym.spaces.Discrete(61)
+    row, _ = evaluate_batch(run, cfg, [np.random.default_rng(2)])[0]
+    assert row["steps"] > 0
+    for algo, action in (("sac", "grid"), ("dqn", "continuous"), ("ppo", "pixels")):
+        with pytest.raises(ConfigError, match="--action"):
+            train_sb3(cfg, algo, out_dir=tmp_path / algo, timesteps=10, action=action)
+        assert not (tmp_path / algo).exists()
+
+
 def test_a_version_1_run_loads_with_its_own_features(tmp_path):
     cfg = load_config("paper")
     run = tmp_path / "v1"

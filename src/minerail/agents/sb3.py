@@ -30,7 +30,8 @@ from minerail.config import Config
 from minerail.errors import ConfigError
 
 ALGOS = ("dqn", "ppo", "sac")
-DQN_GRID_NM = 10.0
+DQN_GRID_NM = 10.0  # the torque grid of the discrete action (DQN's, and PPO's with "grid")
+ACTIONS = ("grid", "continuous")
 MODEL_FILE = "model.zip"
 POLICY_FILE = "policy.pt"
 MANIFEST = "manifest.json"
@@ -89,15 +90,34 @@ class ActionRepeat(gym.Wrapper):
         return obs, total, terminated, truncated, info
 
 
-def make_env(cfg: Config, algo: str, mu0: float | None = None, action_repeat: int | None = None):
-    """The training and evaluation environment of ``algo`` (time limit from the config)."""
-    import minerail.envs as menvs
-
+def action_kind(algo: str, action: str | None = None) -> str:
+    """The action of ``algo``, checked: ``"grid"`` (the ``DQN_GRID_NM`` torque grid) or
+    ``"continuous"``; None: DQN the grid, PPO and SAC continuous. DQN takes the grid only,
+    SAC continuous only, PPO either."""
     if algo not in ALGOS:
         raise ConfigError(f"--algo {algo!r} is not allowed here; choose one of "
                           f"{', '.join(ALGOS)}.")
-    action = DQN_GRID_NM if algo == "dqn" else "continuous"
-    env = menvs.make(cfg, observation="continuous", action=action, mu0=mu0)
+    if action is None:
+        return "grid" if algo == "dqn" else "continuous"
+    allowed = {"dqn": ("grid",), "sac": ("continuous",), "ppo": ACTIONS}[algo]
+    if action not in allowed:
+        raise ConfigError(f"--action {action!r} is not allowed with --algo {algo}; choose "
+                          f"{' or '.join(allowed)}.")
+    return action
+
+
+def env_action(kind: str) -> str | float:
+    """The env's ``action`` argument of an action kind: the grid step, or "continuous"."""
+    return DQN_GRID_NM if kind == "grid" else "continuous"
+
+
+def make_env(cfg: Config, algo: str, mu0: float | None = None, action_repeat: int | None = None,
+             action: str | None = None):
+    """The training and evaluation environment of ``algo`` (time limit from the config)."""
+    import minerail.envs as menvs
+
+    act = env_action(action_kind(algo, action))
+    env = menvs.make(cfg, observation="continuous", action=act, mu0=mu0)
     repeat = default_action_repeat(algo) if action_repeat is None else action_repeat
     return ScaledObservation(ActionRepeat(env, repeat))
 
@@ -200,32 +220,30 @@ def default_envs(algo: str) -> int:
 def make_vec_env(cfg: Config, algo: str, n_envs: int | None = None, mu0: float | None = None,
                  action_repeat: int | None = None, shield: bool = False,
                  max_episode_steps: int | None = None, reward_scale: float = 1.0,
-                 near: bool | int = True, start_spread: float = 0.0):
+                 near: bool | int = True, start_spread: float = 0.0,
+                 action: str | None = None):
     """The training env of ``algo``: ``n_envs`` lanes of the native vector env
     (:class:`~minerail.envs.sb3_vec.MineLocoSB3VecEnv`, one process), with the same action
     grid, action repeat and observation scaling as :func:`make_env`, behind the shield if
     asked, with ``start_spread`` of its episodes started along the route."""
     from minerail.envs.sb3_vec import MineLocoSB3VecEnv
 
-    if algo not in ALGOS:
-        raise ConfigError(f"--algo {algo!r} is not allowed here; choose one of "
-                          f"{', '.join(ALGOS)}.")
+    act = env_action(action_kind(algo, action))
     n = default_envs(algo) if n_envs is None else n_envs
     repeat = default_action_repeat(algo) if action_repeat is None else action_repeat
-    action = DQN_GRID_NM if algo == "dqn" else "continuous"
-    return MineLocoSB3VecEnv(n, cfg, observation="continuous", action=action, mu0=mu0,
+    return MineLocoSB3VecEnv(n, cfg, observation="continuous", action=act, mu0=mu0,
                              action_repeat=repeat, scale_observation=True,
                              shield=shield, max_episode_steps=max_episode_steps,
                              reward_scale=reward_scale, near=near,
                              start_spread=start_spread)
 
 
-def _policy_spaces(cfg: Config, algo: str, near: int):
+def _policy_spaces(cfg: Config, algo: str, near: int, action: str | None = None):
     """(observation space, action space) of the policy of ``algo`` on ``cfg``'s task."""
     from minerail.envs.vector import MineLocoVectorEnv
 
-    action = DQN_GRID_NM if algo == "dqn" else "continuous"
-    venv = MineLocoVectorEnv(1, cfg, observation="continuous", action=action,
+    act = env_action(action_kind(algo, action))
+    venv = MineLocoVectorEnv(1, cfg, observation="continuous", action=act,
                              scale_observation=True)
     obs_space = venv.single_observation_space
     if near:
@@ -285,7 +303,8 @@ def load_agent(run_dir: str | Path):
     from minerail.envs.sb3_vec import near_version
 
     obs_space, act_space = _policy_spaces(from_mapping(manifest["config"]), algo,
-                                          near_version(manifest.get("near_features", False)))
+                                          near_version(manifest.get("near_features", False)),
+                                          manifest.get("action"))
     policy = cls.policy_aliases["MlpPolicy"](obs_space, act_space, lambda _: 0.0, **kwargs)
     try:
         state = torch.load(wpath, map_location="cpu", weights_only=True)

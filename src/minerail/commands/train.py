@@ -39,6 +39,9 @@ def register(sub) -> None:
                    help="deep RL only: the share of training episodes started along the "
                         "route, in [0, 1] (default: minerail.agents.sb3.default_start_spread, "
                         "0.5); evaluation starts at the route's start")
+    p.add_argument("--action", choices=("grid", "continuous"), default=None,
+                   help="deep RL only: the 10 N m torque grid or continuous torque (default: "
+                        "DQN the grid, PPO and SAC continuous; PPO takes either)")
     p.add_argument("--keep", choices=("best", "last"), default=None,
                    help="deep RL only: the policy the run folder keeps, the best point of "
                         "the learning curve (default) or the last")
@@ -90,7 +93,7 @@ def _run(args: argparse.Namespace) -> int:
     result = train_run(cfg, schedule, args.episodes, seed, out, resume=args.resume,
                        quiet=args.quiet, path=args.path, algo=args.algo, shield=args.shield,
                        timesteps=args.timesteps, start_spread=args.start_spread,
-                       keep=args.keep)
+                       keep=args.keep, action=args.action)
     if args.json:
         print_json(result)
     elif not args.quiet:

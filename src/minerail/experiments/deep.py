@@ -21,6 +21,7 @@ from minerail.agents.sb3 import (
     MANIFEST,
     MODEL_FILE,
     POLICY_FILE,
+    action_kind,
     algo_class,
     default_action_repeat,
     default_reward_scale,
@@ -72,7 +73,8 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
               curve_scenarios: int = CURVE_SCENARIOS,
               hyper: dict[str, Any] | None = None,
               reward_scale: float | None = None, near: bool | int = True,
-              start_spread: float | None = None, keep: str = "best") -> dict[str, Any]:
+              start_spread: float | None = None, keep: str = "best",
+              action: str | None = None) -> dict[str, Any]:
     """Train ``algo`` on ``cfg``'s task for ``timesteps`` environment steps (10 ms control
     steps, summed over the lanes; each decision of the agent is ``action_repeat`` of them) on
     the native vector env, behind the shield if ``shield``; write ``model.zip``,
@@ -85,7 +87,8 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
     policy ``policy.pt`` holds and the evaluation runs, ``"best"`` (the curve point that
     arrived most often net of collisions, then with the highest mean return; the last policy
     without curve points) or ``"last"``; ``model.zip`` always holds the end of the training
-    (to resume it)."""
+    (to resume it). ``action``: ``"grid"`` or ``"continuous"`` (None: DQN the grid, PPO and
+    SAC continuous; :func:`~minerail.agents.sb3.action_kind`)."""
     import torch
 
     cls = algo_class(algo)
@@ -96,6 +99,7 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
         raise ConfigError(f"--timesteps = {steps} must be at least 1.")
     if curve_points < 0 or curve_scenarios < 1:
         raise ConfigError("curve_points must be >= 0 and curve_scenarios >= 1.")
+    action = action_kind(algo, action)
     if keep not in KEEP_RULES:
         raise ConfigError(f"keep = {keep!r} is not allowed; choose one of "
                           f"{', '.join(KEEP_RULES)}.")
@@ -110,7 +114,8 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
     torch.set_num_threads(1)  # one core per run: runs are parallel, not threads
     scale = default_reward_scale(algo) if reward_scale is None else float(reward_scale)
     venv = make_vec_env(cfg, algo, n_envs, action_repeat=action_repeat, shield=shield,
-                        reward_scale=scale, near=near, start_spread=start_spread)
+                        reward_scale=scale, near=near, start_spread=start_spread,
+                        action=action)
     venv.seed(int(seed))
     venv.action_space.seed(int(seed))
     model = cls("MlpPolicy", venv, seed=int(seed), device="cpu", verbose=0, **sb3_kwargs)
@@ -119,8 +124,8 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
         "timesteps": steps, "timesteps_unit": "environment steps (10 ms control steps)",
         "action_repeat": int(action_repeat), "n_envs": venv.num_envs, "shield": bool(shield),
         "reward_scale": scale,
-        "action": "grid" if algo == "dqn" else "continuous",
-        "dqn_grid_nm": DQN_GRID_NM if algo == "dqn" else None,
+        "action": action,
+        "dqn_grid_nm": DQN_GRID_NM if action == "grid" else None,  # the grid step, any algo
         "observation": "continuous, scaled to [-1, 1] from the feature bounds",
         "near_features": venv.near, "start_spread": venv.venv.start_spread,
         "hyperparameters": hyper, "config": cfg.to_dict(), "config_hash": cfg.hash(),
@@ -351,8 +356,9 @@ def evaluate_model(model, manifest: dict[str, Any], cfg: Config,
     if n == 0:
         return []
     algo = manifest["algo"]
-    action = DQN_GRID_NM if algo == "dqn" else "continuous"
-    venv = MineLocoVectorEnv(n, cfg, observation="continuous", action=action,
+    grid = action_kind(algo, manifest.get("action")) == "grid"
+    venv = MineLocoVectorEnv(n, cfg, observation="continuous",
+                             action=DQN_GRID_NM if grid else "continuous",
                              action_repeat=int(manifest["action_repeat"]),
                              scale_observation=True, shield=shield,
                              max_episode_steps=episode_steps(cfg))
@@ -375,7 +381,7 @@ def evaluate_model(model, manifest: dict[str, Any], cfg: Config,
     zeros = np.zeros(N_TERMS)
     while any(r is None for r in rows):
         actions, _ = model.predict(obs, deterministic=True)
-        a = (np.asarray(actions).reshape(n).astype(np.int64) if algo == "dqn"
+        a = (np.asarray(actions).reshape(n).astype(np.int64) if grid
              else np.asarray(actions, dtype=np.float64).reshape(n, 1))
         obs, _, terminated, truncated, info = venv.step(a)
         obs = observe(obs)

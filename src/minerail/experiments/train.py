@@ -219,7 +219,8 @@ def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 
               shield: bool = False, timesteps: int | None = None,
               progress: Callable[[int], None] | None = None,
               greedy: dict[str, Any] | None = None,
-              start_spread: float | None = None, keep: str | None = None) -> dict[str, Any]:
+              start_spread: float | None = None, keep: str | None = None,
+              action: str | None = None) -> dict[str, Any]:
     """Train one run and write its folder; return a JSON-able record of it.
 
     ``cfg`` is a Config, a preset name, a TOML path or a raw mapping; ``schedule``,
@@ -228,8 +229,9 @@ def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 
     and ends with the same files, byte for byte, as an uninterrupted run. ``progress(n)`` is
     called with the number of episodes finished since its last call. ``greedy`` (a
     :class:`~minerail.experiments.greedy.GreedySpec` as a dict) evaluates the table greedily
-    every K episodes into the run folder's ``greedy/``. ``timesteps``, ``start_spread``
-    and ``keep`` are the deep RL agents' (:func:`minerail.experiments.deep.train_sb3`).
+    every K episodes into the run folder's ``greedy/``. ``timesteps``, ``start_spread``,
+    ``keep`` and ``action`` are the deep RL agents'
+    (:func:`minerail.experiments.deep.train_sb3`).
     """
     if algo not in ALGOS:
         raise ConfigError(f"--algo {algo!r} is not allowed; choose one of {', '.join(ALGOS)}.")
@@ -238,13 +240,16 @@ def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 
     out = Path(out_dir)
     if algo != "qlearning":
         return _train_deep(cfg, algo, t.seed, out, timesteps, quiet, shield, start_spread,
-                           keep)
+                           keep, action)
     if start_spread is not None:
         raise ConfigError("--start-spread is for the deep RL agents (--algo dqn|ppo|sac); the "
                           "paper's Q-learning starts every episode at the route's start.")
     if keep is not None:
         raise ConfigError("--keep is for the deep RL agents (--algo dqn|ppo|sac); a Q-table "
                           "run keeps its last table.")
+    if action is not None:
+        raise ConfigError("--action is for the deep RL agents (--algo dqn|ppo|sac); the "
+                          "paper's Q-learning acts on its grid (mdp.torque_step_nm).")
     run_path = choose_path(cfg, path, shield)
     manifest = _check_out_dir(out, resume)
     ident = {"kind": runio.RUN_KIND, "schedule": t.schedule, "seed": t.seed,
@@ -631,14 +636,15 @@ def _result(manifest: dict[str, Any], out: Path) -> dict[str, Any]:
 
 def _train_deep(cfg: Config, algo: str, seed: int, out: Path, timesteps: int | None,
                 quiet: bool, shield: bool = False,
-                start_spread: float | None = None, keep: str | None = None) -> dict[str, Any]:
+                start_spread: float | None = None, keep: str | None = None,
+                action: str | None = None) -> dict[str, Any]:
     try:
         deep = importlib.import_module("minerail.experiments.deep")
     except ModuleNotFoundError as exc:
         raise ConfigError(f"--algo {algo} needs minerail.experiments.deep and the 'deep' extra "
                           f"(pip install 'minerail[deep]'); missing: {exc.name}.") from None
     return deep.train_sb3(cfg, algo, seed, out, timesteps, quiet, shield=shield,
-                          start_spread=start_spread, keep=keep or "best")
+                          start_spread=start_spread, keep=keep or "best", action=action)
 
 
 # --- evaluation of a saved Q-table ---------------------------------------------------------
