@@ -18,7 +18,8 @@ import minerail  # noqa: F401  (registers the env)
 import minerail.envs as menvs
 from minerail.config import load_config
 from minerail.control import states as st
-from minerail.control.sim import Command, TaskSim, permitted_speed
+from minerail.control.limits import permitted_speed
+from minerail.control.sim import Command, TaskSim
 from minerail.control.task import END_NAMES
 from minerail.envs.features import FEATURE_NAMES
 from minerail.envs.mine_loco import MineLocoEnv

@@ -125,3 +125,18 @@ def test_grid_rounding_modes():
         for mode in (floor, up, even):
             assert _compiled_index(t, mode) == lm.grid_index(float(t), -300.0, 10.0, mode)
             assert _compiled_action(t, mode) == lm.grid_action(float(t), -300.0, 10.0, 61, mode)
+
+
+def test_permitted_speed_is_the_lowest_braking_curve_ahead():
+    track = load_config("paper").track.bundle()  # 2.83 | curve 1.42 from 50 m | 2.83, to 150 m
+    d = 0.8
+    assert lm.permitted_speed(track, 49.0, 150.0, math.inf, d) == pytest.approx(
+        math.sqrt(1.42**2 + 2 * d * 1.0))  # the curve 1 m ahead binds, not 2.83
+    assert lm.permitted_speed(track, 10.0, 150.0, math.inf, d) == pytest.approx(2.83)
+    assert lm.permitted_speed(track, 0.0, 150.0, math.inf, d) == pytest.approx(2.83)
+    assert lm.permitted_speed(track, 70.0, 150.0, math.inf, d) == pytest.approx(1.42)
+    assert lm.permitted_speed(track, 149.0, 150.0, math.inf, d) == pytest.approx(
+        math.sqrt(2 * d * 1.0))  # the stop at the destination
+    assert lm.permitted_speed(track, 20.0, 150.0, 22.0, d) == pytest.approx(
+        math.sqrt(2 * d * 2.0))  # an obstacle's stop point nearer still
+    assert lm.permitted_speed(track, 150.0, 150.0, math.inf, d) == 0.0

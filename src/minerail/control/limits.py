@@ -236,6 +236,20 @@ def node_limits(track, xs):
     return out
 
 
+def permitted_speed(track, x: float, destination_m: float, stop_at_m: float,
+                    decel: float) -> float:
+    """The highest speed at ``x`` on the track bundle ``track`` from which braking at
+    ``decel`` keeps every limit ahead and stops by ``destination_m`` and by ``stop_at_m`` (an
+    obstacle's safe distance, inf if none): the lowest of the braking curves to the limit in
+    force at ``x``, to each section ahead and to a stop at the two points. Plain Python, for
+    resets and checks (the spread starts of :mod:`minerail.control.sim`)."""
+    v = stopping_curve_speed(decel, min(destination_m, stop_at_m) - x)
+    for start, end, limit in zip(track["start"], track["end"], track["limit"], strict=True):
+        if end >= x - 1e-9:
+            v = min(v, braking_curve_speed(float(limit), decel, float(start) - x))
+    return v
+
+
 # --- torques on the action grid ------------------------------------------------------------------
 # How a torque becomes a grid index. The callers round differently and keep doing so, because
 # each choice is part of what they mean (and of their numbers):

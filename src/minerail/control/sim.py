@@ -11,7 +11,7 @@ import numpy as np
 
 from minerail.control import rewards as rw
 from minerail.control import states as st
-from minerail.control.limits import braking_curve_speed, stopping_curve_speed
+from minerail.control.limits import permitted_speed
 from minerail.control.task import (
     END_NAMES,
     EP_STATE,
@@ -38,19 +38,6 @@ from minerail.scenarios.obstacles import (
 
 SCENARIO_KINDS = (*KINDS, "mixed")
 START_MODES = ("route", "spread")
-
-
-def permitted_speed(track, x: float, destination_m: float, stop_at_m: float,
-                    decel: float) -> float:
-    """The highest speed at ``x`` from which braking at ``decel`` keeps every limit ahead,
-    stops by ``destination_m`` and by ``stop_at_m`` (an obstacle's safe distance, inf if none):
-    the lowest of the braking curves to the limit in force at ``x``, to each section ahead
-    and to a stop at the two points."""
-    v = stopping_curve_speed(decel, min(destination_m, stop_at_m) - x)
-    for start, end, limit in zip(track["start"], track["end"], track["limit"], strict=True):
-        if end >= x - 1e-9:
-            v = min(v, braking_curve_speed(float(limit), decel, float(start) - x))
-    return v
 
 
 def spread_start(rng: np.random.Generator, track, obstacle: np.ndarray, x_start: float,
