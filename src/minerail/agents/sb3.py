@@ -140,15 +140,19 @@ def hyperparameters(algo: str) -> dict[str, Any]:
       the greedy arrival of the learning curve flipped between 0 and 100 % from one point to
       the next; with both, three seeds arrived on every new scenario (docs/learning.md).
     - SAC and DQN share the discount, reward scale, repeat, features and spread starts; SAC
-      arrived with SB3's other defaults, DQN was not tuned (see the docs).
+      arrived with SB3's other defaults; DQN's settings are below.
     """
     if algo == "dqn":
-        # one gradient step per 4 vector steps (8 lanes: 32 decisions); epsilon falls over the
-        # first 30 % of the budget, the 61-action grid needs the exploration
-        return {"learning_rate": 5e-4, "buffer_size": 300_000, "learning_starts": 2000,
-                "batch_size": 256, "gamma": 0.995, "train_freq": 4,
-                "target_update_interval": 2000, "exploration_fraction": 0.3,
-                "exploration_final_eps": 0.02}
+        # one gradient step per vector step (8 lanes: 8 decisions), learning rate 1e-4, the
+        # target network renewed every 10 000 decisions, epsilon falling to 0.05 over the
+        # first 20 % of the budget. With SB3-like settings (5e-4, a gradient step per 32
+        # decisions, target every 2000, epsilon to 0.02 over 30 %) one seed of three arrived;
+        # with these all three did (docs/learning.md, "Deep RL", runs O). Its greedy policy
+        # is best soon after epsilon has fallen and then oscillates (the kept point matters)
+        return {"learning_rate": 1e-4, "buffer_size": 300_000, "learning_starts": 2000,
+                "batch_size": 256, "gamma": 0.995, "train_freq": 1,
+                "target_update_interval": 10_000, "exploration_fraction": 0.2,
+                "exploration_final_eps": 0.05}
     if algo == "ppo":
         # 16 lanes x 256 decisions = 4096 decisions (82 k env steps) per update, ten epochs of
         # 256-sample minibatches (an update every ~2 s of wall time); ent_coef 0.001: a
@@ -177,8 +181,8 @@ def default_timesteps(algo: str) -> int:
     this project's 2-core machine (two or three runs at a time); its greedy policy arrived on
     every curve scenario from 7.5 to 11 M on (docs/learning.md, "Deep RL"). SAC: 6 M, about
     10 minutes on a core of its own (its greedy policy arrived on every curve scenario at
-    4.5 M). DQN: 6 M, about a minute at its 110 k env steps/s; 12 M made it worse before the
-    spread starts (its greedy return fell from 35 at 3 M to -2406)."""
+    4.5 M). DQN: 6 M, 80 s on a core of its own; its best curve point came at 1.5 M in
+    each of three seeds, and 12 M found no better one."""
     return {"ppo": 30_000_000, "sac": 6_000_000, "dqn": 6_000_000}[algo]
 
 
@@ -195,8 +199,8 @@ def default_start_spread(algo: str) -> float:
     two arrived in all 100 and the third, the fastest (1.10 T_min), collided in 27 (a spread
     episode that starts near the destination arrives before the sudden obstacle appears, so
     fewer episodes meet it). 0.5 keeps every seed collision-free.
-    SAC arrived with 0.5 (seed 0, 6 M). DQN did not learn the task with it
-    (docs/learning.md, "Deep RL")."""
+    SAC arrived with 0.5 (seed 0, 6 M), and so did DQN with its settings here (three seeds;
+    docs/learning.md, "Deep RL")."""
     if algo not in ALGOS:
         raise ConfigError(f"--algo {algo!r} is not allowed here; choose one of "
                           f"{', '.join(ALGOS)}.")
