@@ -15,7 +15,7 @@ Entry points (chosen to survive the refactor; internals are being renamed):
   minimum-time module);
 - ``gymnasium.make_vec("minerail/MineLoco-v0", num_envs=4)`` for the vector env.
 
-What is captured, per preset (all 13 in ``src/minerail/configs``):
+What is captured, per preset (all 14 in ``src/minerail/configs``):
 
 - ``config``: ``minerail config show --preset P`` (the resolved configuration and its hash);
 - ``simulate``: an open-loop run with a torque schedule (ramp to 300 N m, drive, cut) and a
