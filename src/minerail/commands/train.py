@@ -16,6 +16,8 @@ def register(sub) -> None:
                   "  minerail train --out runs/ieg0 --resume          continue a killed run\n"
                   "  minerail train --set training.alpha=0.1 --set adhesion.mu0=0.2 --out r\n"
                   "  minerail train --algo ppo --seed 0 --out runs/ppo0     (30 M env steps)\n"
+                  "  minerail train --algo ppo --config deep-mixed-mu0 --out r   (mu0 0.1-0.4)\n"
+                  "  minerail train --algo dqn --seed 0 --out runs/dqn0     (6 M env steps)\n"
                   "  minerail train --algo sac --timesteps 3000000 --start-spread 0 --out r")
     p.add_argument("--schedule", choices=("ieg", "linear", "constant", "exponential"),
                    default=None, help="exploration schedule (default: training.schedule, ieg)")
