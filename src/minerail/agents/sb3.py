@@ -2,13 +2,16 @@
 
 - DQN on a discrete torque grid (``DQN_GRID_NM``: 10 Nm, 61 actions over -300 ... 300 Nm; the
   paper's 601-action grid is far too fine for a Q-network's output layer);
-- PPO and SAC on continuous torque (``Box(-1, 1)`` mapped onto the action range);
+- PPO and SAC on continuous torque (``Box(-1, 1)`` mapped onto the action range), PPO on the
+  grid too (``action="grid"``);
 
 all on the environment's continuous observation (:mod:`minerail.envs.features`), scaled
 affinely from its fixed bounds to [-1, 1] (no running statistics, so a saved model is complete),
-and with an action repeat (default 10: one decision per 0.1 s; the physics and the task still
-step every 10 ms, and the rewards of the repeated steps are summed). The repeat shortens the
-horizon from 15 000 to 1 500 decisions, which is what makes a 150 s episode learnable at all.
+with the near features of :func:`minerail.envs.sb3_vec.near_features`, and with an action
+repeat (default 20, :func:`default_action_repeat`: one decision per 0.2 s; the physics and the
+task still step every 10 ms, and the rewards of the repeated steps are summed). The repeat
+shortens the horizon from 15 000 to 750 decisions, which is what makes a 150 s episode
+learnable at all.
 
 A run folder holds the policy network's weights (``policy.pt``, tensors only), a
 ``manifest.json`` (JSON: algorithm, hyperparameters, config, how the environment was wrapped,
