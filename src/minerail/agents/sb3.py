@@ -149,8 +149,9 @@ def hyperparameters(algo: str) -> dict[str, Any]:
         # one gradient step per vector step (8 lanes: 8 decisions), learning rate 1e-4, the
         # target network renewed every 10 000 decisions, epsilon falling to 0.05 over the
         # first 20 % of the budget. With SB3-like settings (5e-4, a gradient step per 32
-        # decisions, target every 2000, epsilon to 0.02 over 30 %) one seed of three arrived;
-        # with these all three did (docs/learning.md, "Deep RL", runs O). Its greedy policy
+        # decisions, target every 2000, epsilon to 0.02 over 30 %) one seed of three never
+        # arrived and two arrived in 93 to 100 %; with these all three arrive on every new
+        # scenario at mu0 0.2 to 0.4 (docs/learning.md, "Deep RL", runs O). Its greedy policy
         # is best soon after epsilon has fallen and then oscillates (the kept point matters)
         return {"learning_rate": 1e-4, "buffer_size": 300_000, "learning_starts": 2000,
                 "batch_size": 256, "gamma": 0.995, "train_freq": 1,
