@@ -19,12 +19,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import minerail.envs as me  # noqa: E402
-from minerail.agents.sb3 import DQN_GRID_NM, action_kind, load_agent  # noqa: E402
+from minerail.agents.sb3 import load_agent  # noqa: E402
 from minerail.config import load_config  # noqa: E402
 from minerail.control.baselines import command_of, make_controller  # noqa: E402
 from minerail.control.sim import Command  # noqa: E402
-from minerail.envs.sb3_vec import near_features, near_version  # noqa: E402
-from minerail.envs.vector import MineLocoVectorEnv  # noqa: E402
+from minerail.experiments.deep import greedy_lanes  # noqa: E402
 
 
 def pi_trace(cfg, seed):
@@ -45,22 +44,13 @@ def pi_trace(cfg, seed):
 
 
 def policy_trace(cfg, seed, run):
-    model, man = load_agent(run)
-    grid = action_kind(man["algo"], man.get("action")) == "grid"
-    venv = MineLocoVectorEnv(1, cfg, observation="continuous",
-                             action=DQN_GRID_NM if grid else "continuous",
-                             action_repeat=man["action_repeat"], scale_observation=True)
-    lo, factor = venv.observation_scaling
-    near = near_version(man["near_features"])
+    model, manifest = load_agent(run)
+    venv, act = greedy_lanes(model, manifest, cfg, 1)
     obs, _ = venv.reset(seed=seed)
     xs, vs, steps = [], [], 0
     while True:
-        a, _ = model.predict(near_features(obs, lo, factor, cfg.mdp.s_safe_m,
-                                           cfg.mdp.max_band_mps, near), deterministic=True)
-        a = (np.asarray(a).reshape(1).astype(np.int64) if grid
-             else np.asarray(a, np.float64).reshape(1, 1))
-        obs, _, te, tr, _ = venv.step(a)
-        steps += man["action_repeat"]
+        obs, _, te, tr, _ = venv.step(act(obs))
+        steps += manifest["action_repeat"]
         xs.append(float(venv.locos[0, 1]))
         vs.append(float(venv.locos[0, 2]))
         if te[0] or tr[0]:

@@ -329,6 +329,36 @@ def seeds_figure(run_dirs: Sequence[str | Path], path: str | Path) -> dict[str, 
     return {"figure": str(path), "runs": drawn}
 
 
+def greedy_lanes(model, manifest: dict[str, Any], cfg: Config, n: int, shield: bool = False):
+    """``n`` lanes of the native vector env wrapped as ``model`` was trained (``manifest``: its
+    action, repeat, near features; the config's run time), and ``act(obs)``: the greedy
+    actions of ``model`` for an observation of those lanes, shaped for their ``step``. The one
+    place a saved agent meets the env (the evaluation, the learning curve, the figures)."""
+    import torch
+
+    torch.set_num_threads(1)
+    grid = action_kind(manifest["algo"], manifest.get("action")) == "grid"
+    venv = MineLocoVectorEnv(n, cfg, observation="continuous",
+                             action=DQN_GRID_NM if grid else "continuous",
+                             action_repeat=int(manifest["action_repeat"]),
+                             scale_observation=True, shield=shield,
+                             max_episode_steps=episode_steps(cfg))
+    from minerail.envs.sb3_vec import near_features, near_version
+
+    near = near_version(manifest.get("near_features", False))
+    lo, factor = venv.observation_scaling
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        if near:
+            obs = near_features(obs, lo, factor, cfg.mdp.s_safe_m, cfg.mdp.max_band_mps, near)
+        actions, _ = model.predict(obs, deterministic=True)
+        if grid:
+            return np.asarray(actions).reshape(n).astype(np.int64)
+        return np.asarray(actions, dtype=np.float64).reshape(n, 1)
+
+    return venv, act
+
+
 def evaluate_batch(run_dir: str | Path, cfg: Config, rngs: Sequence[np.random.Generator],
                    scenario: str | None = None, mu0: float | None = None,
                    shield: bool | None = None
@@ -349,42 +379,18 @@ def evaluate_model(model, manifest: dict[str, Any], cfg: Config,
     """Greedy episodes of ``model`` (trained as ``manifest`` says), one per generator, all
     stepped together as lanes of the native vector env so that one network call per decision
     serves every scenario; each lane's metrics are taken the step its episode ends."""
-    import torch
-
-    torch.set_num_threads(1)
     n = len(rngs)
     if n == 0:
         return []
-    algo = manifest["algo"]
-    grid = action_kind(algo, manifest.get("action")) == "grid"
-    venv = MineLocoVectorEnv(n, cfg, observation="continuous",
-                             action=DQN_GRID_NM if grid else "continuous",
-                             action_repeat=int(manifest["action_repeat"]),
-                             scale_observation=True, shield=shield,
-                             max_episode_steps=episode_steps(cfg))
+    venv, act = greedy_lanes(model, manifest, cfg, n, shield)
     for env, rng in zip(venv.envs, rngs, strict=True):
         env.np_random = rng
     options = {k: v for k, v in (("scenario", scenario), ("mu0", mu0)) if v is not None}
-    from minerail.envs.sb3_vec import near_features, near_version
-
-    near = near_version(manifest.get("near_features", False))
-
-    def observe(o):
-        if not near:
-            return o
-        lo, factor = venv.observation_scaling
-        return near_features(o, lo, factor, cfg.mdp.s_safe_m, cfg.mdp.max_band_mps, near)
-
     obs, _ = venv.reset(options=options or None)
-    obs = observe(obs)
     rows: list[tuple[dict[str, Any], dict[str, Any] | None] | None] = [None] * n
     zeros = np.zeros(N_TERMS)
     while any(r is None for r in rows):
-        actions, _ = model.predict(obs, deterministic=True)
-        a = (np.asarray(actions).reshape(n).astype(np.int64) if grid
-             else np.asarray(actions, dtype=np.float64).reshape(n, 1))
-        obs, _, terminated, truncated, info = venv.step(a)
-        obs = observe(obs)
+        obs, _, terminated, truncated, info = venv.step(act(obs))
         for k in np.flatnonzero(terminated | truncated).tolist():
             if rows[k] is None:
                 summary = venv.shield_summary(k) if shield else None
