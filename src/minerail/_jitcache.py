@@ -61,3 +61,38 @@ def ensure_fresh_cache() -> bool:
         return dropped
     except OSError:  # a read-only install: numba falls back to its own cache rules
         return False
+
+
+COMPILING_NOTICE = ("minerail: compiling the simulator's kernels (numba; a minute or two the "
+                    "first time, cached for later runs) ...")
+
+
+def announce_compiling(stream=None, only_tty: bool = True):
+    """Write :data:`COMPILING_NOTICE` to ``stream`` (stderr) the first time numba compiles in
+    this process, so that a cold cache does not look like a hang. numba's compile event fires
+    only when it compiles, never when it loads the on-disk cache. With ``only_tty`` (the
+    command line's choice) it is written only to a terminal: redirected output and captured
+    streams keep their exact lines. Returns the installed listener (for
+    ``numba.core.event.unregister("numba:compile", ...)``), or None."""
+    import sys
+
+    stream = sys.stderr if stream is None else stream
+    if only_tty and not getattr(stream, "isatty", lambda: False)():
+        return None
+    from numba.core import event
+
+    class _Once(event.Listener):
+        done = False
+
+        def on_start(self, ev) -> None:
+            if not self.done:
+                self.done = True
+                stream.write(COMPILING_NOTICE + "\n")
+                stream.flush()
+
+        def on_end(self, ev) -> None:
+            pass
+
+    listener = _Once()
+    event.register("numba:compile", listener)
+    return listener

@@ -83,6 +83,10 @@ def _dispatch(args: argparse.Namespace) -> int:
     from minerail.commands._common import check_arguments
 
     check_arguments(args)
+    if not getattr(args, "quiet", False):
+        from minerail._jitcache import announce_compiling
+
+        announce_compiling()  # a cold numba cache is not a hang (a terminal only)
     return int(args.func(args) or 0)
 
 
