@@ -228,6 +228,9 @@ def test_report_draws_the_curves_of_several_runs(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     drawn = seeds_figure([tmp_path / "s0", tmp_path / "s1"], tmp_path / "again.png")
     assert [(r["seed"], r["points"]) for r in drawn["runs"]] == [(0, 2), (1, 2)]
+    assert [r["label"] for r in drawn["runs"]] == ["ppo seed 0", "ppo seed 1"]
+    twice = seeds_figure([tmp_path / "s0", tmp_path / "s0"], tmp_path / "twice.png")
+    assert [r["label"] for r in twice["runs"]] == ["s0: ppo seed 0"] * 2
     (tmp_path / "empty").mkdir()
     assert cli(["report", str(tmp_path / "s0"), str(tmp_path / "empty"),
                 "--out", str(tmp_path / "x.png")]) == 2

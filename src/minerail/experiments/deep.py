@@ -275,7 +275,8 @@ def seeds_figure(run_dirs: Sequence[str | Path], path: str | Path) -> dict[str, 
     """The learning curves of several runs of one algorithm (e.g. seeds) in one figure:
     greedy arrival (solid) and the training episodes' arrival (dashed), greedy collisions and
     the greedy mean return, against environment steps. Reads each run's manifest and
-    ``learning_curve.parquet``; returns what was drawn (run, algo, seed, shield, points)."""
+    ``learning_curve.parquet``; returns what was drawn (run, label, algo, seed, shield,
+    points). Runs of the same algorithm and seed are labelled with their folder's name too."""
     import pandas as pd
 
     from minerail.io import read_manifest
@@ -296,9 +297,12 @@ def seeds_figure(run_dirs: Sequence[str | Path], path: str | Path) -> dict[str, 
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), constrained_layout=True)
     drawn = []
+    labels = [f"{m['algo']} seed {m['seed']}" + (" (shield)" if m.get("shield") else "")
+              for _, m, _ in runs]
     for i, (folder, m, frame) in enumerate(runs):
         x = frame["env_steps"] / 1e6
-        label = f"{m['algo']} seed {m['seed']}" + (" (shield)" if m.get("shield") else "")
+        # two runs of one algorithm and seed (other settings) are told apart by their folders
+        label = labels[i] if labels.count(labels[i]) == 1 else f"{folder.name}: {labels[i]}"
         c = f"C{i}"
         axes[0].plot(x, 100 * frame["arrival_rate"], "o-", color=c, label=label)
         if "train_arrival_rate" in frame:
@@ -309,7 +313,7 @@ def seeds_figure(run_dirs: Sequence[str | Path], path: str | Path) -> dict[str, 
             k = frame["kept"].to_numpy()
             axes[2].plot(x[k], frame["mean_return"][k], "*", color="k", markersize=13,
                          zorder=5, label="kept" if i == 0 else None)
-        drawn.append({"run": str(folder), "algo": m["algo"], "seed": m["seed"],
+        drawn.append({"run": str(folder), "label": label, "algo": m["algo"], "seed": m["seed"],
                       "shield": bool(m.get("shield")), "points": len(frame)})
     n = int(runs[0][2]["episodes"].iloc[0])
     axes[0].set(xlabel="environment steps (millions)", ylim=(-3, 103),
