@@ -93,7 +93,7 @@ def main(argv):
     fig, axes = plt.subplots(1, len(noises), figsize=(6.2 * len(noises), 4.4), squeeze=False)
     print("| torque noise N m | reward | band m/s | trip / T_min | mean return | arrived |")
     print("|---:|---|---:|---:|---:|---:|")
-    for ax, std in zip(axes[0], noises):
+    for ax, std in zip(axes[0], noises, strict=True):
         for ov in variants:
             label = "task (paper)" if not ov else ", ".join(ov)
             rows = band_runs(ov, std, seeds)
