@@ -63,6 +63,7 @@ def ensure_fresh_cache() -> bool:
         return False
 
 
+_STDERR_LISTENER = None  # the command line's listener, once installed
 COMPILING_NOTICE = ("minerail: compiling the simulator's kernels (numba; a minute or two the "
                     "first time, cached for later runs) ...")
 
@@ -72,13 +73,17 @@ def announce_compiling(stream=None, only_tty: bool = True):
     this process, so that a cold cache does not look like a hang. numba's compile event fires
     only when it compiles, never when it loads the on-disk cache. With ``only_tty`` (the
     command line's choice) it is written only to a terminal: redirected output and captured
-    streams keep their exact lines. Returns the installed listener (for
-    ``numba.core.event.unregister("numba:compile", ...)``), or None."""
+    streams keep their exact lines. On stderr it is installed once per process. Returns the
+    installed listener (for ``numba.core.event.unregister("numba:compile", ...)``), or None."""
     import sys
 
-    stream = sys.stderr if stream is None else stream
+    global _STDERR_LISTENER
+    default = stream is None
+    stream = sys.stderr if default else stream
     if only_tty and not getattr(stream, "isatty", lambda: False)():
         return None
+    if default and _STDERR_LISTENER is not None:  # one per process for the command line
+        return _STDERR_LISTENER
     from numba.core import event
 
     class _Once(event.Listener):
@@ -95,4 +100,6 @@ def announce_compiling(stream=None, only_tty: bool = True):
 
     listener = _Once()
     event.register("numba:compile", listener)
+    if default:
+        _STDERR_LISTENER = listener
     return listener
