@@ -53,7 +53,7 @@ class NoisyPI:
         if self.std > 0.0 and self.k % REPEAT == 0:
             self.noise = float(self.rng.normal(0.0, self.std))
         self.k += 1
-        return torque + (self.noise if self.std > 0.0 else 0.0), brake
+        return torque + self.noise, brake
 
 
 def band_runs(overrides, std, seeds):
