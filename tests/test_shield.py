@@ -117,12 +117,20 @@ def test_no_avoidable_violation_under_random_and_adversarial_policies(
         assert c[SC_UNAVOIDABLE_COLLISION] == 1.0, "avoidable collision"
     if ep[EP_MIN_GAP] < cfg.mdp.s_safe_m - 1e-6:
         assert c[SC_UNAVOIDABLE] == 1.0, "avoidable safety-distance violation"
-    # Known gap, measured: since the per-wheel electric brake and the slide protection at the
-    # adhesion peak, the shield's braking model is slightly optimistic on wet hilly track
-    # (realistic-hilly, sudden: 0.77 mm/s over a limit for 0.02 s at mu0 0.125, 0.28 mm/s for
-    # 0.06 s at mu0 0.25). Until the shield reads the new brake model, the limit holds to
-    # within 2 mm/s, for at most 0.5 s an episode; anything larger fails here.
-    assert ep[EP_MAX_OVER] < 2e-3 and ep[EP_TIME_OVER] <= 0.5, "speed limit exceeded"
+    assert ep[EP_MAX_OVER] == 0.0 and ep[EP_TIME_OVER] == 0.0, "speed limit exceeded"
+
+
+@pytest.mark.parametrize(("mu0", "policy_kind"), [(0.125, 1), (0.25, 3)])
+def test_the_limit_holds_while_the_brakes_build_up_on_a_down_grade(mu0, policy_kind):
+    """Full throttle (or full swings) down the -30 per mille start of realistic-hilly, up to
+    the motor's speed cut-off at the 2.83 m/s limit: the emergency brake's first control steps
+    still gather speed (the motor ramps down at the smoothing rate, the hydraulic brake builds
+    up), and the braking curve must hold the limit inside the section too, not only at the
+    next section's start (these cases ran 0.28-0.77 mm/s over when it did not)."""
+    sim, shield = _shielded_episode(CONFIGS["realistic-hilly"], mu0, "sudden", 0, policy_kind,
+                                    0, 400)
+    assert sim.ep[EP_MAX_OVER] == 0.0 and sim.ep[EP_TIME_OVER] == 0.0
+    assert shield.summary()["shield_interventions"] > 0  # the shield did have to act
 
 
 @pytest.mark.parametrize("mu0", [0.1, 0.4])

@@ -344,21 +344,27 @@ def emergency_stop_ok(sa, p, track, x, v, motor_prev, b_prev, x_auth, check_limi
         else:
             v_new = v - d * h
             x_new = x + 0.5 * (v + v_new) * h
+        sec_new = section_index(track, x_new, sec)
         if check_limits:
+            # a negative d (the motor still pulling or the brake still building up on a down
+            # grade) gathers speed: the speed at a section's start, and at the end of the
+            # interval inside the section it ends in, are then the interval's highest
             while nxt < n_sec and track[nxt].start <= x_new:
                 s = track[nxt].start
                 if s > x:
-                    v_cross = speed_after_braking(v, max(d, 0.0), s - x)
+                    v_cross = speed_after_braking(v, d, s - x)
                     if v_cross > track[nxt].limit - lm + 1e-12:
                         return False
                 nxt += 1
+            if v_new > track[sec_new].limit + 1e-12:
+                return False
         x = x_new
         v = v_new
         if x > x_auth:
             return False
         if v <= 0.0:
             return True
-        sec = section_index(track, x, sec)
+        sec = sec_new
     return False
 
 
