@@ -27,7 +27,21 @@ physics core (:func:`track_forces`; the Polach peak under load transfer of
 the peak creep force at the assumed friction (default: the episode's mu0) and at the lighter axle's
 load, with the one-step latency of the decision and the torque-rate (smoothing) limit of the motor:
 the motor torque applied now ramps toward braking by ``smoothing_threshold_nm`` per step while the
-hydraulic brake acts at once. The wheel inertia is included (M_eff).
+hydraulic brake acts at once (the ideal vehicle) or builds up at its rate (the realistic one). The
+wheel inertia is included (M_eff).
+
+The braking curve is a model of the physics, not a margin added to it. Its terms lean to the
+safe side: the adhesion it counts on; the motor's motoring while it ramps down up to
+``traction_limit`` at the rolling speed (a wheel with driving slip gets less); the hydraulic brake
+at the value built up at the start of each interval; each interval at the smaller deceleration of
+its two ends. One term does not: the electric brake's fade below ``electric_brake_fade_mps`` is read
+at the rolling speed, and a braked wheel turns a little slower (0.4 % measured at mu0 0.125), a
+shortfall of well under a millimetre over the last centimetres of a stop, inside ``margin_m``.
+While the motor still ramps down and the hydraulic brake builds up, the curve's deceleration can
+be negative (full throttle down a grade at the motor's speed cut-off): the curve then gathers
+speed, so the limits are checked where each interval's speed is highest, at the start of every
+section it enters and at its end, inside the section it ends in (checking the next section's
+start alone let a limit be passed by under 1 mm/s for a few steps).
 
 An obstacle that appears inside the stopping distance (the paper's sudden obstacle appears 5 m
 ahead, exactly s_safe: any moving vehicle then violates the safety distance) is counted apart as
@@ -314,7 +328,9 @@ def emergency_stop_ok(sa, p, track, x, v, motor_prev, b_prev, x_auth, check_limi
     Control steps while the motor ramps toward its braking command; once it has settled, the
     deceleration depends on the speed alone and the curve continues in steps of
     ``COARSE`` control steps, each at the smaller of the deceleration at its start and at its
-    predicted end (the conservative side)."""
+    predicted end (the conservative side). With ``check_limits`` every interval keeps the
+    limit at its end and at the start of each section it enters (with a negative deceleration
+    those are its highest speeds)."""
     if v <= 0.0:
         return x <= x_auth
     dt = sa[SH_DT]
