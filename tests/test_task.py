@@ -326,12 +326,19 @@ def test_potential_is_the_distance_and_the_speed_error_to_the_target():
     # at rest at the start: the target is the limit (the curve is far ahead)
     phi0 = rw.potential(0.0, 0.0, math.inf, track, 0, rc)
     assert phi0 == pytest.approx(-(r.shaping_speed_c * 2.83 + r.shaping_distance_c * 150.0))
-    # on the target speed at the destination's braking curve: only the distance is left
-    vt = math.sqrt(2 * CFG.mdp.plan_decel_mps2 * 2.0)
+    # on the target speed at the braking curve to the arrival zone's near edge: only the
+    # distance is left; inside the zone the target is rest
+    tol = CFG.mdp.dest_tolerance_m
+    vt = math.sqrt(2 * CFG.mdp.plan_decel_mps2 * (2.0 - tol))
     assert rw.potential(148.0, vt, math.inf, track, 2, rc) == pytest.approx(
         -r.shaping_distance_c * 2.0)
+    assert rw.target_speed(150.0 - 0.9 * tol, math.inf, track, 2, rc, CFG.mdp.s_safe_m) == 0.0
+    assert rw.potential(150.0 - 0.9 * tol, 0.0, math.inf, track, 2, rc) == pytest.approx(
+        -r.shaping_distance_c * 0.9 * tol)
     # an obstacle closer than s_safe asks for a stop
     assert rw.target_speed(20.0, 4.0, track, 0, rc, CFG.mdp.s_safe_m) == 0.0
+    assert rw.potential(20.0, 0.0, 4.0, track, 0, rc) == pytest.approx(
+        -r.shaping_distance_c * 130.0)
     assert rw.potential(150.0, 0.0, math.inf, track, 2, rc) == 0.0
 
 

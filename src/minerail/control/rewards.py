@@ -16,8 +16,9 @@ optimal):
 ``shaping``    F = Phi(s') - Phi(s), Phi(terminal) = 0, with the potential
                Phi(s) = -shaping_speed_c |v_target(x) - v| - shaping_distance_c |destination - x|;
                v_target is the lowest of the section's limit, the braking curves (at
-               ``plan_decel_mps2``) to each lower limit ahead, to a stop at the destination and
-               to a stop s_safe short of the obstacle ahead. Summed over an episode it is
+               ``plan_decel_mps2``) to each lower limit ahead, to a stop at the arrival zone's
+               near edge (destination - ``dest_tolerance_m``, so that inside the zone the
+               target is rest) and to a stop s_safe short of the obstacle ahead. Summed over an episode it is
                -Phi(s_0) for a terminated episode (a constant for a given start) and
                Phi(s_T) - Phi(s_0) for a truncated one.
 The other terms are 0. The objective pays from the first step (no reward-free steps).
@@ -140,6 +141,7 @@ REWARD_DTYPE = np.dtype([
     ("shaping_speed_c", np.float64),
     ("shaping_distance_c", np.float64),
     ("plan_decel_mps2", np.float64),
+    ("dest_tolerance_m", np.float64),  # the arrival zone's half-width (the potential's stop)
     ("mass_kg", np.float64),  # the train's (kinetic energy at impact)
 ])
 
@@ -213,8 +215,9 @@ def reward_terms(state, x_prev, x, v_record, v_current, limit, gap_prev, gap, dt
 def target_speed(x, gap, track, sec, rc, s_safe):
     """The speed the objective's potential asks for at ``x`` in section ``sec`` with the
     obstacle ``gap`` ahead (inf: none): the lowest of the section's limit, the braking curves
-    at ``rc.plan_decel_mps2`` to each lower limit ahead, to a stop at the destination and to a
-    stop ``s_safe`` short of the obstacle."""
+    at ``rc.plan_decel_mps2`` to each lower limit ahead, to a stop at the arrival zone's near
+    edge (``rc.destination_m - rc.dest_tolerance_m``: at rest anywhere in the zone is on
+    target) and to a stop ``s_safe`` short of the obstacle."""
     decel = rc.plan_decel_mps2
     lim = track[sec].limit
     vt = lim
@@ -224,7 +227,7 @@ def target_speed(x, gap, track, sec, rc, s_safe):
         if vc < vt:
             vt = vc
         j = next_limit_section(track, j, lim, True)
-    vc = stopping_curve_speed(decel, rc.destination_m - x)
+    vc = stopping_curve_speed(decel, rc.destination_m - rc.dest_tolerance_m - x)
     if vc < vt:
         vt = vc
     if math.isfinite(gap):

@@ -213,8 +213,11 @@ class RewardParams:
     time_cost_per_s: float = param(1.0, 0.0, 1e6, "objective: cost per second of the run")
     overspeed_cost: float = param(20.0, 0.0, 1e6, "objective: cost per m/s over a limit, per "
                                   "second (both directions)")
-    arrival_bonus: float = param(100.0, 0.0, 1e6, "objective: bonus on stopping in the "
-                                 "arrival zone")
+    arrival_bonus: float = param(10.0, 0.0, 1e6, "objective: bonus on stopping in the "
+                                 "arrival zone (every arrival already outranks every "
+                                 "non-arrival by the run time it saves; a larger bonus, "
+                                 "credited to whichever torque made the last step, is noise "
+                                 "to a 16-state table)")
     stop_error_cost_per_m: float = param(10.0, 0.0, 1e6, "objective: cost per metre of "
                                          "stopping error at the arrival")
     failure_cost: float = param(1000.0, 0.0, 1e7, "objective: base cost of a failure "
@@ -305,6 +308,7 @@ def task_params(cfg: TaskSetup, smoothing_threshold_nm: float | None = None) -> 
                         ("shaping_speed_c", r.shaping_speed_c),
                         ("shaping_distance_c", r.shaping_distance_c),
                         ("plan_decel_mps2", m.plan_decel_mps2),
+                        ("dest_tolerance_m", m.dest_tolerance_m),
                         ("mass_kg", float(cfg.vehicle.bundle(
                             getattr(cfg, "consist", None))[0]["mass"]))):
         rc[name] = value
