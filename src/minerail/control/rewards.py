@@ -18,9 +18,9 @@ optimal):
                v_target is the lowest of the section's limit, the braking curves (at
                ``plan_decel_mps2``) to each lower limit ahead, to a stop at the arrival zone's
                near edge (destination - ``dest_tolerance_m``, so that inside the zone the
-               target is rest) and to a stop s_safe short of the obstacle ahead. Summed over an episode it is
-               -Phi(s_0) for a terminated episode (a constant for a given start) and
-               Phi(s_T) - Phi(s_0) for a truncated one.
+               target is rest) and to a stop s_safe short of the obstacle ahead. Summed over
+               an episode it is -Phi(s_0) for a terminated episode (a constant for a given
+               start) and Phi(s_T) - Phi(s_0) for a truncated one.
 The other terms are 0. The objective pays from the first step (no reward-free steps).
 
 The reading ``"mine"`` (the environment's v0 default, docs/mdp.md, "The mine reading"):
