@@ -16,6 +16,7 @@ import importlib
 import os
 import pkgutil
 import sys
+from typing import NoReturn
 
 from minerail.errors import ConfigError, SimulationError
 
@@ -33,7 +34,7 @@ EXTRAS = {"torch": "deep", "stable_baselines3": "deep", "ray": "ray", "fmpy": "f
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
+    def error(self, message: str) -> NoReturn:  # one line, exit 2, no usage dump
         sys.stderr.write(f"minerail: error: {message}\n")
         raise SystemExit(2)
 

@@ -309,7 +309,8 @@ def from_mapping(raw: dict[str, Any], name: str | None = None) -> Config:
     for key in types:
         if key in raw and not isinstance(raw[key], dict):
             raise ConfigError(f"[{key}] must be a table of keys, not {raw[key]!r}.")
-    sections = {key: build(cls, raw.get(key), key) for key, cls in types.items()}
+    sections: dict[str, Any] = {key: build(cls, raw.get(key), key)
+                                for key, cls in types.items()}
     cfg = Config(name=name, description=description, track=track, raw=keep, **sections)
     for rec in sections.values():
         check = getattr(rec, "check_against", None)

@@ -40,7 +40,7 @@ class Silent:
     """A bar that shows nothing (``quiet``): the methods of tqdm the project calls."""
 
     def __init__(self, total: float | None = None):
-        self.n = 0
+        self.n: float = 0
         self.total = total
 
     def update(self, n: float = 1) -> None:

@@ -118,7 +118,7 @@ def build(cls: type[R], mapping: Mapping[str, Any] | None, where: str) -> R:
         f = fields[name]
         kind = _base_kind(hints[name])
         sub = f"{where}.{name}"
-        if dataclasses.is_dataclass(kind):
+        if isinstance(kind, type) and dataclasses.is_dataclass(kind):
             if not isinstance(value, Mapping):
                 raise ConfigError(f"{sub} must be a table of keys.")
             kwargs[name] = build(kind, value, sub)

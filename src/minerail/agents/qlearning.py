@@ -192,8 +192,8 @@ class QLearningAgent:
     gamma: float = 0.8
     seed: int = 0
     bootstrap_on_terminal: bool = False
-    q: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
-    rng: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    q: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]  # __post_init__
+    rng: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]  # __post_init__
 
     def __post_init__(self) -> None:
         if self.n_states < 1 or self.n_actions < 1:
@@ -301,7 +301,7 @@ def run_episode(env, agent: QLearningAgent, epsilon: float, learn: bool = True,
         state = next_state
         if terminated or truncated:
             break
-    if failed and learn:
+    if failed and start is not None:
         agent.set_q(start)
     return EpisodeResult(total, steps, bool(terminated), bool(truncated), failed, info)
 

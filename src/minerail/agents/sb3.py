@@ -301,7 +301,7 @@ def load_agent(run_dir: str | Path):
                           "only run folders written by 'minerail train --algo' load.")
     if file_sha256(wpath) != digest:
         raise ConfigError(f"{str(wpath)!r} does not match the SHA-256 in its manifest.")
-    algo = manifest.get("algo")
+    algo = str(manifest.get("algo"))
     cls = algo_class(algo)
     kwargs = dict(manifest.get("hyperparameters", {}).get("policy_kwargs") or {})
     allowed = {"net_arch", "log_std_init"}

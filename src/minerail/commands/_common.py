@@ -40,6 +40,12 @@ def subparser(sub, name: str, help_text: str, examples: str) -> argparse.Argumen
                           formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
+def help_and_usage_error(parser: argparse.ArgumentParser) -> int:
+    """A command group run without its subcommand: its help, and exit status 2."""
+    parser.print_help()
+    return 2
+
+
 #: positional and renamed arguments, for messages
 _NAMES = {"overrides": "--set", "run": "RUN", "run_a": "RUN_A", "run_b": "RUN_B",
           "file": "FILE", "grid": "--grid"}

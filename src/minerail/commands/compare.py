@@ -96,8 +96,8 @@ def compare_runs(run_a, run_b, allow_episodes: bool = False) -> tuple[list[dict]
             else:
                 c = compare(name, vb[col].to_numpy(), va[col].to_numpy()).as_dict()
                 lo, hi, p = c["ci_low"], c["ci_high"], c["p_value"]
-                c["decision"] = decide(*(float("nan") if x is None else x for x in (p, lo, hi)),
-                                       0.0)
+                p_, lo_, hi_ = (float("nan") if x is None else x for x in (p, lo, hi))
+                c["decision"] = decide(p_, lo_, hi_, 0.0)
             rows.append(c)
     return rows, notes
 

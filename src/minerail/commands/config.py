@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from minerail.commands._common import add_config_options, subparser
+from minerail.commands._common import add_config_options, help_and_usage_error, subparser
 from minerail.io import print_json
 
 
@@ -18,7 +18,7 @@ def register(sub) -> None:
     show.set_defaults(func=_show)
     lst = csub.add_parser("list", help="list the built-in presets")
     lst.set_defaults(func=_list)
-    p.set_defaults(func=lambda args: p.print_help() or 2)
+    p.set_defaults(func=lambda args: help_and_usage_error(p))
 
 
 def _show(args) -> int:

@@ -181,11 +181,12 @@ def _sheet_parts(frame: Path) -> dict[str, str]:
     with zipfile.ZipFile(frame) as zf:
         book = ET.fromstring(zf.read("xl/workbook.xml"))
         rels = ET.fromstring(zf.read("xl/_rels/workbook.xml.rels"))
-    target = {r.get("Id"): r.get("Target") for r in rels.iter(f"{{{_PKG_REL_NS}}}Relationship")}
+    target = {r.get("Id", ""): r.get("Target", "")
+              for r in rels.iter(f"{{{_PKG_REL_NS}}}Relationship")}
     parts = {}
     for sheet in book.iter(f"{{{_MAIN_NS}}}sheet"):
-        t = target[sheet.get(f"{{{_REL_NS}}}id")]
-        parts[sheet.get("name")] = t.lstrip("/") if t.startswith("/") else f"xl/{t}"
+        t = target[sheet.get(f"{{{_REL_NS}}}id", "")]
+        parts[sheet.get("name", "")] = t.lstrip("/") if t.startswith("/") else f"xl/{t}"
     return parts
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from minerail.commands._common import add_config_options, add_quiet, subparser
+from minerail.commands._common import add_config_options, add_quiet, help_and_usage_error, subparser
 from minerail.io import print_json
 
 
@@ -42,7 +42,7 @@ def register(sub) -> None:
     ck.add_argument("--json", action="store_true", help="print the result as JSON")
     add_config_options(ck)
     ck.set_defaults(func=_check)
-    p.set_defaults(func=lambda args: p.print_help() or 2)
+    p.set_defaults(func=lambda args: help_and_usage_error(p))
 
 
 def _export(args) -> int:

@@ -98,10 +98,11 @@ def read_torque_csv(path: str | Path, tmax: float, bmax: float):
         raise ConfigError(f"--torque-csv {str(path)!r} does not exist or is not a file.")
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:  # a byte-order mark is fine
-            rows = list(csv.reader(fh))
+            lines_read = list(csv.reader(fh))
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"--torque-csv {str(path)!r} cannot be read ({exc}).") from None
-    rows = [(n, r) for n, r in enumerate(rows, start=1) if r and any(c.strip() for c in r)]
+    rows = [(n, r) for n, r in enumerate(lines_read, start=1)
+            if r and any(c.strip() for c in r)]
     if not rows:
         raise ConfigError(f"--torque-csv {str(path)!r} is empty; it needs a header 'time,torque' "
                           "and at least one row.")
@@ -119,7 +120,7 @@ def read_torque_csv(path: str | Path, tmax: float, bmax: float):
                           f"and torque (optionally brake); found {','.join(header)!r}.")
     if len(rows) < 2:
         raise ConfigError(f"--torque-csv {str(path)!r} has a header but no data rows.")
-    data = {k: [] for k in col}
+    data: dict[str, list[float]] = {k: [] for k in col}
     lines = [n for n, _ in rows[1:]]
     for lineno, row in rows[1:]:
         for key, i in col.items():

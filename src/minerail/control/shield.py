@@ -615,7 +615,7 @@ def _gym_wrapper_base():
     return gym.Wrapper
 
 
-class ShieldWrapper(_gym_wrapper_base()):
+class ShieldWrapper(_gym_wrapper_base()):  # type: ignore[misc]  # gymnasium imported late
     """A Gymnasium wrapper that puts :class:`Shield` between the agent and the environment.
 
     The action goes through the shield; on a discrete grid the shielded torque is rounded down

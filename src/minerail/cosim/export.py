@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 
 from minerail.errors import ConfigError
@@ -143,7 +144,7 @@ def _check_dest(dest: str | Path) -> Path:
     return dest
 
 
-def build_fmu(script: str | Path, dest: str | Path, project_files: list[Path] = (),
+def build_fmu(script: str | Path, dest: str | Path, project_files: Sequence[Path] = (),
               class_name: str | None = None) -> Path:
     """Build the pythonfmu ``script`` into ``dest`` (a ``.fmu`` path, written atomically);
     returns the path."""

@@ -52,12 +52,12 @@ class _Failure(Exception):
 class _Worker:
     proc: subprocess.Popen
     page: mmap.mmap
-    q: memoryview  # int64 slots
-    r: memoryview  # double slots
+    q: memoryview[int]  # int64 slots
+    r: memoryview[float]  # double slots
     wake_w: int
     cmd_w: int
     reply_r: int
-    poller: select.poll | None = None
+    poller: select.poll
     seq: int = 0
     fresh: bool = True  # no step yet (FMUs often load code or compile in their first doStep)
     def close_fds(self) -> None:
@@ -99,19 +99,26 @@ def rss_mb(pid: int) -> float:
         return 0.0
 
 
-def _kill(state: dict) -> None:
+@dataclass
+class _Owned:
+    """What the finaliser cleans up: the worker, and the extracted FMU's folder if ours."""
+    workdir: str
+    owns_workdir: bool
+    worker: _Worker | None = None
+
+
+def _kill(state: _Owned) -> None:
     """Finaliser: stop the worker and remove the extracted FMU (also at interpreter exit)."""
-    w = state.get("worker")
+    w = state.worker
     if w is not None:
         try:
             kill_group(w.proc, 5.0)
         except Exception:  # noqa: BLE001 - best effort at exit
             pass
         w.close_fds()
-        state["worker"] = None
-    workdir = state.get("workdir")
-    if workdir and state.get("owns_workdir"):
-        shutil.rmtree(workdir, ignore_errors=True)
+        state.worker = None
+    if state.workdir and state.owns_workdir:
+        shutil.rmtree(state.workdir, ignore_errors=True)
 
 
 class FMUBackend:
@@ -128,10 +135,10 @@ class FMUBackend:
         self._stats: dict[str, int] = dict.fromkeys(STAT_KEYS, 0)
         self.last_error = ""
         self.last_outputs: dict[str, float] = {}
-        self._state = {"worker": None, "workdir": workdir or tempfile.mkdtemp(
-            prefix="minerail_fmu_"), "owns_workdir": workdir is None}
+        self._state = _Owned(workdir or tempfile.mkdtemp(prefix="minerail_fmu_"),
+                             workdir is None)
         self._finalizer = weakref.finalize(self, _kill, self._state)
-        self.workdir = self._state["workdir"]
+        self.workdir = self._state.workdir
         self.unzip_dir = os.path.join(self.workdir, "fmu")
         extract(plan.fmu_path, self.unzip_dir)
         self.log_path = os.path.join(self.workdir, "worker.log")
@@ -152,7 +159,7 @@ class FMUBackend:
         self._sleep_mean = 0.0
         self._lat_sum = 0.0
         self._lat_n = 0
-        self._last_reply = None
+        self._last_reply: float | None = None
         # the first step of a new worker may load code; it gets the initialisation's deadline
         self._first_timeout = max(params.step_timeout_s, params.init_timeout_s)
         self._max_speed = params.max_speed_mps
@@ -189,8 +196,15 @@ class FMUBackend:
     # --- the worker ------------------------------------------------------------------------
     @property
     def worker_pid(self) -> int | None:
-        w = self._state["worker"]
+        w = self._state.worker
         return None if w is None else w.proc.pid
+
+    def _live(self) -> _Worker:
+        """The running worker: every request, step and check runs between a start and a stop."""
+        w = self._state.worker
+        if w is None:
+            raise RuntimeError("no FMU worker is running")
+        return w
 
     def _start(self) -> _Worker:
         shm = tempfile.TemporaryFile(dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
@@ -218,7 +232,7 @@ class FMUBackend:
                 os.close(fd)
         w = _Worker(proc, page, q, r, wake_w, cmd_w, reply_r, select.poll())
         w.poller.register(reply_r, select.POLLIN)
-        self._state["worker"] = w
+        self._state.worker = w
         self._set_spin(w, self._spin_on)  # a new worker keeps the mode chosen so far
         self.stats["worker_starts"] += 1
         if self.stats["worker_starts"] > 1:
@@ -226,10 +240,10 @@ class FMUBackend:
         return w
 
     def _stop(self) -> None:
-        w = self._state["worker"]
+        w = self._state.worker
         if w is None:
             return
-        self._state["worker"] = None
+        self._state.worker = None
         kill_group(w.proc, 10.0)
         w.close_fds()
 
@@ -358,14 +372,13 @@ class FMUBackend:
             q[W.PARENT_SLEEPING] = 0
 
     def _request(self, code: int, timeout_s: float, what: str, message: dict | None = None):
-        w = self._state["worker"]
+        w = self._live()
         return self._wait(w, self._send(w, code, what, message), timeout_s, what)
 
     def _check_status(self, status: int, what: str) -> None:
         if status == W.ST_OK:
             return
-        w = self._state["worker"]
-        text = W.get_error(w.page)
+        text = W.get_error(self._live().page)
         kind = {W.ST_NONFINITE: "nonfinite"}.get(status, "fmi_errors")
         raise _Failure(kind, f"{what}: {text}")
 
@@ -441,24 +454,24 @@ class FMUBackend:
                    "speed_mps": float(speed_mps), "mu0": float(mu0)}
         for _attempt in range(2):
             try:
-                w = self._state["worker"]
+                w = self._state.worker
                 if w is not None:
                     try:  # a reused worker that has grown too big is restarted
                         self._check_memory(w, "the previous episode")
                     except _Failure as exc:
                         self._fail(exc)
                         self._episode_failed = False  # flagged; this episode starts afresh
-                if self._state["worker"] is None:
+                if self._state.worker is None:
                     self._start()
                     self._check_status(self._request(
                         W.CODE_COMMAND, self.params.load_timeout_s, "loading the FMU",
                         {"op": "load", "plan": self._plan_json, "unzip_dir": self.unzip_dir,
-                         "cleanup_dir": self.workdir if self._state["owns_workdir"] else ""}),
+                         "cleanup_dir": self.workdir if self._state.owns_workdir else ""}),
                         "loading the FMU")
                 status = self._request(W.CODE_COMMAND, self.params.init_timeout_s,
                                        "initialisation", message)
                 self._check_status(status, "initialisation")
-                r = self._state["worker"].r
+                r = self._live().r
                 x, v = r[W.OUTPUTS], r[W.OUTPUTS + 1]
                 tol = 1e-6 * max(1.0, abs(position_m))
                 if abs(x - position_m) > tol or abs(v - speed_mps) > 1e-6 * max(1.0, speed_mps):
@@ -485,7 +498,7 @@ class FMUBackend:
         if self._broken:
             self.stats["sim_errors"] += 1
             return self._k * self.control_dt_s, self._x, self._v, False
-        w = self._state["worker"]
+        w = self._live()
         r = w.r
         r[W.INPUTS] = torque_nm
         r[W.INPUTS + 1] = brake_nm
@@ -522,7 +535,7 @@ class FMUBackend:
 
     def close(self) -> None:
         """Stop the worker (politely, then by force) and remove the extracted FMU."""
-        w = self._state["worker"]
+        w = self._state.worker
         if w is not None:
             try:
                 w.q[W.CODE] = W.CODE_QUIT

@@ -224,8 +224,8 @@ class MinerailLocomotive(Fmi2Slave):
             root.insert(mv, de)
         de.set("stepSize", repr(float(self.physics_step_s)))
         for sv in root.iter("ScalarVariable"):
-            unit = UNITS.get(sv.get("name"))
+            var_unit = UNITS.get(sv.get("name", ""))
             real = sv.find("Real")
-            if unit and real is not None:
-                real.set("unit", unit)
+            if var_unit and real is not None:
+                real.set("unit", var_unit)
         return root

@@ -154,7 +154,7 @@ class _Checker:
         base = self.units.get(unit)
         if base is not None and base.baseUnit is not None:
             b = base.baseUnit
-            got = (b.kg, b.m, b.s, b.A, b.K, b.mol, b.cd)
+            got: tuple[int, ...] = (b.kg, b.m, b.s, b.A, b.K, b.mol, b.cd)
             factor, offset = b.factor, b.offset
         elif unit in KNOWN_UNITS:
             got, factor, offset = KNOWN_UNITS[unit]

@@ -25,6 +25,7 @@ import threading
 import time
 import traceback
 from array import array
+from typing import Any
 
 PAGE = 4096
 # int64 slots of ``slots(page)`` (indices, not byte offsets)
@@ -47,14 +48,14 @@ def fence() -> None:
     _FENCE.release()
 
 
-def slots(page) -> memoryview:
+def slots(page) -> memoryview[int]:
     """The page as int64s. Item assignment through a memoryview is one 8-byte store, so the
     other process never sees a half-written request number (``struct.pack_into`` zero-fills
     its target first, which made a reader see a transient 0)."""
     return memoryview(page).cast("q")
 
 
-def reals(page) -> memoryview:
+def reals(page) -> memoryview[float]:
     return memoryview(page).cast("d")
 
 CODE_STEP, CODE_COMMAND, CODE_QUIT = 1, 2, 3
@@ -174,7 +175,7 @@ class Runner:
         self.plan = plan
         self.v2 = plan["fmi_version"].startswith("2")
         self.unzip_dir = unzip_dir
-        self.fmu = None
+        self.fmu: Any = None  # FMPy's FMU2Slave or FMU3Slave, once loaded
         self.fresh = False
         self.h = float(plan["communication_step_s"])
         self.n_comm = int(plan["n_comm"])
@@ -323,7 +324,7 @@ class Runner:
     def outputs(self) -> list[float]:
         return [fac * self.out_val[i] + off for i, (fac, off) in enumerate(self.out_conv)]
 
-    def step_into(self, r: memoryview) -> bool:
+    def step_into(self, r: memoryview[float]) -> bool:
         """One control step with the inputs of the page ``r``; outputs (SI) written back.
         Inputs hold between communication points (FMI), so they are set once per control
         step. False if an output is not finite."""
@@ -404,6 +405,8 @@ def serve(page, wake_fd: int, cmd_fd: int, reply_fd: int) -> None:
         status = ST_OK
         try:
             if code == CODE_STEP:
+                if runner is None:
+                    raise RuntimeError("a step before the FMU was loaded")
                 if not runner.step_into(r):
                     status = ST_NONFINITE
                     set_error(page, f"non-finite output at t = {runner.t:g} s: "
@@ -418,6 +421,8 @@ def serve(page, wake_fd: int, cmd_fd: int, reply_fd: int) -> None:
                     runner = Runner(msg["plan"], msg["unzip_dir"])
                     runner.load()
                 elif msg["op"] == "reset":
+                    if runner is None:
+                        raise RuntimeError("a reset before the FMU was loaded")
                     out = runner.reset(msg["position_m"], msg["speed_mps"], msg["mu0"])
                     r[OUTPUTS:OUTPUTS + len(out)] = array("d", out)
                     if not all(math.isfinite(x) for x in out):

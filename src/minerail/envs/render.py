@@ -112,7 +112,7 @@ class Renderer:
     def plan_point(self, pos: float) -> tuple[float, float, float]:
         """Pixel position and heading (radians, screen) on the plan at route position pos."""
         p = min(max(pos, 0.0), self.length)
-        i = int(min(np.searchsorted(self.s, p), len(self.s) - 1))
+        i = min(int(np.searchsorted(self.s, p)), len(self.s) - 1)
         j = max(i - 1, 0)
         i = max(i, 1)
         ang = math.atan2(self.py[i] - self.py[j], self.px[i] - self.px[j])

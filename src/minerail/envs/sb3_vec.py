@@ -138,7 +138,9 @@ class MineLocoSB3VecEnv(VecEnv):
     def _obs(self, obs: np.ndarray) -> np.ndarray:
         if not self.near:
             return obs
-        lo, factor = self.venv.observation_scaling
+        scaling = self.venv.observation_scaling
+        assert scaling is not None  # the near features extend the scaled observation
+        lo, factor = scaling
         m = self.venv.cfg.mdp
         return near_features(obs, lo, factor, m.s_safe_m, m.max_band_mps, self.near)
 

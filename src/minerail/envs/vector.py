@@ -31,7 +31,7 @@ there. ``info="full"`` adds per lane the cost terms (``cost_terms``, an array (N
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -253,6 +253,7 @@ class MineLocoVectorEnv(VectorEnv):
             if not first.continuous_observation:
                 raise ConfigError("scale_observation = True needs observation='continuous'.")
             box = first.observation_space
+            assert isinstance(box, spaces.Box)
             self._scale_lo = box.low.astype(np.float64)
             span = box.high.astype(np.float64) - self._scale_lo
             self._scale = np.where(span > 0.0, 2.0 / np.where(span > 0.0, span, 1.0), 0.0)
@@ -404,7 +405,7 @@ class MineLocoVectorEnv(VectorEnv):
         start = (options or {}).get("start")
         mask = (options or {}).get("reset_mask")
         if mask is None:
-            lanes = range(n)
+            lanes: Sequence[int] = range(n)
         else:
             m = np.asarray(mask)
             if m.shape != (n,) or m.dtype != np.bool_:

@@ -178,7 +178,7 @@ def generator_state(rng: np.random.Generator) -> dict[str, Any]:
     return json.loads(json.dumps(rng.bit_generator.state))
 
 
-def restore_generator(state: dict[str, Any]) -> np.random.Generator:
+def restore_generator(state: Any) -> np.random.Generator:
     """The generator of :func:`generator_state` (NumPy's PCG64); a malformed or degenerate
     state (zero, an even increment) is refused, since it would repeat one number forever."""
     name = state.get("bit_generator") if isinstance(state, dict) else None
@@ -187,8 +187,9 @@ def restore_generator(state: dict[str, Any]) -> np.random.Generator:
         raise ConfigError(f"the checkpoint's scenario generator state names {name!r}; only "
                           "NumPy's PCG64 (what minerail writes) is allowed; start a new run.")
     s, inc = inner.get("state"), inner.get("inc")
-    if not all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**128
-               for v in (s, inc)) or inc % 2 == 0 or s == 0:
+    if not (isinstance(s, int) and isinstance(inc, int)) or not all(
+            not isinstance(v, bool) and 0 <= v < 2**128 for v in (s, inc)) \
+            or inc % 2 == 0 or s == 0:
         raise ConfigError("the checkpoint's scenario generator state is degenerate or "
                           "malformed (PCG64 needs a non-zero state and an odd increment below "
                           "2**128); start a new run.")

@@ -349,7 +349,9 @@ def greedy_lanes(model, manifest: dict[str, Any], cfg: Config, n: int, shield: b
     from minerail.envs.sb3_vec import near_features, near_version
 
     near = near_version(manifest.get("near_features", False))
-    lo, factor = venv.observation_scaling
+    scaling = venv.observation_scaling
+    assert scaling is not None  # made with scale_observation=True above
+    lo, factor = scaling
 
     def act(obs: np.ndarray) -> np.ndarray:
         if near:

@@ -423,7 +423,11 @@ class FusedTrainer:
         m = self.cfg.mdp
         self.grid_min = float(m.torque_min_nm)
         self.grid_step = float(m.torque_step_nm)
-        self.n_actions = int(self.env.action_space.n)
+        from gymnasium import spaces
+
+        space = self.env.action_space
+        assert isinstance(space, spaces.Discrete)  # the paper's torque grid
+        self.n_actions = int(space.n)
         self.max_steps = int(self.env.max_episode_steps)
         self.extreme_reward = float(extreme_reward)
         self.trace = np.zeros((self.max_steps, N_TRACE))
@@ -573,8 +577,8 @@ class LaneTrainer:
                     self.episode, self._learner, self.table, self.status, self.out,
                     self._scratch)
         done = []
-        for lane in np.flatnonzero(self._live & ~self.status["running"]):
-            lane = int(lane)
+        for lane_ in np.flatnonzero(self._live & ~self.status["running"]):
+            lane = int(lane_)
             self._live[lane] = False
             trainer = self.lanes[lane]
             sim = trainer.sim

@@ -34,7 +34,7 @@ import numpy as np
 
 from minerail.config import Config
 from minerail.control import states as st
-from minerail.errors import ConfigError
+from minerail.errors import ConfigError, SimulationError
 
 ORACLE_SEED_STREAM = 1103  # scenarios of the search: default_rng([seed, 1103, i])
 
@@ -153,6 +153,9 @@ def search_oracle(cfg: Config, mu0: float | None = None, family: str | None = No
         if log is not None:
             log(f"oracle search {it + 1}/{iterations}: best {scores.max():.1f}, elite mean "
                 f"{scores[order].mean():.1f}, best so far {best_score:.1f}")
+    if best_q is None:  # every candidate scored nan
+        raise SimulationError("the oracle search scored no candidate table (every score was "
+                              "not a number)")
     return {"q": best_q, "torques_nm": table_torques(best_q, scorer.grid).tolist(),
             "score": best_score, "history": history, "seconds": time.perf_counter() - t0,
             "settings": {"mu0": mu0, "family": family, "scenarios": scenarios,

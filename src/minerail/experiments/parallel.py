@@ -132,6 +132,7 @@ def _run_local(jobs, workers, on_progress, on_done) -> dict[str, Any]:
     stop = threading.Event()
 
     def pump() -> None:
+        assert manager_q is not None  # the pump runs only with on_progress
         while not stop.is_set():
             try:
                 _, n = manager_q.get(timeout=0.1)
@@ -159,7 +160,7 @@ def _run_local(jobs, workers, on_progress, on_done) -> dict[str, Any]:
             pool.close()
             pool.join()
     finally:
-        if pumper is not None:
+        if pumper is not None and manager_q is not None and on_progress is not None:
             stop.set()
             pumper.join(timeout=5.0)
             while True:  # what the workers flushed as they exited

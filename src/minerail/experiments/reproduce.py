@@ -155,7 +155,8 @@ def take_recorded(out: Path, given: dict[str, Any], recorded: dict[str, Any],
     return settings
 
 
-def resumed_config(out: Path, config: str | None, overrides: list[str], raw: dict[str, Any],
+def resumed_config(out: Path, config: str | Config | None, overrides: list[str],
+                   raw: dict[str, Any],
                    config_hash: str | None, hash_of: Callable[[Config], str] | None = None,
                    prepare: Callable[[Config], Config] | None = None) -> Config:
     """A resume's config: the run's (``raw``) when ``config`` is None, with ``overrides``

@@ -9,6 +9,7 @@ and 95 % intervals over seeds.
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import itertools
 import json
@@ -144,6 +145,11 @@ def cells(base_raw: dict, grid: dict[str, list[Any]]) -> list[tuple[dict[str, An
     return out
 
 
+def _run_label(cell: str, _schedule: str, seed: int) -> str:
+    """A training run's label in the sweep's progress: its cell and seed."""
+    return f"{cell}/seed{seed}"
+
+
 def cell_name(overrides: dict[str, Any]) -> str:
     text = ",".join(f"{k.split('.')[-1]}={v}" for k, v in overrides.items())
     digest = hashlib.sha256(json.dumps(overrides, sort_keys=True).encode()).hexdigest()[:8]
@@ -162,8 +168,7 @@ def _jobs(pending_cells, episodes: int, lanes: int, workers: int | None,
     for overrides, cfg, pending in pending_cells:
         name = cell_name(overrides)
         jobs += training_jobs(pending, cfg.raw, episodes, lanes, share, backend,
-                              lambda _sched, seed, name=name: f"{name}/seed{seed}",
-                              prefix=f"{name}/")
+                              functools.partial(_run_label, name), prefix=f"{name}/")
     return jobs
 
 

@@ -24,6 +24,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -275,7 +276,8 @@ def decide_claims(table: pd.DataFrame, ideal: bool | None = None) -> list[dict]:
         ideal = bool(table[table.kind == "brake"].reverses_if_held.any())
 
     # 1 ------------------------------------------------------------------------------------
-    ev, ok = [], True
+    ev: list[dict[str, Any]] = []
+    ok = True
     for tr in TRACKS:
         for t in LARGE_NM:
             a, b = _get(table, tr, 0.2, t), _get(table, tr, 0.4, t)

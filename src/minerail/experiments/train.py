@@ -291,8 +291,9 @@ def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 
     wall0 = time.perf_counter()
     trainer = make_trainer(cfg, run_path, shield)
     backend = getattr(getattr(trainer, "sim", None), "backend", None)
-    if hasattr(backend, "keep_log_in"):  # the FMU's own log stays with the run
-        backend.keep_log_in(out)
+    keep_log_in = getattr(backend, "keep_log_in", None)
+    if keep_log_in is not None:  # the FMU's own log stays with the run
+        keep_log_in(out)
     try:
         return _train_loop(cfg, trainer, out, ident, resume, quiet, progress, wall0, shield,
                            greedy)

@@ -248,7 +248,7 @@ def braking_distance(cfg: PhysicsSetup, speed_mps: float, grade_permille: float 
     if brakes not in bt.BRAKES:
         raise ValueError(f"brakes = {brakes!r}; allowed: {', '.join(bt.BRAKES)}")
     grade_given = grade_permille is not None
-    grade = float(grade_permille) if grade_given else worst_grade(cfg.track)
+    grade = worst_grade(cfg.track) if grade_permille is None else float(grade_permille)
     mu_dry = cfg.adhesion.mu0 if mu0 is None else float(mu0)
     mu = sanded_mu0(mu_dry) if sanding else mu_dry
     consist = (man_riding_consist(cfg.consist, people_cars, people_car_mass_kg)
@@ -261,7 +261,8 @@ def braking_distance(cfg: PhysicsSetup, speed_mps: float, grade_permille: float 
     limit = LIMITS_M[load]
     stopped = bool(ok and math.isfinite(t_stop))
     d = float(dist) if stopped else None
-    runs, lo_hi = {}, None
+    runs: dict[str, float | None] = {}
+    lo_hi: tuple[float, float] | None = None
     if band and stopped:
         veh = cfg.vehicle
 
@@ -279,7 +280,8 @@ def braking_distance(cfg: PhysicsSetup, speed_mps: float, grade_permille: float 
                                        max_time_s, t_e, t_h)
             runs[name] = float(x) if okx and math.isfinite(tx) else None
         got = [x for x in runs.values() if x is not None]
-        lo_hi = (min([d, *got]), max([d, *got])) if len(got) == len(runs) else (d, math.inf)
+        dd = float(dist)  # stopped: d is this
+        lo_hi = (min([dd, *got]), max([dd, *got])) if len(got) == len(runs) else (dd, math.inf)
     verdict_ = verdict(d, lo_hi, limit)
     return {"braking_distance_m": d,
             "stop_time_s": float(t_stop) if stopped else None,
@@ -319,7 +321,8 @@ def braking_sweep(cfg: PhysicsSetup, speeds=(1.0, 2.0, 2.83), grades=(0.0, -5.0,
 
     rows = []
     for n in cars:
-        c = dataclasses.replace(cfg, consist=dataclasses.replace(cfg.consist, cars=int(n)))
+        c = dataclasses.replace(cfg,  # type: ignore[type-var]  # a Config: a dataclass
+                                consist=dataclasses.replace(cfg.consist, cars=int(n)))
         for mu in mus:
             for g in grades:
                 for v in speeds:
