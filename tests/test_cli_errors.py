@@ -110,6 +110,18 @@ def test_a_bug_is_still_one_line(capsys, monkeypatch):
     assert code == 1 and "internal error" in one_line(err) and "MINERAIL_DEBUG" in err
 
 
+def test_every_command_module_is_registered():
+    """cli.command_modules imports the subcommands' modules with plain imports (so that
+    import-linter sees them), in name order; none under minerail.commands is left out."""
+    import pkgutil
+
+    import minerail.commands as pkg
+
+    names = sorted(m.name for m in pkgutil.iter_modules(pkg.__path__)
+                   if not m.name.startswith("_"))
+    assert [m.__name__.rsplit(".", 1)[1] for m in cli.command_modules()] == names
+
+
 @pytest.mark.parametrize("command", [["report"], ["animate", "--episode", "1"], ["compare"],
                                      ["export", "--xlsx", "x.xlsx"]])
 def test_damaged_records_are_one_line_exit_2(command, tmp_path, capsys, monkeypatch):

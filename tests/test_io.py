@@ -42,3 +42,41 @@ def test_json_and_npz(tmp_path):
     mio.atomic_write(tmp_path / "t.npz", mio.npz_bytes(arrays))
     back = mio.load_npz(tmp_path / "t.npz")
     assert sorted(back) == ["n", "q"] and np.array_equal(back["q"], arrays["q"])
+
+
+def test_atomic_output_renames_a_whole_file_and_leaves_nothing_on_an_error(tmp_path):
+    import pytest
+
+    dest = tmp_path / "sub" / "out.bin"
+    with mio.atomic_output(dest) as tmp:
+        assert tmp.parent == dest.parent and tmp.name.startswith(".out.bin.")
+        tmp.write_bytes(b"new")
+    assert dest.read_bytes() == b"new"
+    with pytest.raises(RuntimeError), mio.atomic_output(dest) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("the disk filled up")
+    assert dest.read_bytes() == b"new" and sorted(p.name for p in dest.parent.iterdir()) == \
+        ["out.bin"]
+
+
+def test_atomic_output_can_keep_the_files_own_name(tmp_path):
+    """For a writer that records the file's name in the file (torch.save names its archive
+    after it): the temporary file has the name, in a hidden folder beside ``path``."""
+    import os
+    import stat
+
+    import pytest
+
+    dest = tmp_path / "policy.pt"
+    with mio.atomic_output(dest, keep_name=True) as tmp:
+        assert tmp.name == "policy.pt" and tmp.parent.parent == tmp_path
+        assert tmp.parent.name.startswith(".policy.pt.") and tmp.exists()
+        tmp.write_bytes(b"weights")
+    assert dest.read_bytes() == b"weights" and os.listdir(tmp_path) == ["policy.pt"]
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(dest.stat().st_mode) == 0o666 & ~mask
+    with pytest.raises(RuntimeError), mio.atomic_output(dest, keep_name=True) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("the disk filled up")
+    assert dest.read_bytes() == b"weights" and os.listdir(tmp_path) == ["policy.pt"]

@@ -67,6 +67,12 @@ def test_tiny_training_saves_and_evaluates(algo, tmp_path):
     assert type(policy).__name__ == {"dqn": "DQNPolicy", "ppo": "ActorCriticPolicy",
                                      "sac": "SACPolicy"}[algo]
     assert manifest["files"]["policy_sha256"]
+    # written atomically (minerail.io.atomic_output), the weights' archive still named after
+    # the file as by a torch.save to it, no temporary left behind
+    import zipfile
+
+    assert zipfile.ZipFile(run / "policy.pt").namelist()[0].startswith("policy/")
+    assert not [p.name for p in run.iterdir() if p.name.startswith(".")]
     rngs = [np.random.default_rng(s) for s in (5, 6)]
     rows = evaluate_batch(run, cfg, rngs, "standing", 0.3)
     assert len(rows) == 2

@@ -54,10 +54,9 @@ def ensure_fresh_cache() -> bool:
                     dropped = True
                 except OSError:
                     pass
-        stamp.parent.mkdir(exist_ok=True)
-        tmp = stamp.with_name(f".{_STAMP}.{os.getpid()}")
-        tmp.write_text(digest)
-        os.replace(tmp, stamp)
+        from minerail.io import atomic_write_text  # only here: most imports never write
+
+        atomic_write_text(stamp, digest)
         return dropped
     except OSError:  # a read-only install: numba falls back to its own cache rules
         return False

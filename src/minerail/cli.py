@@ -1,5 +1,6 @@
 """The ``minerail`` command line: parses and dispatches; each subcommand lives in its own module
-under :mod:`minerail.commands` (found automatically) and imports its heavy parts lazily.
+under :mod:`minerail.commands` (listed in :func:`command_modules`) and imports its heavy parts
+lazily.
 
 One error path for every command (:func:`main`): a failure the user caused (a config value, a
 number, a path, a damaged record, a missing extra) is one line naming the field or file and what
@@ -12,9 +13,7 @@ from __future__ import annotations
 
 import argparse
 import errno
-import importlib
 import os
-import pkgutil
 import sys
 from typing import NoReturn
 
@@ -39,6 +38,31 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def command_modules() -> tuple:
+    """The modules of the subcommands, in name order (the order of ``minerail --help``): plain
+    imports, so that the import graph (import-linter) sees them; a new command module is added
+    here (tests/test_cli_errors.py checks that none is left out)."""
+    from minerail.commands import (
+        animate,
+        braking_distance,
+        compare,
+        config,
+        evaluate,
+        export,
+        fmu,
+        report,
+        reproduce,
+        sensitivity,
+        simulate,
+        sweep,
+        torque_study,
+        train,
+    )
+
+    return (animate, braking_distance, compare, config, evaluate, export, fmu, report,
+            reproduce, sensitivity, simulate, sweep, torque_study, train)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="minerail",
@@ -51,12 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"minerail {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    import minerail.commands as pkg
-
-    for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"minerail.commands.{info.name}")
+    for module in command_modules():
         module.register(sub)
     return parser
 

@@ -59,26 +59,40 @@ def _fsync_folder(folder: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | Path) -> Iterator[Path]:
+def atomic_output(path: str | Path, keep_name: bool = False) -> Iterator[Path]:
     """A temporary file beside ``path`` (same folder, hidden name) for a writer that needs a
     file name (a zip, a GIF, an FMU); when the block ends it is fsynced and renamed over
     ``path``, then the folder fsynced; on any error it is removed and ``path`` is untouched.
     ``path`` is never opened: a link there is replaced by the new file, never written
-    through."""
+    through. With ``keep_name`` the temporary file has ``path``'s own name, in a hidden
+    temporary folder beside it, for a writer that records the file's name in the file
+    (``torch.save`` names its archive after the file)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name[:200]}.", suffix=".tmp")
-    os.close(fd)
+    prefix = f".{path.name[:200]}."
+    folder = None
+    if keep_name:
+        folder = tempfile.mkdtemp(dir=path.parent, prefix=prefix, suffix=".tmp")
+        tmp = os.path.join(folder, path.name)
+        os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+    else:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=".tmp")
+        os.close(fd)
     try:
-        yield Path(tmp)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file normal permissions
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+        try:
+            yield Path(tmp)
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file normal permissions
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+    finally:
+        if folder is not None:
+            with contextlib.suppress(OSError):
+                os.rmdir(folder)
     _fsync_folder(path.parent)
 
 

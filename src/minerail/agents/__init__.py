@@ -8,7 +8,7 @@ Public API (imported lazily)::
 
 from __future__ import annotations
 
-import importlib
+from typing import Any
 
 _EXPORTS = {
     "exploration": "minerail.agents.schedules",
@@ -25,8 +25,20 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
+    # plain imports, function-local (the package loads its submodules on first use), so that
+    # the import graph (import-linter) sees them
     module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'minerail.agents' has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
+    if module == "minerail.agents.schedules":
+        from minerail.agents import schedules
+
+        return getattr(schedules, name)
+    if module == "minerail.agents.qlearning":
+        from minerail.agents import qlearning
+
+        return getattr(qlearning, name)
+    if module == "minerail.agents.qtable":
+        from minerail.agents import qtable
+
+        return getattr(qtable, name)
+    raise AttributeError(f"module 'minerail.agents' has no attribute {name!r}")

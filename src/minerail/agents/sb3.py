@@ -264,10 +264,16 @@ def _policy_spaces(cfg: Config, algo: str, near: int, action: str | None = None)
 
 
 def save_policy(model, path: str | Path) -> None:
-    """The policy network's weights alone (a ``state_dict`` of tensors, ``torch.save``)."""
+    """The policy network's weights alone (a ``state_dict`` of tensors, ``torch.save``),
+    written atomically; the temporary file has the file's own name, which ``torch.save``
+    names its archive after (``policy/data.pkl`` ...), so the bytes are those of a save to
+    ``path`` itself."""
     import torch
 
-    torch.save({k: v.detach().cpu() for k, v in model.policy.state_dict().items()}, path)
+    from minerail.io import atomic_output
+
+    with atomic_output(path, keep_name=True) as tmp:
+        torch.save({k: v.detach().cpu() for k, v in model.policy.state_dict().items()}, tmp)
 
 
 def load_agent(run_dir: str | Path):

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from minerail.errors import ConfigError
-from minerail.io import pyplot
+from minerail.io import atomic_save_figure, pyplot
 from minerail.physics import dynamics as dyn
 
 TRACE_SUFFIXES = (".csv", ".parquet")
@@ -177,12 +177,6 @@ def speed_time_axes(ax, curves: Iterable[tuple[str, np.ndarray, np.ndarray, dict
 
 def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     """Save a figure as PNG atomically and close it."""
-    import io
-
-    from minerail.io import atomic_write
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    atomic_save_figure(path, fig, dpi=dpi)
     pyplot().close(fig)
-    atomic_write(Path(path), buf.getvalue())
     return Path(path)

@@ -3,13 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 
 from minerail.commands._common import add_config_options, add_quiet, subparser
 from minerail.io import print_json
-
-MATRIX = "minerail.experiments.matrix"
 
 
 def register(sub) -> None:
@@ -34,30 +30,17 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--matrix", action="store_true",
                    help="the robustness matrix: every controller x mu0 x scenario family "
-                   f"({MATRIX})")
+                   "(minerail.experiments.matrix)")
     add_quiet(p)
     _matrix_arguments(p)
     p.set_defaults(func=_run)
 
 
 def _matrix_arguments(p: argparse.ArgumentParser) -> None:
-    """Let the matrix module add its own options, if it is installed and offers them."""
-    try:
-        if importlib.util.find_spec(MATRIX) is None:
-            return
-        module = importlib.import_module(MATRIX)
-    except Exception:  # a broken optional module must not break every other command
-        return
-    add = getattr(module, "add_arguments", None)
-    if add is not None:
-        add(p.add_argument_group("--matrix options"))
+    """The matrix module's own options."""
+    from minerail.experiments.matrix import add_arguments
 
-
-def _matrix_default_out() -> str:
-    try:
-        return importlib.import_module(MATRIX).DEFAULT_OUT
-    except (ImportError, AttributeError):
-        return "."  # the matrix module is missing: refused below, with its own message
+    add_arguments(p.add_argument_group("--matrix options"))
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -65,18 +48,17 @@ def _run(args: argparse.Namespace) -> int:
     from minerail.errors import ConfigError
 
     if args.matrix:
-        check_out_dir(args.out if args.out is not None else _matrix_default_out())
+        from minerail.experiments import matrix
+
+        check_out_dir(args.out if args.out is not None else matrix.DEFAULT_OUT)
     elif args.out is not None:
         check_out_file(args.out, "--out", (".parquet",))
     check_count("--episodes", args.episodes, 1, MAX_EPISODES)
     check_count("--seed", args.seed, 0, 2**63 - 1)
     if args.matrix:
-        try:
-            module = importlib.import_module(MATRIX)
-        except ModuleNotFoundError as exc:
-            raise ConfigError(f"--matrix needs {MATRIX}, which is not available here "
-                              f"({exc}).") from None
-        return int(module.main(args) or 0)
+        from minerail.experiments import matrix
+
+        return int(matrix.main(args) or 0)
     if not args.qtable:
         raise ConfigError("--qtable FILE is required (or --matrix).")
     if args.episodes < 1:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import zipfile
 from collections.abc import Callable, Iterator
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -174,11 +175,11 @@ def _rows_xml(batch, first_row: int) -> bytes:
     return "".join(rows.to_pylist()).encode("utf-8")
 
 
-def _sheet_parts(frame: Path) -> dict[str, str]:
+def _sheet_parts(frame: bytes) -> dict[str, str]:
     """{sheet name: its part in the zip} of the workbook openpyxl wrote."""
     import xml.etree.ElementTree as ET
 
-    with zipfile.ZipFile(frame) as zf:
+    with zipfile.ZipFile(BytesIO(frame)) as zf:
         book = ET.fromstring(zf.read("xl/workbook.xml"))
         rels = ET.fromstring(zf.read("xl/_rels/workbook.xml.rels"))
     target = {r.get("Id", ""): r.get("Target", "")
@@ -190,9 +191,9 @@ def _sheet_parts(frame: Path) -> dict[str, str]:
     return parts
 
 
-def _write_frame(path: Path, tables: list[_Table], manifest: dict, empty: dict) -> None:
-    """The workbook without the table rows: every sheet, the tables' headers (with the notes
-    of their columns), the manifest and the notes."""
+def _frame(tables: list[_Table], manifest: dict, empty: dict) -> bytes:
+    """The workbook without the table rows (a few kB, in memory): every sheet, the tables'
+    headers (with the notes of their columns), the manifest and the notes."""
     import json
 
     from openpyxl import Workbook
@@ -226,16 +227,19 @@ def _write_frame(path: Path, tables: list[_Table], manifest: dict, empty: dict) 
     for (sheet, col), counts in sorted(empty.items()):
         ws.append([sheet, col, counts.get("+inf", 0), counts.get("-inf", 0),
                    counts.get("nan", 0), NOTES.get(col, "empty cells: not a finite number")])
-    wb.save(path)
+    buf = BytesIO()
+    wb.save(buf)
+    return buf.getvalue()
 
 
-def _fill(frame: Path, dest: Path, tables: list[_Table], tick: Callable[[int], None]) -> None:
-    """Copy the workbook ``frame`` to ``dest`` with the rows of ``tables`` in their sheets."""
+def _fill(frame: bytes, out: zipfile.ZipFile, tables: list[_Table],
+          tick: Callable[[int], None]) -> None:
+    """Copy the workbook ``frame`` into the zip ``out`` with the rows of ``tables`` in their
+    sheets."""
     parts = _sheet_parts(frame)
     by_part = {parts[name]: (table, i) for table in tables
                for i, name in enumerate(table.sheets)}
-    with zipfile.ZipFile(frame) as src, \
-            zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as out:
+    with zipfile.ZipFile(BytesIO(frame)) as src:
         batches = {id(t): t.batches() for t in tables}
         pending: dict[int, tuple[int, Any] | None] = {}
         for info in src.infolist():
@@ -295,13 +299,10 @@ def export_workbook(run_dir: Path, out: Path, traces: bool = True,
                       unit="row", quiet=quiet) as bar:
         for table in tables:
             _count_non_finite(table, empty, bar.update)
-        with atomic_output(out) as tmp:
-            frame = tmp.with_name(tmp.name[:-len(".tmp")] + ".frame.tmp")
-            try:
-                _write_frame(frame, tables, manifest, empty)
-                _fill(frame, tmp, tables, bar.update)
-            finally:
-                frame.unlink(missing_ok=True)
+        frame = _frame(tables, manifest, empty)
+        with atomic_output(out) as tmp, \
+                zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as book:
+            _fill(frame, book, tables, bar.update)
     sheets = {t.base: t.sheets for t in tables}
     sheets["manifest"] = ["manifest"]
     rows = {s: n for t in tables for s, n in t.sheet_rows.items()}

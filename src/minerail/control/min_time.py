@@ -345,7 +345,7 @@ def centred_ramps(u: np.ndarray, rate: float) -> np.ndarray:
 def profiles_figure(cfg: TaskSetup, mus, path, use_brake: bool = False) -> dict[float, float]:
     """Plot the minimum-time profiles of ``cfg`` at each mu0 in ``mus`` into ``path`` (PNG);
     returns {mu0: T_min}."""
-    from minerail.io import pyplot
+    from minerail.io import atomic_save_figure, pyplot
 
     plt = pyplot()
 
@@ -364,6 +364,6 @@ def profiles_figure(cfg: TaskSetup, mus, path, use_brake: bool = False) -> dict[
     ax.set_title(f"Minimum-time profiles, {cfg.name} route (action range, {brake} hydraulic "
                  "brake)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    atomic_save_figure(path, fig, dpi=130)
     plt.close(fig)
     return out

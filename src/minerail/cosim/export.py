@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from minerail.errors import ConfigError
+from minerail.io import atomic_output, atomic_write_text
 from minerail.physics.setup import PhysicsSetup
 from minerail.records import to_dict
 
@@ -94,7 +95,7 @@ def build_jit_cache(extra: Path, timeout_s: float = 1800.0) -> list[Path]:
         raise ConfigError(f"compiling the FMU's physics failed: {tail}")
     times = {p.relative_to(root).as_posix(): [p.stat().st_mtime_ns, p.stat().st_size]
              for p in sorted(root.rglob("*.py")) if "__pycache__" not in p.parts}
-    (extra / SOURCES_FILE).write_text(json.dumps(times, indent=0, sort_keys=True))
+    atomic_write_text(extra / SOURCES_FILE, json.dumps(times, indent=0, sort_keys=True))
     return sorted(p for p in root.rglob("__pycache__/*")
                   if p.suffix in (".nbi", ".nbc") or p.name.endswith(".sha256"))
 
@@ -130,8 +131,6 @@ def _publish(built: Path, dest: Path) -> Path:
     """Put the finished FMU ``built`` at ``dest`` atomically: a copy beside ``dest``, renamed
     over it, so a valid FMU there stays whole on a full disk and a link there is replaced,
     never written through."""
-    from minerail.io import atomic_output
-
     with atomic_output(dest) as tmp:
         shutil.copyfile(built, tmp)
     return dest
@@ -183,7 +182,7 @@ def export_fmu(cfg: PhysicsSetup, dest: str | Path, script: str | Path | None = 
         shutil.copy2(script, staged)
         extra = stage / "extra"
         extra.mkdir()
-        (extra / CONFIG_FILE).write_text(json.dumps(physics_mapping(cfg), indent=1))
+        atomic_write_text(extra / CONFIG_FILE, json.dumps(physics_mapping(cfg), indent=1))
         files = [extra / CONFIG_FILE]
         cache: list[Path] = []
         if bundle_sources:

@@ -104,12 +104,16 @@ def _import_dynamics(resources: str):
     the variable when it is imported and picks a function's cache folder when the function is
     decorated, so both are covered: the variable is hidden while numba and the physics are
     imported, and the setting of a numba the host imported already is blanked meanwhile. A
-    minerail the host has installed (found first) keeps the host's settings."""
-    import importlib.util
+    minerail the host has installed (found first) keeps the host's settings.
 
-    spec = importlib.util.find_spec("minerail")
-    bundled = "minerail" not in sys.modules and spec is not None and spec.origin is not None \
-        and os.path.abspath(spec.origin).startswith(os.path.abspath(resources) + os.sep)
+    The (empty) physics package is imported first, to see where minerail comes from; that
+    imports no numba (minerail's ``__init__`` checks the stamp of the numba cache and
+    registers the environments)."""
+    imported = "minerail" in sys.modules
+    import minerail.physics as package
+
+    bundled = not imported and package.__file__ is not None \
+        and os.path.abspath(package.__file__).startswith(os.path.abspath(resources) + os.sep)
     if not bundled:
         from minerail.physics import dynamics
 

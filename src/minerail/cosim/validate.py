@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -239,8 +240,7 @@ def _platform_binary(path: str, md) -> None:
 
     ident = md.coSimulation.modelIdentifier
     folder = platform if md.fmiVersion.startswith("2") else platform_tuple
-    ext = {"linux": ".so", "darwin": ".dylib", "win32": ".dll"}.get(
-        __import__("sys").platform, ".so")
+    ext = {"linux": ".so", "darwin": ".dylib", "win32": ".dll"}.get(sys.platform, ".so")
     with zipfile.ZipFile(path) as zf:
         names = zf.namelist()
     want = f"binaries/{folder}/{ident}{ext}"

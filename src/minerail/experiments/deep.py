@@ -39,7 +39,14 @@ from minerail.envs.mine_loco import check_start_spread, episode_steps
 from minerail.envs.vector import MineLocoVectorEnv
 from minerail.errors import ConfigError
 from minerail.experiments.runio import environment_record
-from minerail.io import atomic_write_json, file_sha256, pyplot, write_parquet
+from minerail.io import (
+    atomic_output,
+    atomic_save_figure,
+    atomic_write_json,
+    file_sha256,
+    pyplot,
+    write_parquet,
+)
 
 EVAL_EPISODES = 5
 METRICS = "metrics.parquet"
@@ -167,7 +174,8 @@ def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs
     if curve_points and (not curve or curve[-1]["env_steps"] != venv.venv.env_steps):
         point()
     train_s = time.perf_counter() - t0
-    model.save(out / MODEL_FILE)  # SB3's format, to resume with SB3; never loaded here
+    with atomic_output(out / MODEL_FILE) as tmp:
+        model.save(tmp)  # SB3's format, to resume with SB3; never loaded here
     manifest["kept"] = {"rule": keep, "curve_point": None, "env_steps": venv.venv.env_steps}
     if best:
         model.policy.load_state_dict(best["weights"])
@@ -267,7 +275,7 @@ def curve_figure(frame, path: str | Path, title: str) -> None:
     a2.plot(x, frame["mean_return"], "o-", color="C2")
     a2.set(xlabel="environment steps (millions)", ylabel="mean return (greedy)",
            title=f"{int(frame['episodes'].iloc[0])} fixed scenarios")
-    fig.savefig(path, dpi=110)
+    atomic_save_figure(path, fig, dpi=110)
     plt.close(fig)
 
 
@@ -325,8 +333,6 @@ def seeds_figure(run_dirs: Sequence[str | Path], path: str | Path) -> dict[str, 
                 title="greedy return")
     axes[0].title.set_fontsize(10)
     axes[2].legend(loc="lower right", fontsize=8)
-    from minerail.io import atomic_save_figure
-
     atomic_save_figure(Path(path), fig, dpi=110)
     plt.close(fig)
     return {"figure": str(path), "runs": drawn}

@@ -136,7 +136,7 @@ def _fmt(x, spec: str) -> str:
 def matrix_figure(summary, path: Path) -> None:
     """Heatmaps (controllers x family and mu0) of reached %, trip time / T_min, violation
     rate and collision rate."""
-    from minerail.io import pyplot
+    from minerail.io import atomic_save_figure, pyplot
 
     plt = pyplot()
 
@@ -172,7 +172,7 @@ def matrix_figure(summary, path: Path) -> None:
         ax.set_title(title, fontsize=10)
         fig.colorbar(im, ax=ax, shrink=0.8)
     fig.suptitle("Robustness matrix: controller x obstacle family / mu0", fontsize=11)
-    fig.savefig(path, dpi=130)
+    atomic_save_figure(path, fig, dpi=130)
     plt.close(fig)
 
 
@@ -347,7 +347,7 @@ def run_matrix(opts: dict[str, Any]) -> dict[str, Any]:
     from minerail.control.min_time import profiles_figure
     from minerail.experiments.parallel import Job, run_jobs
     from minerail.experiments.runio import environment_record
-    from minerail.io import atomic_write_json, write_parquet
+    from minerail.io import atomic_write_json, atomic_write_text, write_parquet
 
     out: Path = opts["out"]
     out.mkdir(parents=True, exist_ok=True)
@@ -400,9 +400,9 @@ def run_matrix(opts: dict[str, Any]) -> dict[str, Any]:
     summary = summarise(frame)
     write_parquet(out / "episodes.parquet", frame)
     write_parquet(out / "summary.parquet", summary)
-    summary.to_csv(out / "summary.csv", index=False, float_format="%.6g")
+    atomic_write_text(out / "summary.csv", summary.to_csv(index=False, float_format="%.6g"))
     table = markdown_table(summary)
-    (out / "summary.md").write_text(table + "\n")
+    atomic_write_text(out / "summary.md", table + "\n")
     matrix_figure(summary, out / "matrix.png")
     manifest = {
         "kind": "minerail-matrix", "config": cfg.to_dict(), "config_hash": cfg.hash(),

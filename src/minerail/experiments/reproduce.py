@@ -16,6 +16,7 @@ Run folder::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -35,7 +36,14 @@ from minerail.experiments import runio
 from minerail.experiments.checkpoint import checkpoint_episode
 from minerail.experiments.manifest import command_line, git_commit, package_versions
 from minerail.experiments.parallel import Job, default_workers, run_jobs
-from minerail.io import atomic_write_json, check_folder, read_manifest, strict_json, write_parquet
+from minerail.io import (
+    atomic_output,
+    atomic_write_json,
+    check_folder,
+    read_manifest,
+    strict_json,
+    write_parquet,
+)
 
 DONE_MARK = "done.json"
 
@@ -476,41 +484,35 @@ def _verified_runs(cfg: Config, opts: ReproduceOptions, out: Path, seeds: list[i
 
 def gather(out: Path, schedules, seeds) -> pd.DataFrame:
     """Concatenate the runs' metrics (returned) and stream their traces into
-    ``traces.parquet`` one run at a time (traces are large; memory stays flat)."""
+    ``traces.parquet`` one run at a time (traces are large; memory stays flat), written
+    atomically (:func:`minerail.io.atomic_output`: on an error, e.g. a full disk, no partial
+    file is left behind); no file if no run has traces."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    mframes = []
-    tmp = out / ".traces.parquet.tmp"
-    writer = None
-    try:
-        for schedule in schedules:
-            for seed in seeds:
-                run_dir = out / "runs" / run_name(schedule, seed)
-                mframes.append(_tagged(pd.read_parquet(run_dir / "metrics.parquet"), schedule,
-                                       seed))
-                tp = run_dir / "traces.parquet"
-                if not tp.exists():
-                    continue
-                table = pa.Table.from_pandas(_tagged(pd.read_parquet(tp), schedule, seed),
-                                             preserve_index=False)
-                if writer is None:
-                    writer = pq.ParquetWriter(tmp, table.schema)
-                writer.write_table(table.cast(writer.schema))
-    except BaseException:  # e.g. the disk filled up: leave no partial file behind
-        if writer is not None:
-            try:
-                writer.close()
-            except OSError:
-                pass
+    runs = [(schedule, seed, out / "runs" / run_name(schedule, seed)) for schedule in schedules
+            for seed in seeds]
+    mframes = [_tagged(pd.read_parquet(run_dir / "metrics.parquet"), schedule, seed)
+               for schedule, seed, run_dir in runs]
+    traced = [(schedule, seed, run_dir / "traces.parquet") for schedule, seed, run_dir in runs
+              if (run_dir / "traces.parquet").exists()]
+    if traced:
+        with atomic_output(out / "traces.parquet") as tmp:
             writer = None
-        tmp.unlink(missing_ok=True)
-        raise
-    finally:
-        if writer is not None:
-            writer.close()
-    if writer is not None:
-        tmp.replace(out / "traces.parquet")
+            try:
+                for schedule, seed, tp in traced:
+                    table = pa.Table.from_pandas(_tagged(pd.read_parquet(tp), schedule, seed),
+                                                 preserve_index=False)
+                    if writer is None:
+                        writer = pq.ParquetWriter(tmp, table.schema)
+                    writer.write_table(table.cast(writer.schema))
+            except BaseException:
+                if writer is not None:
+                    with contextlib.suppress(OSError):
+                        writer.close()
+                raise
+            if writer is not None:
+                writer.close()
     return pd.concat(mframes, ignore_index=True)
 
 

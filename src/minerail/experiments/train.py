@@ -15,7 +15,6 @@ Seeds: the scenario generator is ``numpy.random.default_rng(seed)`` (what
 
 from __future__ import annotations
 
-import importlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -56,7 +55,9 @@ class GymTrainer:
 
         env = make(config=cfg, mu0=mu0)
         if shield:
-            env = _shield_module().wrap_env(env, cfg)
+            from minerail.control.shield import wrap_env
+
+            env = wrap_env(env, cfg)
         self.env = env
         base = env.unwrapped
         self.sim = base.sim
@@ -102,17 +103,6 @@ class GymTrainer:
 
     def close(self) -> None:
         self.env.close()
-
-
-def _shield_module():
-    try:
-        mod = importlib.import_module("minerail.control.shield")
-    except ModuleNotFoundError as exc:
-        raise ConfigError(f"--shield needs minerail.control.shield, which is not available "
-                          f"here ({exc}).") from None
-    if not hasattr(mod, "wrap_env"):
-        raise ConfigError("--shield: minerail.control.shield has no wrap_env(env, cfg).")
-    return mod
 
 
 def choose_path(cfg: Config, requested: str | None, shield: bool) -> str:
@@ -672,7 +662,7 @@ def _train_deep(cfg: Config, algo: str, seed: int, out: Path, timesteps: int | N
                 start_spread: float | None = None, keep: str | None = None,
                 action: str | None = None) -> dict[str, Any]:
     try:
-        deep = importlib.import_module("minerail.experiments.deep")
+        from minerail.experiments import deep
     except ModuleNotFoundError as exc:
         raise ConfigError(f"--algo {algo} needs minerail.experiments.deep and the 'deep' extra "
                           f"(pip install 'minerail[deep]'); missing: {exc.name}.") from None
