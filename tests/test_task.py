@@ -298,6 +298,14 @@ def test_objective_terms():
     assert _obj(20.0, 2.83)[1]["overspeed"] == 0.0
     a, b = (_obj(20.0, 2.83 + e)[1]["overspeed"] for e in (1e-3, 2e-3))
     assert b == pytest.approx(2 * a) and a < 0.0
+    # the optional price per second over a limit: rises linearly over the ramp, then flat
+    # (besides the price of the excess), so that riding a hair over a limit is not free
+    ramp = task_params(load_config("paper", overrides=["reward.overspeed_cost_per_s=20",
+                                                       "reward.overspeed_ramp_mps=0.01"]))
+    per_s = [-_obj(20.0, 2.83 + e, task=ramp)[1]["overspeed"] / DT for e in
+             (0.0, 0.0025, 0.005, 0.01, 0.1)]
+    assert per_s == pytest.approx([0.0, 5.0 + 20 * 0.0025, 10.0 + 20 * 0.005, 20.0 + 20 * 0.01,
+                                   20.0 + 20 * 0.1])
     # arrival: the bonus less the stopping error; the shaping ends at Phi(terminal) = 0
     t = _obj(149.8, 0.0, end=END_DESTINATION)[1]
     assert t["terminal"] == pytest.approx(r.arrival_bonus - r.stop_error_cost_per_m * 0.2)

@@ -139,9 +139,10 @@ def hyperparameters(algo: str) -> dict[str, Any]:
       policy's initial log standard deviation is -1.5 (a torque noise of 0.22 x 300 N m):
       with SB3's constant rate and log std 0, unshielded greedy policies crept at 1 m/s
       (300 N m of noise per decision makes holding a speed within 0.15 m/s of the limit
-      impossible, and overspeed costs 100 per m/s per second), and with the constant rate
-      the greedy arrival of the learning curve flipped between 0 and 100 % from one point to
-      the next; with both, three seeds arrived on every new scenario (docs/learning.md).
+      impossible, and the eq. 7 reading of those runs priced overspeed at 100 per m/s per
+      second), and with the constant rate the greedy arrival of the learning curve flipped
+      between 0 and 100 % from one point to the next; with both, three seeds arrived on
+      every new scenario (docs/learning.md).
     - SAC and DQN share the discount, reward scale, repeat, features and spread starts; SAC
       arrived with SB3's other defaults; DQN's settings are below.
     """

@@ -5,8 +5,11 @@ plus a potential-based shaping term that telescopes (so it cannot change which p
 optimal):
 
 ``time``       -time_cost_per_s per second of the run.
-``overspeed``  -overspeed_cost * max(0, |v| - limit) per second: continuous in the excess, no
-               band edges; priced far above the time a second over a limit can save.
+``overspeed``  -(overspeed_cost * e + overspeed_cost_per_s * min(1, e / overspeed_ramp_mps))
+               per second, e = max(0, |v| - limit): continuous in the excess, no band edges;
+               priced far above the time a second over a limit can save. The second part
+               (0 by default) prices the time over a limit itself, reached over a ramp of
+               overspeed_ramp_mps so that it stays continuous.
 ``terminal``   arrival: +arrival_bonus - stop_error_cost_per_m * |x - destination|;
                a failure: -(failure_cost + severity + time_cost_per_s x the run time it leaves
                unused), the severity impact_cost_per_kj x the kinetic energy at impact
@@ -133,6 +136,8 @@ REWARD_DTYPE = np.dtype([
     ("objective", np.bool_),
     ("time_cost_per_s", np.float64),
     ("overspeed_cost", np.float64),
+    ("overspeed_cost_per_s", np.float64),
+    ("overspeed_ramp_mps", np.float64),
     ("arrival_bonus", np.float64),
     ("stop_error_cost_per_m", np.float64),
     ("failure_cost", np.float64),
@@ -258,7 +263,8 @@ def objective_terms(x, v, limit, dt, end_code, rc, out, remaining_s, phi_prev, p
     out[R_TIME] = -rc.time_cost_per_s * dt
     over = abs(v) - limit
     if over > 0.0:
-        out[R_OVERSPEED] = -rc.overspeed_cost * over * dt
+        out[R_OVERSPEED] = -(rc.overspeed_cost_per_s * min(1.0, over / rc.overspeed_ramp_mps)
+                             + rc.overspeed_cost * over) * dt
     term = 0.0
     if end_code == END_DESTINATION:
         term = rc.arrival_bonus - rc.stop_error_cost_per_m * abs(x - rc.destination_m)

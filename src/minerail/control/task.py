@@ -213,6 +213,12 @@ class RewardParams:
     time_cost_per_s: float = param(1.0, 0.0, 1e6, "objective: cost per second of the run")
     overspeed_cost: float = param(20.0, 0.0, 1e6, "objective: cost per m/s over a limit, per "
                                   "second (both directions)")
+    overspeed_cost_per_s: float = param(0.0, 0.0, 1e6, "objective: cost per second over a "
+                                        "limit once the excess reaches overspeed_ramp_mps "
+                                        "(rising linearly from 0 at the limit; 0: off, "
+                                        "docs/mdp.md)")
+    overspeed_ramp_mps: float = param(0.01, 1e-6, 10.0, "objective: the excess at which the "
+                                      "per-second overspeed cost is reached")
     arrival_bonus: float = param(10.0, 0.0, 1e6, "objective: bonus on stopping in the "
                                  "arrival zone (every arrival already outranks every "
                                  "non-arrival by the run time it saves; a larger bonus, "
@@ -300,6 +306,8 @@ def task_params(cfg: TaskSetup, smoothing_threshold_nm: float | None = None) -> 
                         ("objective", m.reading == "objective"),
                         ("time_cost_per_s", r.time_cost_per_s),
                         ("overspeed_cost", r.overspeed_cost),
+                        ("overspeed_cost_per_s", r.overspeed_cost_per_s),
+                        ("overspeed_ramp_mps", r.overspeed_ramp_mps),
                         ("arrival_bonus", r.arrival_bonus),
                         ("stop_error_cost_per_m", r.stop_error_cost_per_m),
                         ("failure_cost", r.failure_cost),
