@@ -210,7 +210,7 @@ MAX_BASE_DEPTH = 16
 MAX_ACTIONS = 100_001
 
 
-def _deep_merge(into: dict, new: dict) -> None:
+def _deep_merge(into: dict[str, Any], new: dict[str, Any]) -> None:
     for k, v in new.items():
         if isinstance(v, dict) and isinstance(into.get(k), dict):
             _deep_merge(into[k], v)
@@ -218,7 +218,7 @@ def _deep_merge(into: dict, new: dict) -> None:
             into[k] = copy.deepcopy(v)
 
 
-def set_path(raw: dict, dotted: str, value: Any) -> None:
+def set_path(raw: dict[str, Any], dotted: str, value: Any) -> None:
     """Set ``raw[a][b]... = value`` for the dotted key ``a.b...`` (the tables made as needed)."""
     parts = dotted.split(".")
     if not all(p.strip() and p.replace("_", "").replace("-", "").isalnum() for p in parts):

@@ -24,9 +24,9 @@ def param(
     lo: float | None = None,
     hi: float | None = None,
     doc: str = "",
-    choices: tuple | None = None,
+    choices: tuple[Any, ...] | None = None,
     lo_open: bool = False,
-):
+) -> Any:
     """A record field with an allowed range ``[lo, hi]`` (``(lo, hi]`` if ``lo_open``)."""
     nan_ok = isinstance(default, float) and math.isnan(default)  # NaN means "derive it"
     meta = {"lo": lo, "hi": hi, "doc": doc, "choices": choices, "lo_open": lo_open,

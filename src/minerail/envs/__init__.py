@@ -15,7 +15,10 @@ time (``[mdp] run_time_s``; the paper preset: 150 s = 15000 steps of 10 ms, ``pa
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import gymnasium
 
 ENV_ID = "minerail/MineLoco-v1"
 ENV_ID_V0 = "minerail/MineLoco-v0"
@@ -59,7 +62,8 @@ def max_episode_steps(config: Any = "paper") -> int:
     return episode_steps(resolve(config))
 
 
-def make(config: Any = "paper", max_episode_steps: int | None = None, **kwargs: Any):
+def make(config: Any = "paper", max_episode_steps: int | None = None, **kwargs: Any
+         ) -> gymnasium.Env:
     """``gymnasium.make(ENV_ID, config=config, **kwargs)``: truncated at the config's run time,
     or after ``max_episode_steps`` control steps when given (the env's own time limit, so
     that ``info["end_reason"]`` says ``truncated`` there too)."""
@@ -69,7 +73,7 @@ def make(config: Any = "paper", max_episode_steps: int | None = None, **kwargs: 
     return gymnasium.make(ENV_ID, config=config, time_limit_steps=max_episode_steps, **kwargs)
 
 
-def make_vec(num_envs: int, config: Any = "paper", **kwargs: Any):
+def make_vec(num_envs: int, config: Any = "paper", **kwargs: Any) -> gymnasium.vector.VectorEnv:
     """``gymnasium.make_vec(ENV_ID, num_envs, config=config, **kwargs)`` (the native
     :class:`~minerail.envs.vector.MineLocoVectorEnv`), truncated at the config's run time
     unless ``max_episode_steps`` is given."""
@@ -79,7 +83,7 @@ def make_vec(num_envs: int, config: Any = "paper", **kwargs: Any):
     return gymnasium.make_vec(ENV_ID, num_envs=num_envs, config=config, **kwargs)
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name == "MineLocoEnv":
         from minerail.envs.mine_loco import MineLocoEnv
 

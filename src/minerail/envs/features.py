@@ -8,6 +8,7 @@ units and clipped to the finite bounds of :func:`feature_bounds`.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numba as nb
 import numpy as np
@@ -17,6 +18,9 @@ from minerail.control.limits import next_limit_section
 from minerail.control.task import EP_PREV_TORQUE
 from minerail.physics.dynamics import section_index
 from minerail.scenarios.obstacles import O_ACTIVE, O_POS, O_SPEED
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
 FEATURE_NAMES = (
     "position_m",  # front of the locomotive along the route
@@ -69,7 +73,8 @@ def feature_bounds(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
 
 
 @nb.njit(cache=True)
-def features(x, v, track, obs, ep, dest, lo, hi):
+def features(x: float, v: float, track: np.ndarray, obs: np.ndarray, ep: np.ndarray | np.void,
+             dest: float, lo: np.ndarray, hi: np.ndarray) -> npt.NDArray[np.float32]:
     """The continuous observation at position ``x`` and speed ``v``, a new float32 array."""
     out = np.empty(N_FEATURES, dtype=np.float32)
     sec = section_index(track, x, 0)

@@ -11,7 +11,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -20,13 +20,11 @@ from gymnasium import spaces
 from minerail.config import Config, resolve
 from minerail.control import rewards as rw
 from minerail.control import states as st
+from minerail.control.ends import END_NAMES, END_RUNNING, END_TIME_LIMIT
 from minerail.control.limits import GRID_FLOOR, GRID_HALF_EVEN, grid_index
 from minerail.control.sim import Command, TaskSim
 from minerail.control.task import (
     COST_STEP_FIELDS,
-    END_NAMES,
-    END_RUNNING,
-    END_TIME_LIMIT,
     EP_COST_STEP,
     EP_END,
     EP_LAST_GAP,
@@ -40,6 +38,15 @@ from minerail.physics.dynamics import S_SLIDE, S_SPIN
 from minerail.physics.params import AdhesionParams
 from minerail.records import check_value
 
+if TYPE_CHECKING:
+    import numpy.typing as npt
+
+    from minerail.cosim.backend import Backend
+    from minerail.envs.render import Renderer
+
+    #: an observation: a state index (``observation="paper"``) or the float32 feature vector
+    Observation = int | npt.NDArray[np.float32]
+
 OBSERVATION_MODES = ("paper", "continuous")
 ACTION_MODES = ("paper", "continuous", "an integer grid step in Nm")
 _MU0_META = {f.name: f for f in dataclasses.fields(AdhesionParams)}["mu0"].metadata
@@ -50,7 +57,7 @@ _REALS = (int, float, np.integer, np.floating)
 
 def check_mu0(mu0: Any, where: str = "mu0") -> float:
     """``mu0`` validated against ``adhesion.mu0``'s range."""
-    return check_value(where, mu0, _MU0_META, float)
+    return cast(float, check_value(where, mu0, _MU0_META, float))
 
 
 def reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...] = ()
@@ -223,7 +230,7 @@ class MineLocoEnv(gym.Env):
         render_mode: str | None = None,
         smoothing: bool | None = None,
         smoothing_threshold_nm: float | None = None,
-        backend=None,
+        backend: Backend | None = None,
         start_spread: float = 0.0,
         time_limit_steps: int | None = None,
         render_every: int = 1,
@@ -262,7 +269,7 @@ class MineLocoEnv(gym.Env):
         self._tmin = float(m.torque_min_nm)
         self._tmax = float(m.torque_max_nm)
         self._tstep = float(m.torque_step_nm)
-        self._n_actions = grid_index(self._tmax, self._tmin, self._tstep, GRID_HALF_EVEN) + 1
+        self._n_actions: int = grid_index(self._tmax, self._tmin, self._tstep, GRID_HALF_EVEN) + 1
         if self._discrete_action and m.smoothing:
             thr = m.smoothing_threshold_nm
             snapped = max(1, grid_index(thr, 0.0, self._tstep, GRID_FLOOR)) * self._tstep
@@ -307,7 +314,7 @@ class MineLocoEnv(gym.Env):
             self.observation_space = spaces.Box(lo, hi, dtype=np.float32)
         self._continuous_obs = observation == "continuous"
         self._spin_state = self.sim.loco.state if self.sim.builtin else None
-        self._renderer = None
+        self._renderer: Renderer | None = None
         self._trace: list[tuple[float, float]] = []
         self._last = (0, END_NAMES[0], 0.0)
 
@@ -346,7 +353,7 @@ class MineLocoEnv(gym.Env):
         return self._flo, self._fhi
 
     # --- actions -------------------------------------------------------------------------------
-    def torque_of(self, action) -> float:
+    def torque_of(self, action: Any) -> float:
         """The torque (Nm per axle) an action proposes; raises ValueError outside the space."""
         if self._discrete_action:
             i = action
@@ -360,7 +367,8 @@ class MineLocoEnv(gym.Env):
                 raise ValueError(f"action {action!r} is outside {self.action_space}: allowed "
                                  f"integers 0 to {self._n_actions - 1} (torque "
                                  f"{self._tmin:g} + i * {self._tstep:g} Nm).")
-            return self._tmin + i * self._tstep
+            torque: float = self._tmin + i * self._tstep
+            return torque
         if action.__class__ is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
             u = action.item(0)
         else:  # one real number: shape (1,) (or a bare number, what action_of returns)
@@ -381,18 +389,20 @@ class MineLocoEnv(gym.Env):
         u = min(max(u, -1.0), 1.0)
         return self._tmin + 0.5 * (u + 1.0) * (self._tmax - self._tmin)
 
-    def action_of(self, torque_nm: float):
+    def action_of(self, torque_nm: float) -> int | float:
         """The action (grid index, or normalised value) for a torque on the action space."""
         if self._discrete_action:  # the nearest grid torque, halves to even; not clamped
-            return grid_index(torque_nm, self._tmin, self._tstep, GRID_HALF_EVEN)
+            i: int = grid_index(torque_nm, self._tmin, self._tstep, GRID_HALF_EVEN)
+            return i
         return 2.0 * (torque_nm - self._tmin) / (self._tmax - self._tmin) - 1.0
 
     @staticmethod
-    def brake_of(brake_nm) -> float:
+    def brake_of(brake_nm: Any) -> float:
         """The hydraulic brake command of a :class:`Command`, checked: a real number >= 0 (N m
         per axle); raises ValueError otherwise."""
         if brake_nm.__class__ is float and brake_nm >= 0.0:  # the common case, fast
-            return brake_nm
+            brake: float = brake_nm
+            return brake
         if isinstance(brake_nm, _BOOLS) or not isinstance(brake_nm, _REALS) or not (
                 brake_nm >= 0.0):
             raise ValueError(f"Command.brake_nm = {brake_nm!r} must be a real number >= 0 "
@@ -403,7 +413,8 @@ class MineLocoEnv(gym.Env):
     # --- the API -------------------------------------------------------------------------------
     _needs_reset = True  # until a reset succeeds (Gymnasium API: reset before step)
 
-    def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
+              ) -> tuple[Observation, dict[str, Any]]:
         self._needs_reset = True  # cleared when this reset succeeds
         super().reset(seed=seed)
         scenario, mu0 = reset_options(options, ("start",))
@@ -415,7 +426,7 @@ class MineLocoEnv(gym.Env):
         self._needs_reset = False
         return self._observe(state), self._info(state, 0, 0.0)
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         if self._needs_reset or self.sim.ep[EP_END].item() != END_RUNNING:
             raise RuntimeError("step() " + ("before reset()" if self._needs_reset else
                                f"after the episode ended ({END_NAMES[int(self.sim.ep[EP_END])]})")
@@ -440,11 +451,13 @@ class MineLocoEnv(gym.Env):
                           self._fhi) if self._continuous_obs else state
         return obs, reward, terminated, truncated, self._info(state, end, applied)
 
-    def _observe(self, state: int):
+    def _observe(self, state: int) -> Observation:
         if self._continuous_obs:
             s = self.sim
-            return ft.features(s.position_m, s.speed_mps, s.loco.track_array, s.obs, s.ep,
-                               s.destination_m, self._flo, self._fhi)
+            obs: npt.NDArray[np.float32] = ft.features(
+                s.position_m, s.speed_mps, s.loco.track_array, s.obs, s.ep, s.destination_m,
+                self._flo, self._fhi)
+            return obs
         return state
 
     def _info(self, state: int, end: int, applied: float) -> dict[str, Any]:
@@ -476,9 +489,10 @@ class MineLocoEnv(gym.Env):
 
     @property
     def previous_torque_nm(self) -> float:
-        return self.sim.ep[EP_PREV_TORQUE].item()
+        torque: float = self.sim.ep[EP_PREV_TORQUE].item()
+        return torque
 
-    def render(self):
+    def render(self) -> npt.NDArray[np.uint8] | None:
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'.")
             return None
@@ -494,12 +508,12 @@ class MineLocoEnv(gym.Env):
         self._renderer = None
         self.sim.close()
 
-    def __getstate__(self):
+    def __getstate__(self) -> dict[str, Any]:
         d = self.__dict__.copy()
         d["_renderer"] = None  # fonts and cached images are rebuilt on demand
         return d
 
-    def __setstate__(self, d):
+    def __setstate__(self, d: dict[str, Any]) -> None:
         self.__dict__.update(d)
         if self.sim.builtin:
             self._spin_state = self.sim.loco.state

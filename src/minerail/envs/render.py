@@ -16,12 +16,40 @@ while the video keeps its true length (``render_fps`` stays the control rate).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from minerail.config import Config
 from minerail.errors import ConfigError
 from minerail.scenarios.obstacles import KIND_LEADING, O_ACTIVE, O_KIND, O_POS
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
+    import PIL.Image
+    import PIL.ImageDraw
+    import PIL.ImageFont
+
+    from minerail.physics.stepper import Locomotive
+
+    class SimView(Protocol):
+        """What a frame reads of a simulation: a live ``TaskSim``, or a recorded episode's row
+        (:mod:`minerail.analysis.animation`)."""
+
+        @property
+        def loco(self) -> Locomotive: ...
+        @property
+        def obs(self) -> np.ndarray: ...
+        @property
+        def time_s(self) -> float: ...
+        @property
+        def position_m(self) -> float: ...
+        @property
+        def speed_mps(self) -> float: ...
+        @property
+        def mu0(self) -> float: ...
+        @property
+        def scenario_kind(self) -> str: ...
 
 WIDTH, HEIGHT = 720, 400
 PLAN = (0, 0, WIDTH, 190)  # plan view box: left, top, right, bottom
@@ -42,7 +70,7 @@ MIN_SHOWN_TURN_RAD = math.radians(35.0)  # each curve bends at least this much o
 MAX_SHOWN_TURN_RAD = math.radians(160.0)  # ... unless the whole route would turn more
 
 
-def _font(size: int):
+def _font(size: int) -> PIL.ImageFont.FreeTypeFont | PIL.ImageFont.ImageFont:
     from PIL import ImageFont
 
     try:
@@ -73,7 +101,7 @@ def centreline(track: np.ndarray, n_per_m: float = 2.0) -> tuple[np.ndarray, np.
     return s, x, y, k
 
 
-def check_render_every(value) -> int:
+def check_render_every(value: Any) -> int:
     """``render_every``: a whole number of control steps >= 1 (1: a new frame every step)."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ConfigError(f"render_every = {value!r} must be a whole number of control steps "
@@ -87,7 +115,8 @@ class Renderer:
 
     def __init__(self, cfg: Config, every: int = 1):
         self.every = check_render_every(every)
-        self._last: tuple[list, int, np.ndarray] | None = None  # (trace, step, frame)
+        # (trace, step, frame)
+        self._last: tuple[list[tuple[float, float]], int, npt.NDArray[np.uint8]] | None = None
         self.track = cfg.track.bundle()
         self.length = float(self.track[-1]["end"])
         self.dest = cfg.mdp.destination(cfg.track)
@@ -127,7 +156,7 @@ class Renderer:
         v = min(max(v, -0.1 * self.vmax), self.vmax)
         return bottom - (bottom - top) * v / self.vmax
 
-    def _background(self):
+    def _background(self) -> PIL.Image.Image:
         from PIL import Image, ImageDraw
 
         img = Image.new("RGB", (WIDTH, HEIGHT), BG)
@@ -172,8 +201,8 @@ class Renderer:
         return img
 
     # --- one frame --------------------------------------------------------------------------
-    def frame_every(self, sim, trace, state_name: str, end_name: str,
-                    torque_nm: float) -> np.ndarray:
+    def frame_every(self, sim: SimView, trace: list[tuple[float, float]], state_name: str,
+                    end_name: str, torque_nm: float) -> npt.NDArray[np.uint8]:
         """The frame of the step ``trace`` ends at (the episode's trace: one point at reset and
         one per step): drawn anew at steps 0, k, 2k, ... (k = ``every``), at the episode's end
         and in a new episode; else the frame drawn last, the same array (do not draw on it in
@@ -186,7 +215,8 @@ class Renderer:
                                                          torque_nm))
         return last[2]
 
-    def frame(self, sim, trace, state_name: str, end_name: str, torque_nm: float) -> np.ndarray:
+    def frame(self, sim: SimView, trace: list[tuple[float, float]], state_name: str,
+              end_name: str, torque_nm: float) -> npt.NDArray[np.uint8]:
         from PIL import ImageDraw  # PIL loads when a frame is drawn, not with the env
 
         img = self.background.copy()
@@ -247,7 +277,8 @@ class Renderer:
         return np.asarray(img, dtype=np.uint8).copy()
 
     @staticmethod
-    def _box(d, x, y, ang, length, width, colour) -> None:
+    def _box(d: PIL.ImageDraw.ImageDraw, x: float, y: float, ang: float, length: float,
+             width: float, colour: tuple[int, int, int]) -> None:
         c, s = math.cos(ang), math.sin(ang)
         hl, hw = length / 2, width / 2
         pts = [(x + c * a - s * b, y + s * a + c * b)

@@ -17,7 +17,7 @@ while ``obs[i]`` is already the next episode's first observation. Seeds given th
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -29,6 +29,10 @@ try:
 except ModuleNotFoundError as exc:  # the optional extra
     raise ConfigError("the SB3 vector env needs the 'deep' extra: pip install "
                       f"'minerail[deep]' (missing: {exc.name}).") from None
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 
 NEAR_FEATURE_NAMES = ("dest_5m", "dest_25m", "brake_need", "gap_excess_5m", "next_limit_5m",
@@ -98,11 +102,11 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray,
     return np.concatenate([o, np.stack(cols, axis=1)], axis=1).astype(np.float32)
 
 
-def near_space(space, version: int = NEAR_VERSION):
+def near_space(space: gym.spaces.Space[Any], version: int = NEAR_VERSION) -> gym.spaces.Box:
     """The observation space of :func:`near_features` on a scaled observation ``space``."""
     import gymnasium as gym
 
-    n = space.shape[0] + NEAR_VERSIONS[version]
+    n = cast("tuple[int, ...]", space.shape)[0] + NEAR_VERSIONS[version]
     return gym.spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
 
 
@@ -167,7 +171,7 @@ class MineLocoSB3VecEnv(VecEnv):
             a = a.reshape(self.num_envs, 1).astype(np.float64, copy=False)
         self._actions = a
 
-    def step_wait(self):
+    def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async().")
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
@@ -186,25 +190,27 @@ class MineLocoSB3VecEnv(VecEnv):
     def close(self) -> None:
         self.venv.close()
 
-    def _indices(self, indices) -> list[int]:
+    def _indices(self, indices: VecEnvIndices) -> list[int]:
         if indices is None:
             return list(range(self.num_envs))
         if isinstance(indices, int):
             return [indices]
         return list(indices)
 
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         if attr_name == "render_mode":
             return [None for _ in self._indices(indices)]
         return [getattr(self.venv.envs[i], attr_name) for i in self._indices(indices)]
 
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise AttributeError(f"set_attr({attr_name!r}): the lanes' settings are fixed at "
                              "construction; make a new MineLocoSB3VecEnv.")
 
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs):
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
         raise AttributeError(f"env_method({method_name!r}): the lanes are stepped together "
                              "and have no per-lane methods to call.")
 
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+                       ) -> list[bool]:
         return [False for _ in self._indices(indices)]

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numba as nb
@@ -45,6 +45,7 @@ from numpy.lib.recfunctions import structured_to_unstructured
 
 from minerail.config import Config, resolve
 from minerail.control import rewards as rw
+from minerail.control.ends import END_LABELS, END_RUNNING, END_TIME_LIMIT
 from minerail.control.limits import GRID_FLOOR, GRID_HALF_EVEN, grid_action, grid_index
 from minerail.control.shield import (
     N_COUNTERS,
@@ -56,9 +57,6 @@ from minerail.control.shield import (
 )
 from minerail.control.task import (
     COST_STEP_FIELDS,
-    END_LABELS,
-    END_RUNNING,
-    END_TIME_LIMIT,
     EP_LAST_GAP,
     EPISODE_DTYPE,
     task_post,
@@ -74,6 +72,11 @@ from minerail.envs.mine_loco import (
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, integrate_rows, lane_scratch
 
+if TYPE_CHECKING:
+    import numpy.typing as npt
+
+    from minerail.control.sim import TaskSim
+
 INFO_MODES = ("lean", "full")
 _AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP,
               "disabled": AutoresetMode.DISABLED}
@@ -82,24 +85,32 @@ _END_STRINGS = np.array(END_LABELS)
 
 
 @nb.njit(cache=True, inline="always")
-def _on_action_space(torque, discrete, grid_min, grid_step, grid_max):
+def _on_action_space(torque: float, discrete: bool, grid_min: float, grid_step: float,
+                     grid_max: float) -> float:
     """The torque the env applies for the action the shield wrapper would send for
     ``torque``: the grid torque below it, or the continuous action just below it (float32)."""
     if discrete:
         n = grid_index(grid_max, grid_min, grid_step, GRID_HALF_EVEN) + 1
-        return grid_min + grid_action(torque, grid_min, grid_step, n, GRID_FLOOR) * grid_step
+        # numba's register_jitable leaves grid_action untyped (Any), and this body is compiled
+        return grid_min + grid_action(  # type: ignore[no-any-return]
+            torque, grid_min, grid_step, n, GRID_FLOOR) * grid_step
     span = grid_max - grid_min
-    u = np.float64(np.float32(min(max(2.0 * (torque - 1e-3 - grid_min) / span - 1.0, -1.0),
-                                  1.0)))
+    u: float = np.float64(np.float32(min(max(2.0 * (torque - 1e-3 - grid_min) / span - 1.0, -1.0),
+                                         1.0)))
     u = min(max(u, -1.0), 1.0)
     return grid_min + 0.5 * (u + 1.0) * span
 
 
 @nb.njit(cache=True)
-def lanes_step(locos, p, adh, track, n_sub, dt, task, obs, ep, terms, torques,
-               brakes, rows, n_rows, active, applied, v_record, ok, scratch, states, rewards,
-               ends, steps, max_steps, repeat, continuous, dest, flo, fhi, feats, shield_on, sa,
-               counters, discrete, grid_min, grid_step, grid_max):
+def lanes_step(locos: np.ndarray, p: np.ndarray, adh: np.ndarray, track: np.ndarray, n_sub: int,
+               dt: float, task: np.ndarray, obs: np.ndarray, ep: np.ndarray, terms: np.ndarray,
+               torques: np.ndarray, brakes: np.ndarray, rows: np.ndarray, n_rows: int,
+               active: np.ndarray, applied: np.ndarray, v_record: np.ndarray, ok: np.ndarray,
+               scratch: np.ndarray, states: np.ndarray, rewards: np.ndarray, ends: np.ndarray,
+               steps: np.ndarray, max_steps: int, repeat: int, continuous: bool, dest: float,
+               flo: np.ndarray, fhi: np.ndarray, feats: np.ndarray, shield_on: bool,
+               sa: np.ndarray, counters: np.ndarray, discrete: bool, grid_min: float,
+               grid_step: float, grid_max: float) -> int:
     """Up to ``repeat`` control steps of the lanes ``rows[:n_rows]`` at their torques: the
     single env's task step on each (:func:`task_pre`, the physics, :func:`task_post`), the
     physics of all of them in one vectorised :func:`integrate_rows` call per control step. A
@@ -320,7 +331,8 @@ class MineLocoVectorEnv(VectorEnv):
         self._counters = np.zeros((n, N_COUNTERS))
 
     # --- lanes ---------------------------------------------------------------------------------
-    def _reset_lane(self, k: int, seed: int | None, scenario, mu0, start=None) -> None:
+    def _reset_lane(self, k: int, seed: int | None, scenario: str | Mapping[str, Any] | None,
+                    mu0: float | None, start: str | tuple[float, float] | None = None) -> None:
         env = self.envs[k]
         if seed is not None:
             env._np_random, env._np_random_seed = gym.utils.seeding.np_random(seed)
@@ -354,7 +366,7 @@ class MineLocoVectorEnv(VectorEnv):
                 self._sa_by_mu[mu0] = sa
         return sa
 
-    def lane_sim(self, lane: int):
+    def lane_sim(self, lane: int) -> TaskSim:
         """Lane ``lane``'s :class:`~minerail.control.sim.TaskSim` holding the lane's current
         state (copied from the batched arrays), e.g. for
         :func:`minerail.analysis.metrics.episode_metrics` right after the lane's episode ended
@@ -386,7 +398,7 @@ class MineLocoVectorEnv(VectorEnv):
         return np.clip(out, -1.0, 1.0).astype(np.float32)
 
     def reset(self, *, seed: int | list[int | None] | None = None,
-              options: Mapping[str, Any] | None = None):
+              options: Mapping[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset the lanes (all, or ``options["reset_mask"]``'s). ``seed``: an int seeds lane
         ``i`` with ``seed + i``; a list gives one seed (or None) per lane; a lane without a seed
         draws from its generator as it stands (``envs[i].np_random``, which a caller may set to
@@ -419,7 +431,8 @@ class MineLocoVectorEnv(VectorEnv):
         info = self._info(np.zeros(n, np.int64))
         return self._observations(), info
 
-    def step(self, actions):
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                          dict[str, Any]]:
         if not self._started:
             raise RuntimeError("step() called before reset(); call reset() first.")
         n = self.num_envs
@@ -469,7 +482,7 @@ class MineLocoVectorEnv(VectorEnv):
             self._done[:] = ended
         return self._observations(), rewards, terminated, truncated, info
 
-    def _torques_of(self, actions) -> np.ndarray:
+    def _torques_of(self, actions: Any) -> npt.NDArray[np.float64]:
         n = self.num_envs
         if self._discrete_action:
             a = np.asarray(actions)
@@ -491,7 +504,7 @@ class MineLocoVectorEnv(VectorEnv):
         if a.shape != (n, 1):
             raise ValueError(f"actions must be a float array of shape ({n}, 1) in "
                              f"{self.action_space}; got shape {a.shape}.")
-        u = a[:, 0]
+        u: npt.NDArray[np.float64] = a[:, 0]
         if not np.all((u >= -1.0 - 1e-6) & (u <= 1.0 + 1e-6)):  # also rejects nan
             raise ValueError(f"actions must lie in [-1, 1] (mapped onto [{self._tmin:g}, "
                              f"{self._tmax:g}] Nm).")

@@ -11,7 +11,7 @@ on the driver's view of the route) and the torque ``env.step`` applies for the a
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numba as nb
 import numpy as np
@@ -34,6 +34,9 @@ from minerail.control.task import END_NAMES, END_RUNNING, EP_COST, EP_TIME_OVER_
 from minerail.envs import make
 from minerail.physics.dynamics import S_T, S_V, S_X, set_reverser
 
+if TYPE_CHECKING:
+    from minerail.envs.mine_loco import MineLocoEnv
+
 
 def scripted_returns(cfg: Config, names=SCRIPTED, seeds=(0, 1, 2, 3), scenario: str | None = None,
                      mu0: float | None = None, observation: str = "paper",
@@ -45,7 +48,7 @@ def scripted_returns(cfg: Config, names=SCRIPTED, seeds=(0, 1, 2, 3), scenario: 
     out: dict[str, dict[str, Any]] = {}
     env = make(cfg, observation=observation, action=action, mu0=mu0)
     try:
-        ep = env.unwrapped.sim.ep
+        ep = cast("MineLocoEnv", env.unwrapped).sim.ep
         for name in names:
             policy = make_scripted(name, cfg, mu0)
             if hasattr(policy, "bind"):

@@ -19,7 +19,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -37,6 +37,11 @@ from minerail.experiments import checkpoint as ck
 from minerail.experiments import runio
 from minerail.experiments.fused import N_TRACE, TRACE_FIELDS, FusedTrainer
 from minerail.io import atomic_write_json, check_folder, file_record, read_manifest, write_parquet
+
+if TYPE_CHECKING:
+    from gymnasium.spaces import Discrete
+
+    from minerail.envs.mine_loco import MineLocoEnv
 
 ALGOS = ("qlearning", "dqn", "ppo", "sac")
 
@@ -59,10 +64,10 @@ class GymTrainer:
 
             env = wrap_env(env, cfg)
         self.env = env
-        base = env.unwrapped
+        base = cast("MineLocoEnv", env.unwrapped)
         self.sim = base.sim
         self.cfg = base.cfg
-        self.n_actions = int(base.action_space.n)
+        self.n_actions = int(cast("Discrete", base.action_space).n)
         self.max_steps = int(base.max_episode_steps)
         self.extreme_reward = float(extreme_reward)
         self.term_sums = np.zeros(rw.N_TERMS)
