@@ -1,4 +1,5 @@
-"""The physical limits of control/limits.py: each against its definition."""
+"""The vehicle's limits (physics/limits.py) and the route's limits and planning curves
+(control/limits.py): each against its definition."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 
 from minerail.config import load_config
 from minerail.control import limits as lm
+from minerail.physics import limits as pl
 from minerail.physics.dynamics import axle_loads, track_forces
 from minerail.physics.params import GRAVITY_MPS2
 
@@ -19,26 +21,26 @@ TRACK = CFG.track.bundle()
 
 
 def test_effective_mass_is_the_vehicles_and_the_trains():
-    assert lm.effective_mass(P) == pytest.approx(CFG.vehicle.effective_mass_kg, rel=1e-15)
+    assert pl.effective_mass(P) == pytest.approx(CFG.vehicle.effective_mass_kg, rel=1e-15)
     cfg = load_config("haulage")
     p = cfg.vehicle.bundle(cfg.consist)
-    assert lm.effective_mass(p) == pytest.approx(
+    assert pl.effective_mass(p) == pytest.approx(
         cfg.vehicle.effective_mass_kg + cfg.consist.total_mass_kg, rel=1e-15)
     # the normal load is the locomotive's own weight, cars or not
-    assert lm.normal_load(p, 1.0) == cfg.vehicle.mass_kg * GRAVITY_MPS2
+    assert pl.normal_load(p, 1.0) == cfg.vehicle.mass_kg * GRAVITY_MPS2
 
 
 def test_the_lighter_axle_bounds_the_adhesion_force():
     adh = CFG.adhesion.bundle(0.3)
-    q = lm.normal_load(P, 1.0)
+    q = pl.normal_load(P, 1.0)
     for a in (-1.5, 0.0, 1.5):
         q1, q2 = axle_loads(P, q, a)
-        assert lm.lighter_axle_load(P, q, a) == min(q1, q2)
+        assert pl.lighter_axle_load(P, q, a) == min(q1, q2)
     # accelerating unloads the leading axle: less force than at rest, and twice one axle's
-    f0 = lm.axle_adhesion_force(P, adh, q, 0.0, 1.0, False)
-    f1 = lm.axle_adhesion_force(P, adh, q, 1.5, 1.0, False)
+    f0 = pl.axle_adhesion_force(P, adh, q, 0.0, 1.0, False)
+    f1 = pl.axle_adhesion_force(P, adh, q, 1.5, 1.0, False)
     assert f1 < f0
-    assert lm.adhesion_force(P, adh, q, 1.5, 1.0, False) == 2.0 * f1
+    assert pl.adhesion_force(P, adh, q, 1.5, 1.0, False) == 2.0 * f1
 
 
 @pytest.mark.parametrize("mu0", [0.1, 0.2])
@@ -47,31 +49,31 @@ def test_secant_solves_the_load_transfer_fixed_point(mu0, braking):
     adh = CFG.adhesion.bundle(mu0)
     v = 1.5
     q, grade, _, res = track_forces(P, TRACK, 0, v)
-    x = lm.adhesion_limit_secant(P, adh, q, v, res, grade, 10.0, braking)
+    x = pl.adhesion_limit_secant(P, adh, q, v, res, grade, 10.0, braking)
     assert x < 10.0  # adhesion-bound at a 10 m/s^2 torque bound
     if braking:
-        rhs = (lm.adhesion_force(P, adh, q, -x, v, True) + res + grade) / P[0]["mass"]
+        rhs = (pl.adhesion_force(P, adh, q, -x, v, True) + res + grade) / P[0]["mass"]
     else:
-        rhs = (lm.adhesion_force(P, adh, q, x, v, False) - res - grade) / P[0]["mass"]
+        rhs = (pl.adhesion_force(P, adh, q, x, v, False) - res - grade) / P[0]["mass"]
     assert x == pytest.approx(rhs, abs=1e-9)
     # below the adhesion the torque's bound comes back unchanged
-    assert lm.adhesion_limit_secant(P, adh, q, v, res, grade, 0.05, braking) == 0.05
+    assert pl.adhesion_limit_secant(P, adh, q, v, res, grade, 0.05, braking) == 0.05
 
 
 def test_fixed_point_braking_force_is_consistent_with_its_deceleration():
     adh = CFG.adhesion.bundle(0.25)
-    q = lm.normal_load(P, 1.0)
-    fc = lm.adhesion_decel_fixed_point(P, adh, q, 2.0, 0.8)
+    q = pl.normal_load(P, 1.0)
+    fc = pl.adhesion_decel_fixed_point(P, adh, q, 2.0, 0.8)
     d = 2.0 * fc / P[0]["mass"]
-    assert fc == pytest.approx(0.8 * lm.axle_adhesion_force(P, adh, q, -d, 2.0, True), rel=1e-6)
+    assert fc == pytest.approx(0.8 * pl.axle_adhesion_force(P, adh, q, -d, 2.0, True), rel=1e-6)
 
 
 def test_lowest_force_over_speeds_is_a_lower_bound():
     adh = CFG.adhesion.bundle(0.3)
-    q = lm.normal_load(P, 1.0)
-    low = lm.lowest_axle_adhesion_force(P, adh, q, 1.0, 3.0, False)
+    q = pl.normal_load(P, 1.0)
+    low = pl.lowest_axle_adhesion_force(P, adh, q, 1.0, 3.0, False)
     speeds = np.linspace(0.01, 3.0, 17)
-    forces = [lm.axle_adhesion_force(P, adh, q, 1.0, v, False) for v in speeds]
+    forces = [pl.axle_adhesion_force(P, adh, q, 1.0, v, False) for v in speeds]
     assert low == pytest.approx(min(forces), rel=1e-12)
 
 

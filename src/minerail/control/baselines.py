@@ -39,12 +39,8 @@ import numpy as np
 from minerail.control.limits import (
     GRID_FLOOR,
     braking_curve_speed,
-    effective_mass,
     grid_action,
-    lowest_axle_adhesion_force,
     next_limit_section,
-    normal_load,
-    steepest_grade_cos,
     stopping_curve_speed,
 )
 from minerail.control.min_time import minimum_time_profile, replay_schedule
@@ -53,6 +49,12 @@ from minerail.control.task import TaskSetup
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
+from minerail.physics.limits import (
+    effective_mass,
+    lowest_axle_adhesion_force,
+    normal_load,
+    steepest_grade_cos,
+)
 from minerail.physics.params import GRAVITY_MPS2
 
 

@@ -36,11 +36,12 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from minerail.control.limits import adhesion_limit_secant, effective_mass, node_limits
+from minerail.control.limits import node_limits
 from minerail.control.task import TaskSetup
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import section_index, track_forces
 from minerail.physics.envelope import electric_brake_limit, traction_limit
+from minerail.physics.limits import adhesion_limit_secant, effective_mass
 
 _END_NODES = 64  # geometric grid nodes in the last grid interval before the destination
 _FINE_STEPS = 32  # integration steps per grid interval at low speed (the electric brake's fade)
@@ -52,7 +53,7 @@ FEASIBLE, STALLS, CANNOT_STOP = range(3)
 def max_acceleration(p, adh, track, sec, v, torque_max_nm):
     """Largest body acceleration (m/s^2, may be negative) at speed ``v`` on section ``sec``,
     with at most ``torque_max_nm`` per axle and within the traction envelope and the adhesion
-    (:func:`~minerail.control.limits.adhesion_limit_secant`)."""
+    (:func:`~minerail.physics.limits.adhesion_limit_secant`)."""
     q_total, grade, _, res = track_forces(p, track, sec, v)
     m_eff = effective_mass(p)
     tq = min(torque_max_nm, traction_limit(p, v / p[0].radius, v, 1.0))

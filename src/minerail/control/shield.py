@@ -64,17 +64,7 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from minerail.control.limits import (
-    GRID_FLOOR,
-    adhesion_decel_fixed_point,
-    braking_distance,
-    effective_mass,
-    grid_action,
-    lighter_axle_load,
-    normal_load,
-    speed_after_braking,
-    steepest_grade_cos,
-)
+from minerail.control.limits import GRID_FLOOR, braking_distance, grid_action, speed_after_braking
 from minerail.control.sim import Command
 from minerail.control.smoothing import smooth
 from minerail.control.task import TaskSetup
@@ -91,6 +81,13 @@ from minerail.physics.dynamics import (
     track_forces,
 )
 from minerail.physics.envelope import electric_brake_limit, traction_limit
+from minerail.physics.limits import (
+    adhesion_decel_fixed_point,
+    effective_mass,
+    lighter_axle_load,
+    normal_load,
+    steepest_grade_cos,
+)
 from minerail.records import build, param
 from minerail.scenarios.obstacles import O_ACTIVE, O_POS
 

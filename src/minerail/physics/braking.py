@@ -28,9 +28,10 @@ import numpy as np
 
 from minerail.physics import brake_test as bt
 from minerail.physics import dynamics as dyn
-from minerail.physics.adhesion import JIT, peak_creep
+from minerail.physics.adhesion import JIT
 from minerail.physics.brake_test import LIMITS_M
 from minerail.physics.envelope import electric_brake_limit
+from minerail.physics.limits import lighter_axle_peak
 from minerail.physics.setup import PhysicsSetup
 
 WSP_SHARE = 0.95  # braking held at this share of the adhesion peak
@@ -55,8 +56,7 @@ def wsp_brake_commands(state, p, adh, track, share, dt_control_s, electric=True,
     v = state[dyn.S_V]
     sec = dyn.section_index(track, state[dyn.S_X], int(state[dyn.S_SEC]))
     q1, q2 = dyn.axle_loads_on(p, track, sec, v, state[dyn.S_ACC])
-    f_peak, w_peak = peak_creep(max(abs(v), p[0].veps), min(q1, q2), adh, p[0].contact,
-                                p[0].veps, True)
+    f_peak, w_peak = lighter_axle_peak(p, adh, q1, q2, max(abs(v), p[0].veps), True)
     # the torque that brings the creep force to the target, plus the torque that decelerates
     # the wheelset itself (J a / r at the current deceleration a)
     r = p[0].radius
