@@ -84,12 +84,65 @@ MAX_ENVS = 65536
 _END_STRINGS = np.array(END_LABELS)
 
 
+# What lanes_step takes besides the physics' and the task's bundles: records (structured
+# arrays: a 0-d one for the settings, one record per lane for the lanes' commands and results)
+# and plain tuples of arrays, which a compiled call types in C (a NamedTuple costs about a
+# microsecond of Python at each call).
+
+ACTION_GRID_DTYPE = np.dtype([
+    ("discrete", np.bool_),
+    ("grid_min", np.float64),
+    ("grid_step", np.float64),
+    ("grid_max", np.float64),
+], align=True)
+"""The torque grid's description, one record: ``discrete`` (True: an action is an index into
+the grid; False: a torque in [-1, 1] of the range) and the grid's lowest torque, spacing and
+highest torque (Nm). :func:`_on_action_space` reads it."""
+
+LANES_PARAMS_DTYPE = np.dtype([
+    ("n_sub", np.int64),  # physics substeps per control step
+    ("dt", np.float64),  # the substep (s)
+    ("max_steps", np.int64),  # the truncation, in control steps
+    ("repeat", np.int64),  # control steps per action (action_repeat)
+    ("continuous", np.bool_),  # the continuous observation: fill the feature rows
+    ("shield_on", np.bool_),  # every control step through the lane's shield
+    ("destination_m", np.float64),
+    ("feature_lo", np.float32, (N_FEATURES,)),  # the features' bounds (envs.features)
+    ("feature_hi", np.float32, (N_FEATURES,)),
+    ("grid", ACTION_GRID_DTYPE),  # the action space's torques
+], align=True)
+"""The settings of :func:`lanes_step` shared by every lane, one record (a 0-d array)."""
+
+LANE_DTYPE = np.dtype([
+    ("torque", np.float64),  # the action's torque (Nm)
+    ("brake", np.float64),  # the hydraulic brake the shield asked for (Nm; 0 without it)
+    ("applied", np.float64),  # the torque applied at the last control step (Nm)
+    ("v_record", np.float64),  # scratch: the speed before the control step
+    ("ok", np.bool_),  # scratch: the physics' success flag of the control step
+    ("state", np.int64),  # the paper's state after the step
+    ("reward", np.float64),  # the step's reward, summed over the action repeat
+    ("end", np.int64),  # the episode end code (minerail.control.ends)
+    ("step", np.int64),  # control steps taken in the episode
+], align=True)
+"""A lane's command, results and scratch in :func:`lanes_step` (one record per lane)."""
+
+# lanes_step's per-lane state rows (row k: lane k), in this order: the physics states (N,
+# N_STATE), the adhesion rows (ADHESION_DTYPE), the obstacles (N, N_OBS), the episode
+# accumulators (EPISODE_DTYPE), the reward terms (N, N_TERMS), the feature rows (N,
+# N_FEATURES; float32), the shield's arrays and its counters (N, N_COUNTERS).
+LaneRows = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                 np.ndarray, np.ndarray]
+
+
 @nb.njit(cache=True, inline="always")
-def _on_action_space(torque: float, discrete: bool, grid_min: float, grid_step: float,
-                     grid_max: float) -> float:
+def _on_action_space(torque: float, grid: Any) -> float:
     """The torque the env applies for the action the shield wrapper would send for
-    ``torque``: the grid torque below it, or the continuous action just below it (float32)."""
-    if discrete:
+    ``torque``: the grid torque below it, or the continuous action just below it (float32).
+    ``grid``: a record of :data:`ACTION_GRID_DTYPE`."""
+    grid_min: float = grid.grid_min
+    grid_step: float = grid.grid_step
+    grid_max: float = grid.grid_max
+    if grid.discrete:
         n = grid_index(grid_max, grid_min, grid_step, GRID_HALF_EVEN) + 1
         # numba's register_jitable leaves grid_action untyped (Any), and this body is compiled
         return grid_min + grid_action(  # type: ignore[no-any-return]
@@ -102,74 +155,85 @@ def _on_action_space(torque: float, discrete: bool, grid_min: float, grid_step: 
 
 
 @nb.njit(cache=True)
-def lanes_step(locos: np.ndarray, p: np.ndarray, adh: np.ndarray, track: np.ndarray, n_sub: int,
-               dt: float, task: np.ndarray, obs: np.ndarray, ep: np.ndarray, terms: np.ndarray,
-               torques: np.ndarray, brakes: np.ndarray, rows: np.ndarray, n_rows: int,
-               active: np.ndarray, applied: np.ndarray, v_record: np.ndarray, ok: np.ndarray,
-               scratch: np.ndarray, states: np.ndarray, rewards: np.ndarray, ends: np.ndarray,
-               steps: np.ndarray, max_steps: int, repeat: int, continuous: bool, dest: float,
-               flo: np.ndarray, fhi: np.ndarray, feats: np.ndarray, shield_on: bool,
-               sa: np.ndarray, counters: np.ndarray, discrete: bool, grid_min: float,
-               grid_step: float, grid_max: float) -> int:
-    """Up to ``repeat`` control steps of the lanes ``rows[:n_rows]`` at their torques: the
-    single env's task step on each (:func:`task_pre`, the physics, :func:`task_post`), the
-    physics of all of them in one vectorised :func:`integrate_rows` call per control step. A
-    lane stops at its episode end or when ``steps`` reaches ``max_steps``. Fills ``applied``,
-    ``states``, ``ends``, ``steps``, the summed ``rewards`` (in step order, as
-    :class:`~minerail.agents.sb3.ActionRepeat` sums them) and, ``continuous``, the feature rows
-    ``feats`` of those lanes; ``active`` is scratch. Returns the number of control steps taken
-    (summed over the lanes).
+def lanes_step(lane_rows: LaneRows, lanes: np.ndarray, p: np.ndarray, track: np.ndarray,
+               task: np.ndarray, params: np.ndarray, rows: np.ndarray,
+               scratch: tuple[np.ndarray, np.ndarray]) -> int:
+    """Up to ``repeat`` control steps of the lanes ``rows`` at their torques: the single env's
+    task step on each (:func:`task_pre`, the physics, :func:`task_post`), the physics of all of
+    them in one vectorised :func:`integrate_rows` call per control step. A lane stops at its
+    episode end or when its ``step`` reaches ``max_steps``. Returns the number of control steps
+    taken (summed over the lanes).
+
+    - state rows: ``lane_rows`` (:data:`LaneRows`: the physics states, adhesion, obstacles,
+      episode accumulators, reward terms, feature rows, shield arrays and shield counters, a
+      row per lane) and ``lanes`` (one :data:`LANE_DTYPE` record per lane);
+    - parameters: ``p`` and ``track`` (the vehicle and track bundles), ``task`` (the task's
+      record, a 0-d array of :data:`~minerail.control.task.TASK_DTYPE`) and ``params`` (a 0-d
+      array of :data:`LANES_PARAMS_DTYPE`: ``n_sub``, ``dt``, ``max_steps``, ``repeat``, ...);
+    - commands: ``rows`` (the lanes to step, distinct and ascending) and their ``torque``;
+    - scratch: ``scratch`` = (``active``, one int per lane; the physics' block,
+      :func:`~minerail.physics.dynamics.lane_scratch`).
+
+    Fills the ``applied``, ``state``, ``end``, ``step`` and summed ``reward`` (in step order,
+    as :class:`~minerail.agents.sb3.ActionRepeat` sums them) of those lanes and, ``continuous``,
+    their feature rows.
 
     ``shield_on``: each control step's torque first goes through the lane's shield
-    (:func:`~minerail.control.shield.shielded_command` with the lane's row of ``sa`` and
-    ``counters``), and a changed torque is put back on the action space as
+    (:func:`~minerail.control.shield.shielded_command` with the lane's shield arrays and
+    counters), and a changed torque is put back on the action space as
     :class:`~minerail.control.shield.ShieldWrapper` does (rounded down on a grid; a hair below,
-    through float32, on the continuous action), with the hydraulic brake it asks for.
-
-    ``task`` is the task's record (a 0-d array of
-    :data:`~minerail.control.task.TASK_DTYPE`), ``ep`` one
-    :data:`~minerail.control.task.EPISODE_DTYPE` record per lane."""
+    through float32, on the continuous action; ``params``' ``grid``), with the hydraulic
+    ``brake`` it asks for."""
+    locos, adh, obs, ep, terms, feats, sa, counters = lane_rows
+    active, physics = scratch
     tk = task[()]
+    pr: Any = params[()]  # the record (its fields read in place)
+    n_sub, dt, max_steps = pr.n_sub, pr.dt, pr.max_steps
     ctrl_dt = dt * n_sub
+    n_rows = rows.shape[0]
+    applied, brakes, ok = lanes["applied"], lanes["brake"], lanes["ok"]
     for i in range(n_rows):
-        rewards[rows[i]] = 0.0
+        lanes[rows[i]].reward = 0.0
         active[i] = rows[i]
     n_act = n_rows
     taken = 0
-    for _ in range(repeat):
+    for _ in range(pr.repeat):
         if n_act == 0:
             break
         taken += n_act
         for i in range(n_act):
             k = active[i]
-            tq = torques[k]
-            if shield_on:
-                tq, brakes[k], flag = shielded_command(locos[k], obs[k], track, p, adh[k:k + 1],
-                                                       sa[k], counters[k], tq, 0.0)
+            ln = lanes[k]
+            tq = ln.torque
+            if pr.shield_on:
+                tq, ln.brake, flag = shielded_command(locos[k], obs[k], track, p, adh[k:k + 1],
+                                                      sa[k], counters[k], tq, 0.0)
                 if flag != 0:
-                    tq = _on_action_space(tq, discrete, grid_min, grid_step, grid_max)
-            applied[k] = task_pre(ep[k], tk, tq)
-            v_record[k] = locos[k, S_V]
+                    tq = _on_action_space(tq, pr.grid)
+            ln.applied = task_pre(ep[k], tk, tq)
+            ln.v_record = locos[k, S_V]
         integrate_rows(locos, p, adh, track, applied, brakes, active, n_act, n_sub, dt, ok,
-                       scratch)
+                       physics)
         m = 0
         for i in range(n_act):
             k = active[i]
-            s, r, e = task_post(locos[k, S_T], locos[k, S_X], locos[k, S_V], v_record[k], ok[k],
-                                ctrl_dt, applied[k], track, int(locos[k, S_SEC]), obs[k], ep[k],
+            ln = lanes[k]
+            s, r, e = task_post(locos[k, S_T], locos[k, S_X], locos[k, S_V], ln.v_record, ln.ok,
+                                ctrl_dt, ln.applied, track, int(locos[k, S_SEC]), obs[k], ep[k],
                                 tk, terms[k])
-            states[k] = s
-            rewards[k] += r
-            ends[k] = e
-            steps[k] += 1
-            if e == END_RUNNING and steps[k] < max_steps:
+            ln.state = s
+            ln.reward += r
+            ln.end = e
+            ln.step += 1
+            if e == END_RUNNING and ln.step < max_steps:
                 active[m] = k
                 m += 1
         n_act = m
-    if continuous:
+    if pr.continuous:
         for i in range(n_rows):
             k = rows[i]
-            f = features(locos[k, S_X], locos[k, S_V], track, obs[k], ep[k], dest, flo, fhi)
+            f = features(locos[k, S_X], locos[k, S_V], track, obs[k], ep[k], pr.destination_m,
+                         pr.feature_lo, pr.feature_hi)
             for j in range(f.shape[0]):
                 feats[k, j] = f[j]
     return taken
@@ -252,6 +316,7 @@ class MineLocoVectorEnv(VectorEnv):
                 max_episode_steps, int | np.integer) or max_episode_steps < 1:
             raise ConfigError(f"max_episode_steps = {max_episode_steps!r} must be a positive "
                               "integer.")
+        self._params = np.zeros((), LANES_PARAMS_DTYPE)
         self.max_episode_steps = int(max_episode_steps)
         self.autoreset_mode = autoreset_mode
         self.metadata = {**self.metadata, "autoreset_mode": autoreset_mode}
@@ -281,37 +346,39 @@ class MineLocoVectorEnv(VectorEnv):
         sim0 = first.sim
         lo = sim0.loco
         n = self.num_envs
-        self._p, self._track, self._n_sub, self._dt = lo.p, lo.track_array, lo.n_sub, lo.dt
+        self._p, self._track = lo.p, lo.track_array
         t = sim0.task
         self._task = t
-        self._dest = float(sim0.destination_m)
+        prm = self._params
+        prm["n_sub"], prm["dt"], prm["continuous"] = lo.n_sub, lo.dt, self._continuous_obs
+        prm["destination_m"] = self._dest = float(sim0.destination_m)
         if self._continuous_obs:
-            self._flo, self._fhi = first.feature_bounds
-        else:
-            self._flo = self._fhi = np.zeros(N_FEATURES, np.float32)
+            prm["feature_lo"], prm["feature_hi"] = first.feature_bounds
+        # views of the record's bounds (zeros without the continuous observation)
+        self._flo, self._fhi = prm["feature_lo"], prm["feature_hi"]
+        prm["grid"] = (self._discrete_action, self._tmin, self._tstep, self._tmax)
         self.locos = np.zeros((n, lo.state.size))
         self.adh = np.zeros(n, lo.adh.dtype)
         self.obs = np.zeros((n, sim0.obs.size))
         self.ep = np.zeros(n, EPISODE_DTYPE)
         self.terms = np.zeros((n, rw.N_TERMS))
-        self._torques = np.zeros(n)
-        self._brakes = np.zeros(n)
-        self._applied = np.zeros(n)
-        self._v_record = np.zeros(n)
-        self._ok = np.ones(n, np.bool_)
-        self._scratch = lane_scratch()
-        self._states = np.zeros(n, np.int64)
-        self._rewards = np.zeros(n)
-        self._ends = np.zeros(n, np.int64)
+        self._lanes = np.zeros(n, LANE_DTYPE)  # what lanes_step takes and gives per lane
+        self._lanes["ok"] = True
+        # views of its fields, per lane
+        self._torques = self._lanes["torque"]
+        self._brakes = self._lanes["brake"]
+        self._applied = self._lanes["applied"]
+        self._states = self._lanes["state"]
+        self._rewards = self._lanes["reward"]
+        self._ends = self._lanes["end"]
+        self._steps = self._lanes["step"]
         self._feats = np.zeros((n, N_FEATURES), np.float32)
-        self._steps = np.zeros(n, np.int64)
-        self._rows = np.zeros(n, np.int64)
-        self._active = np.zeros(n, np.int64)
+        self._work = (np.zeros(n, np.int64), lane_scratch())  # lanes_step's scratch
         self._done = np.zeros(n, np.bool_)  # next_step: the lane ended in the last step
         self._started = False
         self._mu0 = np.zeros(n)
         self.env_steps = 0  # control steps taken by all lanes since construction
-        self.shield_on = shield is not False and shield is not None
+        self._params["shield_on"] = shield is not False and shield is not None
         if isinstance(shield, bool | np.bool_) or shield is None:
             self.shield_params = ShieldParams()
         elif isinstance(shield, ShieldParams):
@@ -450,18 +517,12 @@ class MineLocoVectorEnv(VectorEnv):
         run = np.ones(n, np.bool_)
         run[waiting] = False
         rows = np.flatnonzero(run)
-        n_rows = rows.size
-        self._rows[:n_rows] = rows
         self._torques[:] = torques
         self._rewards[waiting] = 0.0
         self.env_steps += lanes_step(
-            self.locos, self._p, self.adh, self._track, self._n_sub, self._dt, self._task,
-            self.obs, self.ep, self.terms, self._torques,
-            self._brakes, self._rows, n_rows, self._active, self._applied, self._v_record,
-            self._ok, self._scratch, self._states, self._rewards, self._ends, self._steps,
-            self.max_episode_steps, self.action_repeat, self._continuous_obs, self._dest,
-            self._flo, self._fhi, self._feats, self.shield_on, self._sa, self._counters,
-            self._discrete_action, self._tmin, self._tstep, self._tmax)
+            (self.locos, self.adh, self.obs, self.ep, self.terms, self._feats, self._sa,
+             self._counters),
+            self._lanes, self._p, self._track, self._task, self._params, rows, self._work)
         terminated = np.zeros(n, np.bool_)
         terminated[rows] = self._ends[rows] != END_RUNNING
         truncated = np.zeros(n, np.bool_)
@@ -530,6 +591,31 @@ class MineLocoVectorEnv(VectorEnv):
                 "cost_names": rw.COST_NAMES,
             })
         return info
+
+    # the settings lanes_step reads from its parameters' record
+    @property
+    def max_episode_steps(self) -> int:
+        """The truncation, in control steps."""
+        return int(self._params["max_steps"])
+
+    @max_episode_steps.setter
+    def max_episode_steps(self, steps: int) -> None:
+        self._params["max_steps"] = steps
+
+    @property
+    def action_repeat(self) -> int:
+        """Control steps per action (the rewards summed)."""
+        return int(self._params["repeat"])
+
+    @action_repeat.setter
+    def action_repeat(self, repeat: int) -> None:
+        self._params["repeat"] = repeat
+
+    @property
+    def shield_on(self) -> bool:
+        """True if every control step goes through the safety shield (fixed at construction:
+        the lanes' shield arrays are built for it)."""
+        return bool(self._params["shield_on"])
 
     @property
     def term_names(self) -> tuple[str, ...]:

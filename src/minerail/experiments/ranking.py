@@ -11,7 +11,7 @@ on the driver's view of the route) and the torque ``env.step`` applies for the a
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, NamedTuple, cast
 
 import numba as nb
 import numpy as np
@@ -74,16 +74,76 @@ def scripted_returns(cfg: Config, names=SCRIPTED, seeds=(0, 1, 2, 3), scenario: 
 
 KIND_PI, KIND_CONST, KIND_REVERSER = range(3)
 
+# What the compiled loop takes besides the physics' and the task's bundles: records for the
+# scalars (0-d structured arrays) and NamedTuples for the arrays (typed once per episode).
+
+# A scripted driver's settings, one record (see _driver_args).
+DRIVER_DTYPE = np.dtype([
+    ("kind", np.int64),  # KIND_*
+    ("const_torque", np.float64),  # KIND_CONST: the torque (Nm)
+    ("reverse_after_s", np.float64),  # KIND_REVERSER: the PI until then
+    ("ignore_gap", np.bool_),  # the PI is never told of the obstacle
+    ("top", np.float64),  # OverspeedPI on a route of one limit: its window opens near it
+    ("band", np.float64),  # OverspeedPI: the PI's band outside the window
+], align=True)
+
+# The environment's stepping and action space, one record (see _run_fast).
+STEPPING_DTYPE = np.dtype([
+    ("n_sub", np.int64),  # physics substeps per control step
+    ("dt", np.float64),  # the substep (s)
+    ("max_steps", np.int64),  # the truncation, in control steps
+    ("continuous", np.bool_),  # a continuous action, else an index into the torque grid
+    ("torque_min_nm", np.float64),
+    ("torque_max_nm", np.float64),
+    ("torque_step_nm", np.float64),
+    ("n_actions", np.int64),  # the grid's actions
+], align=True)
+
+
+class TaskState(NamedTuple):
+    """The task's state the loop steps (``env.unwrapped.sim``'s): the locomotive's state and
+    adhesion, the obstacle, the episode's accumulators (a 0-d array of
+    :data:`~minerail.control.task.EPISODE_DTYPE`) and the reward terms."""
+
+    loco: np.ndarray
+    adh: np.ndarray
+    obs: np.ndarray
+    ep: np.ndarray
+    terms: np.ndarray
+
+
+class DriverLaw(NamedTuple):
+    """The PI's arrays (:class:`~minerail.control.baselines.PIController`'s ``cp``, ``cs``,
+    ``sched``, its view of the route and its vehicle bundle) and the overspeed windows of
+    :class:`~minerail.control.scripted.OverspeedPI` (``spans``, (k, 2); no row: none)."""
+
+    cp: np.ndarray
+    cs: np.ndarray
+    sched: np.ndarray
+    view: np.ndarray
+    p: np.ndarray
+    spans: np.ndarray
+
 
 @nb.njit(cache=True)
-def _driver_episode(kind, cp, cs, sched, view, p, const_torque, reverse_after_s, ignore_gap,
-                    spans, top, band, loco, adh, track, n_sub, dt, task, obs, ep, terms,
-                    max_steps, continuous, tmin, tmax, tstep, n_actions):
+def _driver_episode(state, p, track, task, stepping, driver, law):
     """One episode of a scripted driver from the task's reset: (return, steps, end code).
-    ``kind``: the PI on the route ``view`` (``cp``, ``cs``, ``sched``; ``ignore_gap``: never
-    told of the obstacle; ``spans`` (k, 2), ``top``, ``band``: the overspeed window of
-    :class:`~minerail.control.scripted.OverspeedPI` when ``spans`` has a row or ``top`` > 0),
-    a constant torque, or the reverser (the PI until ``reverse_after_s``)."""
+    State: ``state`` (:class:`TaskState`); parameters: ``p``, ``track`` and ``task`` (the
+    physics' and the task's bundles) and ``stepping`` (a 0-d array of
+    :data:`STEPPING_DTYPE`); the driver: ``driver`` (a 0-d array of :data:`DRIVER_DTYPE`) and
+    ``law`` (:class:`DriverLaw`). ``kind``: the PI on the route ``view`` (``cp``, ``cs``,
+    ``sched``; ``ignore_gap``: never told of the obstacle; ``spans``, ``top``, ``band``: the
+    overspeed window of :class:`~minerail.control.scripted.OverspeedPI` when ``spans`` has a
+    row or ``top`` > 0), a constant torque, or the reverser (the PI until
+    ``reverse_after_s``)."""
+    loco, adh, obs, ep, terms = state
+    cp, cs, sched, view, pi_p, spans = law
+    d = driver[()]
+    st = stepping[()]
+    n_sub, dt, max_steps, continuous = st.n_sub, st.dt, st.max_steps, st.continuous
+    tmin, tmax, tstep, n_actions = (st.torque_min_nm, st.torque_max_nm, st.torque_step_nm,
+                                    st.n_actions)
+    kind, top, band = d.kind, d.top, d.band
     e = ep[()]
     total = 0.0
     end = END_RUNNING
@@ -94,8 +154,8 @@ def _driver_episode(kind, cp, cs, sched, view, p, const_torque, reverse_after_s,
         t, x, v = loco[S_T], loco[S_X], loco[S_V]
         brake = 0.0
         if kind == KIND_CONST:
-            torque = const_torque
-        elif kind == KIND_REVERSER and t >= reverse_after_s:
+            torque = d.const_torque
+        elif kind == KIND_REVERSER and t >= d.reverse_after_s:
             set_reverser(loco, p, -1.0)
             torque = tmin
         else:
@@ -112,8 +172,8 @@ def _driver_episode(kind, cp, cs, sched, view, p, const_torque, reverse_after_s,
                         window = t
                 on = window >= 0.0 and t < window + OVERSPEED_S
                 cp[CP_BAND_INDEX] = -OVERSPEED_MPS if on else band
-            gap = math.inf if ignore_gap else e.last_gap
-            torque, brake = controller_command(cp, cs, sched, view, p, x, v, gap)
+            gap = math.inf if d.ignore_gap else e.last_gap
+            torque, brake = controller_command(cp, cs, sched, view, pi_p, x, v, gap)
         torque = min(max(torque, tmin), tmax)
         if continuous:  # action_of, then torque_of
             u = 2.0 * (torque - tmin) / (tmax - tmin) - 1.0
@@ -131,20 +191,28 @@ def _driver_episode(kind, cp, cs, sched, view, p, const_torque, reverse_after_s,
 
 
 def _driver_args(policy):
-    """The compiled loop's description of a scripted driver (see :func:`_driver_episode`)."""
+    """The compiled loop's description of a scripted driver (see :func:`_driver_episode`): its
+    record (a 0-d array of :data:`DRIVER_DTYPE`), the PI it runs (None: none) and its overspeed
+    windows (``spans``, (k, 2))."""
     none = np.zeros((0, 2))
+    driver = np.zeros((), DRIVER_DTYPE)  # the fields not set below stay 0 and False
     if isinstance(policy, ConstantTorque):
-        return KIND_CONST, None, policy.torque, 0.0, False, none, 0.0, 0.0
+        driver["kind"], driver["const_torque"] = KIND_CONST, policy.torque
+        return driver, None, none
     if isinstance(policy, Reverser):
-        return KIND_REVERSER, policy.pi, 0.0, policy.after, False, none, 0.0, 0.0
+        driver["kind"], driver["reverse_after_s"] = KIND_REVERSER, policy.after
+        return driver, policy.pi, none
     if isinstance(policy, IgnoreObstacle):
-        return KIND_PI, policy.policy, 0.0, 0.0, True, none, 0.0, 0.0
+        driver["kind"], driver["ignore_gap"] = KIND_PI, True
+        return driver, policy.policy, none
     if isinstance(policy, OverspeedPI):
         spans = np.array(policy._spans, dtype=np.float64).reshape(-1, 2)
-        top = 0.0 if spans.shape[0] else policy._top
-        return KIND_PI, policy, 0.0, 0.0, False, spans, top, policy.band
+        driver["kind"], driver["band"] = KIND_PI, policy.band
+        driver["top"] = 0.0 if spans.shape[0] else policy._top
+        return driver, policy, spans
     if isinstance(policy, PIController):
-        return KIND_PI, policy, 0.0, 0.0, False, none, 0.0, 0.0
+        driver["kind"] = KIND_PI
+        return driver, policy, none
     raise TypeError(f"no compiled path for the driver {policy!r}")
 
 
@@ -153,17 +221,18 @@ def _run_fast(env, policy, seed: int, options=None) -> dict[str, Any]:
     docstring): the last step's time and end reason, and the return."""
     base = env.unwrapped
     sim = base.sim
-    kind, pi, const, after, ignore, spans, top, band = _driver_args(policy)
+    driver, pi, spans = _driver_args(policy)
     obs, info = env.reset(seed=seed, options=options)
     policy.reset(info)
     if pi is None:
         pi = PIController(base.cfg)  # unused: the arrays the loop's signature takes
     lo = sim.loco
+    stepping = np.zeros((), STEPPING_DTYPE)
+    stepping[()] = (lo.n_sub, lo.dt, base.max_episode_steps, base.continuous_action,
+                    base.torque_min_nm, base.torque_max_nm, base.torque_step_nm, base.n_actions)
     total, steps, end = _driver_episode(
-        kind, pi.cp, pi.cs, pi.sched, pi.track, pi.p, const, after, ignore, spans, top, band,
-        lo.state, lo.adh, lo.track_array, lo.n_sub, lo.dt, sim.task, sim.obs, sim.ep, sim.terms,
-        base.max_episode_steps, base.continuous_action, base.torque_min_nm, base.torque_max_nm,
-        base.torque_step_nm, base.n_actions)
+        TaskState(lo.state, lo.adh, sim.obs, sim.ep, sim.terms), lo.p, lo.track_array, sim.task,
+        stepping, driver, DriverLaw(pi.cp, pi.cs, pi.sched, pi.track, pi.p, spans))
     s = lo.state
     sim.time_s, sim.position_m, sim.speed_mps = float(s[S_T]), float(s[S_X]), float(s[S_V])
     return {"time_s": sim.time_s, "position_m": sim.position_m, "steps": int(steps),
