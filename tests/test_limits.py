@@ -129,6 +129,46 @@ def test_grid_rounding_modes():
             assert _compiled_action(t, mode) == lm.grid_action(float(t), -300.0, 10.0, 61, mode)
 
 
+@nb.njit(cache=True)
+def _compiled_continuous(torque, grid_min, grid_max):
+    return lm.continuous_action(torque, grid_min, grid_max)
+
+
+def test_action_grid():
+    g = lm.ActionGrid(-300.0, 300.0, 10.0)
+    assert g.n == 61 == len(CFG.mdp.action_grid(10.0))
+    assert CFG.mdp.grid == lm.ActionGrid(-300.0, 300.0, 1.0) and CFG.mdp.grid.n == 601
+    assert lm.ActionGrid(-300.0, 300.0, 25.0).n == 25
+    floor, up, even = lm.GRID_FLOOR, lm.GRID_HALF_UP, lm.GRID_HALF_EVEN
+    for t in np.linspace(-320.0, 320.0, 641):
+        for mode in (floor, up, even):
+            assert g.index(t, mode) == lm.grid_index(t, -300.0, 10.0, mode)
+            assert g.action(t, mode) == lm.grid_action(t, -300.0, 10.0, 61, mode)
+    assert (g.index(-295.0, floor), g.index(-295.0, up), g.index(-295.0, even)) == (0, 1, 0)
+    assert (g.action(1000.0, even), g.action(-1000.0, floor)) == (60, 0)
+    assert g.torque(60) == 300.0 and g.torque(np.arange(3.0)).tolist() == [-300.0, -290.0, -280.0]
+    rec = g.record(True)
+    assert rec.shape == () and rec.dtype == lm.ACTION_GRID_DTYPE
+    assert rec.item() == (True, -300.0, 10.0, 300.0, 61)
+    assert not g.record(False)["discrete"]
+
+
+def test_continuous_action_never_exceeds_its_torque():
+    rng = np.random.default_rng(0)
+    for lo, hi in ((-300.0, 300.0), (-250.0, 120.0)):
+        torques = np.concatenate([np.linspace(lo + 1e-3, hi, 2001),
+                                  rng.uniform(lo + 1e-3, hi, 2000)])
+        for t in torques.tolist():
+            u = lm.continuous_action(t, lo, hi)
+            assert u == np.float32(u) and -1.0 <= u <= 1.0
+            assert u == _compiled_continuous(t, lo, hi)
+            applied = lo + 0.5 * (u + 1.0) * (hi - lo)  # the env's torque of the action
+            assert applied <= t
+            assert t - applied < 2e-3  # a hair below, not more
+    assert lm.continuous_action(1e6, -300.0, 300.0) == 1.0
+    assert lm.continuous_action(-1e6, -300.0, 300.0) == -1.0
+
+
 def test_permitted_speed_is_the_lowest_braking_curve_ahead():
     track = load_config("paper").track.bundle()  # 2.83 | curve 1.42 from 50 m | 2.83, to 150 m
     d = 0.8

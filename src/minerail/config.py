@@ -337,7 +337,7 @@ def _check_scenario_and_backend(cfg: Config) -> None:
 def _check_sizes(cfg: Config) -> None:
     """Sizes that must fit in memory, refused before any array is made."""
     m = cfg.mdp
-    n = (m.torque_max_nm - m.torque_min_nm) / m.torque_step_nm + 1
+    n = m.grid.n
     if n > MAX_ACTIONS:
         raise ConfigError(f"mdp.torque_step_nm = {m.torque_step_nm:g} makes {n:,.0f} torque "
                           f"actions over [{m.torque_min_nm:g}, {m.torque_max_nm:g}] N m; "

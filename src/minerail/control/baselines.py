@@ -39,7 +39,6 @@ import numpy as np
 from minerail.control.limits import (
     GRID_FLOOR,
     braking_curve_speed,
-    grid_action,
     next_limit_section,
     stopping_curve_speed,
 )
@@ -497,7 +496,8 @@ def run_policy(env, policy, seed: int | None = None, options: Mapping[str, Any] 
     (on a grid the grid torque at or below it) with its hydraulic brake. Returns the last info
     plus the steps taken and the return."""
     base = env.unwrapped
-    tmin, tmax, step = base.torque_min_nm, base.torque_max_nm, base.torque_step_nm
+    grid = base.grid
+    tmin, tmax = grid.min_nm, grid.max_nm
     obs, info = env.reset(seed=seed, options=options)
     policy.reset(info)
     total, steps = 0.0, 0
@@ -506,7 +506,7 @@ def run_policy(env, policy, seed: int | None = None, options: Mapping[str, Any] 
         torque, brake = command_of(policy.act(obs, info))
         torque = min(max(torque, tmin), tmax)
         action = (base.action_of(torque) if base.continuous_action
-                  else grid_action(torque, tmin, step, base.n_actions, GRID_FLOOR))
+                  else grid.action(torque, GRID_FLOOR))
         obs, reward, terminated, truncated, info = env.step(Command(action, max(brake, 0.0)))
         total += float(reward)
         steps += 1

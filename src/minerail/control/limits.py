@@ -9,7 +9,9 @@ read from here:
 - braking curves at a constant deceleration: distances and speeds (the deceleration is the
   planner's choice: what the vehicle can give is :mod:`minerail.physics.limits`);
 - the speed limits ahead of a position;
-- torques on the action grid.
+- torques on the action grid: :class:`ActionGrid`, the one description of the discrete torque
+  grid (its size, the rounding of a torque onto it, its record for compiled code) and
+  :func:`continuous_action`, a torque's action on the continuous action space.
 
 The vehicle's own limits (the effective mass, the adhesion-limited creep force under load
 transfer) are :mod:`minerail.physics.limits`. The braking curves of the classifier are
@@ -26,6 +28,8 @@ change the callers' numbers.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -157,3 +161,78 @@ def grid_index(torque, grid_min, grid_step, rounding):
 def grid_action(torque, grid_min, grid_step, n, rounding):
     """:func:`grid_index` clamped to the ``n`` actions of the grid."""
     return min(max(grid_index(torque, grid_min, grid_step, rounding), 0), n - 1)
+
+
+ACTION_GRID_DTYPE = np.dtype([
+    ("discrete", np.bool_),
+    ("grid_min", np.float64),
+    ("grid_step", np.float64),
+    ("grid_max", np.float64),
+    ("n", np.int64),
+], align=True)
+"""The torque grid's description, one record (:meth:`ActionGrid.record`): ``discrete`` (True:
+an action is an index into the grid; False: a torque in [-1, 1] of the range), the grid's
+lowest torque, spacing and highest torque (Nm) and its number of actions (:attr:`ActionGrid.n`).
+The vector env's compiled ``_on_action_space`` reads it."""
+
+CONTINUOUS_MARGIN_NM = 1e-3  # how far below the torque continuous_action aims (see there)
+
+
+@register_jitable(inline="always")
+def continuous_action(torque, grid_min, grid_max):
+    """The continuous action (in [-1, 1], a float32 value returned as a float) whose torque
+    ``grid_min + 0.5 * (u + 1) * (grid_max - grid_min)`` does not exceed ``torque`` (within the
+    range): the action of ``torque - CONTINUOUS_MARGIN_NM``, clamped to [-1, 1] and rounded to
+    float32. A hair below, because the float32 rounding may round up by up to half a float32
+    ulp of the action (about 3e-8 of it, 1e-5 Nm on a 600 Nm range), and the shield's torque
+    must not be exceeded.
+
+    The one version of what the shield wrapper (:class:`~minerail.control.shield.ShieldWrapper`,
+    which sends it as the float32 action) and the vector env (its compiled
+    ``_on_action_space``, which maps it back to the torque the env applies) both computed:
+    ``2.0 * (torque - 1e-3 - grid_min) / (grid_max - grid_min) - 1.0``, clamped, through
+    float32, the same operations in the same order for both (the wrapper's went through the
+    env's ``action_of(torque - 1e-3)``, which is this expression), so both callers' numbers
+    are unchanged. A plain Python function that compiled code can call too."""
+    u = 2.0 * (torque - CONTINUOUS_MARGIN_NM - grid_min) / (grid_max - grid_min) - 1.0
+    return np.float64(np.float32(min(max(u, -1.0), 1.0)))
+
+
+@dataclass(frozen=True)
+class ActionGrid:
+    """The discrete torque grid ``min_nm + i * step_nm``, i = 0 ... ``n - 1`` (Nm per axle), the
+    one description of it: its size :attr:`n`, the rounding of a torque onto it
+    (:meth:`index`, :meth:`action`), the torque of an index (:meth:`torque`) and its record for
+    compiled code (:meth:`record`). ``MDPParams.grid`` is the task's."""
+
+    min_nm: float
+    max_nm: float
+    step_nm: float
+
+    @property
+    def n(self) -> int:
+        """The number of grid actions, ``min_nm`` to ``max_nm``: the nearest index of
+        ``max_nm`` (halves to even), plus one."""
+        n: int = grid_index(self.max_nm, self.min_nm, self.step_nm, GRID_HALF_EVEN) + 1
+        return n
+
+    def index(self, torque: float, rounding: int) -> int:
+        """:func:`grid_index` of ``torque`` on this grid (not clamped)."""
+        i: int = grid_index(torque, self.min_nm, self.step_nm, rounding)
+        return i
+
+    def action(self, torque: float, rounding: int) -> int:
+        """:func:`grid_action` of ``torque``: its index clamped to the ``n`` actions."""
+        i: int = grid_action(torque, self.min_nm, self.step_nm, self.n, rounding)
+        return i
+
+    def torque(self, i: Any) -> Any:
+        """The torque of index ``i`` (an int, or an array of them as float64):
+        ``min_nm + i * step_nm``."""
+        return self.min_nm + i * self.step_nm
+
+    def record(self, discrete: bool) -> np.ndarray:
+        """The grid as a 0-d :data:`ACTION_GRID_DTYPE` array; ``discrete``: whether an action
+        is an index into it (False: the continuous action over [min_nm, max_nm])."""
+        return np.array((discrete, self.min_nm, self.step_nm, self.max_nm, self.n),
+                        dtype=ACTION_GRID_DTYPE)

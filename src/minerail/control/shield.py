@@ -64,7 +64,12 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from minerail.control.limits import GRID_FLOOR, braking_distance, grid_action, speed_after_braking
+from minerail.control.limits import (
+    GRID_FLOOR,
+    braking_distance,
+    continuous_action,
+    speed_after_braking,
+)
 from minerail.control.sim import Command
 from minerail.control.smoothing import smooth
 from minerail.control.task import TaskSetup
@@ -638,11 +643,11 @@ class ShieldWrapper(_gym_wrapper_base()):  # type: ignore[misc]  # gymnasium imp
         return obs, info
 
     def _action_for(self, base, torque: float):
+        grid = base.grid
         if base.continuous_action:  # a hair below: float32 rounding must not exceed it
-            u = base.action_of(torque - 1e-3)
-            return np.array([min(max(u, -1.0), 1.0)], dtype=np.float32)
-        return int(grid_action(torque, base.torque_min_nm, base.torque_step_nm, base.n_actions,
-                               GRID_FLOOR))
+            return np.array([continuous_action(torque, grid.min_nm, grid.max_nm)],
+                            dtype=np.float32)
+        return grid.action(torque, GRID_FLOOR)
 
     def step(self, action):
         base = self.env.unwrapped

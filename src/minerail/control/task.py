@@ -38,6 +38,7 @@ from minerail.control.ends import (  # noqa: F401 (re-exported: the task's end c
     END_SIM_ERROR,
     END_TIME_LIMIT,
 )
+from minerail.control.limits import ActionGrid
 from minerail.control.smoothing import smooth
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_SEC, S_T, S_V, S_X, advance, section_index
@@ -178,10 +179,18 @@ class MDPParams:
     def destination(self, track) -> float:
         return track.length_m if math.isnan(self.destination_m) else self.destination_m
 
+    @property
+    def grid(self) -> ActionGrid:
+        """The discrete torque grid: ``torque_min_nm`` to ``torque_max_nm`` in steps of
+        ``torque_step_nm``."""
+        return ActionGrid(float(self.torque_min_nm), float(self.torque_max_nm),
+                          float(self.torque_step_nm))
+
     def action_grid(self, step_nm: float | None = None) -> np.ndarray:
-        step = self.torque_step_nm if step_nm is None else step_nm
-        n = int(round((self.torque_max_nm - self.torque_min_nm) / step)) + 1
-        return self.torque_min_nm + step * np.arange(n, dtype=np.float64)
+        """The grid's torques (of :attr:`grid`, or with the step ``step_nm``)."""
+        g = self.grid if step_nm is None else ActionGrid(
+            float(self.torque_min_nm), float(self.torque_max_nm), float(step_nm))
+        return g.min_nm + g.step_nm * np.arange(g.n, dtype=np.float64)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from minerail.config import Config, resolve
 from minerail.control import rewards as rw
 from minerail.control import states as st
 from minerail.control.ends import END_NAMES, END_RUNNING, END_TIME_LIMIT
-from minerail.control.limits import GRID_FLOOR, GRID_HALF_EVEN, grid_index
+from minerail.control.limits import GRID_FLOOR, GRID_HALF_EVEN, ActionGrid
 from minerail.control.sim import Command, TaskSim
 from minerail.control.task import (
     COST_STEP_FIELDS,
@@ -119,6 +119,7 @@ class MineLocoEnv(gym.Env):
     action and a hydraulic brake command of ``brake_nm`` per axle (N m, >= 0) for that step; a
     plain action applies no hydraulic brake (an action-transforming wrapper such as
     ``RescaleAction`` takes plain actions only: see ``Command``). The grid is public as
+    ``grid`` (a :class:`~minerail.control.limits.ActionGrid`) and, read from it,
     ``torque_min_nm``, ``torque_max_nm``, ``torque_step_nm`` and ``n_actions``.
 
     A positive torque drives, a negative one brakes electrically (and, held at standstill,
@@ -266,13 +267,14 @@ class MineLocoEnv(gym.Env):
             cfg = cfg.replace(**overrides)  # validated like --set
         m = cfg.mdp
         self._discrete_action = not self.continuous_action
-        self._tmin = float(m.torque_min_nm)
-        self._tmax = float(m.torque_max_nm)
-        self._tstep = float(m.torque_step_nm)
-        self._n_actions: int = grid_index(self._tmax, self._tmin, self._tstep, GRID_HALF_EVEN) + 1
+        self._grid = grid = m.grid
+        self._tmin, self._tmax, self._tstep = grid.min_nm, grid.max_nm, grid.step_nm
+        self._n_actions = grid.n
         if self._discrete_action and m.smoothing:
             thr = m.smoothing_threshold_nm
-            snapped = max(1, grid_index(thr, 0.0, self._tstep, GRID_FLOOR)) * self._tstep
+            # the threshold in whole steps (at least one), on the grid of the steps from 0 Nm
+            steps = ActionGrid(0.0, thr, self._tstep).index(thr, GRID_FLOOR)
+            snapped = max(1, steps) * self._tstep
             zero = -self._tmin / self._tstep
             if abs(zero - round(zero)) > 1e-9:
                 raise ConfigError(
@@ -319,6 +321,12 @@ class MineLocoEnv(gym.Env):
         self._last = (0, END_NAMES[0], 0.0)
 
     # --- the action grid, read-only --------------------------------------------------------------
+    @property
+    def grid(self) -> ActionGrid:
+        """The torque grid of the discrete actions (``mdp``'s, with the step ``action``); its
+        range is the continuous action's too."""
+        return self._grid
+
     @property
     def torque_min_nm(self) -> float:
         """The torque of action 0 (or of -1, continuous), N m per axle: ``mdp.torque_min_nm``."""
@@ -392,8 +400,7 @@ class MineLocoEnv(gym.Env):
     def action_of(self, torque_nm: float) -> int | float:
         """The action (grid index, or normalised value) for a torque on the action space."""
         if self._discrete_action:  # the nearest grid torque, halves to even; not clamped
-            i: int = grid_index(torque_nm, self._tmin, self._tstep, GRID_HALF_EVEN)
-            return i
+            return self._grid.index(torque_nm, GRID_HALF_EVEN)
         return 2.0 * (torque_nm - self._tmin) / (self._tmax - self._tmin) - 1.0
 
     @staticmethod
@@ -471,7 +478,7 @@ class MineLocoEnv(gym.Env):
             "state_name": st.STATE_NAMES[state],
             "terms": dict(zip(rw.TERM_NAMES, t, strict=True)),
             "torque_nm": applied,
-            "action_applied": (grid_index(applied, self._tmin, self._tstep, GRID_HALF_EVEN)
+            "action_applied": (self._grid.index(applied, GRID_HALF_EVEN)
                                if self._discrete_action else self.action_of(applied)),
             "gap_m": ep[EP_LAST_GAP].item(),
             "min_gap_m": ep[EP_MIN_GAP].item(),

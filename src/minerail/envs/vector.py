@@ -46,7 +46,12 @@ from numpy.lib.recfunctions import structured_to_unstructured
 from minerail.config import Config, resolve
 from minerail.control import rewards as rw
 from minerail.control.ends import END_LABELS, END_RUNNING, END_TIME_LIMIT
-from minerail.control.limits import GRID_FLOOR, GRID_HALF_EVEN, grid_action, grid_index
+from minerail.control.limits import (
+    ACTION_GRID_DTYPE,
+    GRID_FLOOR,
+    continuous_action,
+    grid_action,
+)
 from minerail.control.shield import (
     N_COUNTERS,
     ShieldParams,
@@ -89,16 +94,6 @@ _END_STRINGS = np.array(END_LABELS)
 # and plain tuples of arrays, which a compiled call types in C (a NamedTuple costs about a
 # microsecond of Python at each call).
 
-ACTION_GRID_DTYPE = np.dtype([
-    ("discrete", np.bool_),
-    ("grid_min", np.float64),
-    ("grid_step", np.float64),
-    ("grid_max", np.float64),
-], align=True)
-"""The torque grid's description, one record: ``discrete`` (True: an action is an index into
-the grid; False: a torque in [-1, 1] of the range) and the grid's lowest torque, spacing and
-highest torque (Nm). :func:`_on_action_space` reads it."""
-
 LANES_PARAMS_DTYPE = np.dtype([
     ("n_sub", np.int64),  # physics substeps per control step
     ("dt", np.float64),  # the substep (s)
@@ -109,7 +104,7 @@ LANES_PARAMS_DTYPE = np.dtype([
     ("destination_m", np.float64),
     ("feature_lo", np.float32, (N_FEATURES,)),  # the features' bounds (envs.features)
     ("feature_hi", np.float32, (N_FEATURES,)),
-    ("grid", ACTION_GRID_DTYPE),  # the action space's torques
+    ("grid", ACTION_GRID_DTYPE),  # the action space's torques (ActionGrid.record)
 ], align=True)
 """The settings of :func:`lanes_step` shared by every lane, one record (a 0-d array)."""
 
@@ -138,18 +133,17 @@ LaneRows = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.
 def _on_action_space(torque: float, grid: Any) -> float:
     """The torque the env applies for the action the shield wrapper would send for
     ``torque``: the grid torque below it, or the continuous action just below it (float32).
-    ``grid``: a record of :data:`ACTION_GRID_DTYPE`."""
+    ``grid``: a record of :data:`~minerail.control.limits.ACTION_GRID_DTYPE`
+    (:meth:`~minerail.control.limits.ActionGrid.record`)."""
     grid_min: float = grid.grid_min
     grid_step: float = grid.grid_step
     grid_max: float = grid.grid_max
     if grid.discrete:
-        n = grid_index(grid_max, grid_min, grid_step, GRID_HALF_EVEN) + 1
         # numba's register_jitable leaves grid_action untyped (Any), and this body is compiled
         return grid_min + grid_action(  # type: ignore[no-any-return]
-            torque, grid_min, grid_step, n, GRID_FLOOR) * grid_step
+            torque, grid_min, grid_step, grid.n, GRID_FLOOR) * grid_step
     span = grid_max - grid_min
-    u: float = np.float64(np.float32(min(max(2.0 * (torque - 1e-3 - grid_min) / span - 1.0, -1.0),
-                                         1.0)))
+    u: float = continuous_action(torque, grid_min, grid_max)
     u = min(max(u, -1.0), 1.0)
     return grid_min + 0.5 * (u + 1.0) * span
 
@@ -339,9 +333,9 @@ class MineLocoVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._continuous_obs = first.continuous_observation
         self._discrete_action = not first.continuous_action
-        self._tmin, self._tmax, self._tstep = (first.torque_min_nm, first.torque_max_nm,
-                                               first.torque_step_nm)
-        self._n_actions = first.n_actions
+        self._grid = grid = first.grid
+        self._tmin, self._tmax, self._tstep = grid.min_nm, grid.max_nm, grid.step_nm
+        self._n_actions = grid.n
 
         sim0 = first.sim
         lo = sim0.loco
@@ -356,7 +350,7 @@ class MineLocoVectorEnv(VectorEnv):
             prm["feature_lo"], prm["feature_hi"] = first.feature_bounds
         # views of the record's bounds (zeros without the continuous observation)
         self._flo, self._fhi = prm["feature_lo"], prm["feature_hi"]
-        prm["grid"] = (self._discrete_action, self._tmin, self._tstep, self._tmax)
+        prm["grid"] = grid.record(self._discrete_action)
         self.locos = np.zeros((n, lo.state.size))
         self.adh = np.zeros(n, lo.adh.dtype)
         self.obs = np.zeros((n, sim0.obs.size))
@@ -554,7 +548,8 @@ class MineLocoVectorEnv(VectorEnv):
             if a.min() < 0 or a.max() >= self._n_actions:
                 raise ValueError(f"actions must lie in [0, {self._n_actions - 1}] "
                                  f"(torque {self._tmin:g} + i * {self._tstep:g} Nm).")
-            return self._tmin + a.astype(np.float64) * self._tstep
+            torques: npt.NDArray[np.float64] = self._grid.torque(a.astype(np.float64))
+            return torques
         try:
             a = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError):

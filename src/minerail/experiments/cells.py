@@ -146,9 +146,9 @@ def run_cell(raw_config: dict, controller: str, mu0: float, family: str, scenari
         cs = np.zeros(1)
         sched = np.zeros((1, 3))
         grid_min, grid_step = m.torque_min_nm, m.torque_step_nm
-        if q.shape[1] != m.action_grid().shape[0]:
+        if q.shape[1] != m.grid.n:
             raise ConfigError(f"the {base} Q-table has {q.shape[1]} actions; the config's grid "
-                              f"has {m.action_grid().shape[0]}.")
+                              f"has {m.grid.n}.")
     else:
         mode = MODE_CONTROLLER
         ctrl = CONTROLLERS[base](cfg, mu0=mu0)
