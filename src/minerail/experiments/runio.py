@@ -90,6 +90,15 @@ def identity_hash(cfg: Config) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def run_identity(cfg: Config, shield: bool) -> dict[str, Any]:
+    """What identifies a tabular training run (its manifest and checkpoint hold it; a resume
+    or a reuse of the folder must match it): the kind, schedule, seed, episodes, the
+    :func:`identity_hash` of the config and whether it trained behind the shield."""
+    t = cfg.training
+    return {"kind": RUN_KIND, "schedule": t.schedule, "seed": t.seed, "episodes": t.episodes,
+            "identity_hash": identity_hash(cfg), "shield": bool(shield)}
+
+
 def environment_record(cfg=None) -> dict[str, Any]:
     """Package versions and the git commit (from the shared manifest helpers), and with a
     config the env id whose reward the run used (``minerail.envs.env_id_of``)."""

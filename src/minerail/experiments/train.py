@@ -216,16 +216,13 @@ def run_status(cfg: Config, schedule: str, episodes: int, seed: int, out: str | 
     ("other", why) a run of other settings (refuse to reuse the folder)."""
     out = Path(out)
     run_cfg = effective_config(cfg, schedule, episodes, seed)
-    t = run_cfg.training
     try:
         manifest = read_manifest(out)
     except ConfigError as exc:
         return "damaged", str(exc)
     if manifest is None:
         return "absent", None
-    ident = {"kind": runio.RUN_KIND, "schedule": t.schedule, "seed": t.seed,
-             "episodes": t.episodes, "identity_hash": runio.identity_hash(run_cfg),
-             "shield": bool(shield)}
+    ident = runio.run_identity(run_cfg, shield)
     for key, value in ident.items():
         if manifest.get(key) != value:
             return "other", f"its {key} is {manifest.get(key)!r}, not {value!r}"
@@ -272,9 +269,7 @@ def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 
                           "paper's Q-learning acts on its grid (mdp.torque_step_nm).")
     run_path = choose_path(cfg, path, shield)
     manifest = _check_out_dir(out, resume)
-    ident = {"kind": runio.RUN_KIND, "schedule": t.schedule, "seed": t.seed,
-             "episodes": t.episodes, "identity_hash": runio.identity_hash(cfg),
-             "shield": bool(shield)}
+    ident = runio.run_identity(cfg, shield)
     if manifest is not None:  # resume of a finished run: nothing to do
         _check_identity(manifest, ident, out)
         _check_finished(out, manifest)
@@ -337,9 +332,7 @@ def train_group(cfg: Config, runs: Sequence[tuple[str, int, str | Path]] = (),
     for i, (run_cfg, out) in enumerate(specs):
         t = run_cfg.training
         manifest = _check_out_dir(out, resume)
-        ident = {"kind": runio.RUN_KIND, "schedule": t.schedule, "seed": t.seed,
-                 "episodes": t.episodes, "identity_hash": runio.identity_hash(run_cfg),
-                 "shield": False}
+        ident = runio.run_identity(run_cfg, shield=False)
         if manifest is not None:  # finished before
             _check_identity(manifest, ident, out)
             _check_finished(out, manifest)
