@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numba as nb
@@ -209,7 +210,7 @@ class ActionGrid:
     max_nm: float
     step_nm: float
 
-    @property
+    @cached_property
     def n(self) -> int:
         """The number of grid actions, ``min_nm`` to ``max_nm``: the nearest index of
         ``max_nm`` (halves to even), plus one."""

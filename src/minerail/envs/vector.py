@@ -334,8 +334,6 @@ class MineLocoVectorEnv(VectorEnv):
         self._continuous_obs = first.continuous_observation
         self._discrete_action = not first.continuous_action
         self._grid = grid = first.grid
-        self._tmin, self._tmax, self._tstep = grid.min_nm, grid.max_nm, grid.step_nm
-        self._n_actions = grid.n
 
         sim0 = first.sim
         lo = sim0.loco
@@ -545,9 +543,10 @@ class MineLocoVectorEnv(VectorEnv):
                 raise ValueError(f"actions must be an integer array of shape ({n},) in "
                                  f"{self.action_space}; got {type(actions).__name__} "
                                  f"{getattr(a, 'shape', '')} {a.dtype}.")
-            if a.min() < 0 or a.max() >= self._n_actions:
-                raise ValueError(f"actions must lie in [0, {self._n_actions - 1}] "
-                                 f"(torque {self._tmin:g} + i * {self._tstep:g} Nm).")
+            g = self._grid
+            if a.min() < 0 or a.max() >= g.n:
+                raise ValueError(f"actions must lie in [0, {g.n - 1}] "
+                                 f"(torque {g.min_nm:g} + i * {g.step_nm:g} Nm).")
             torques: npt.NDArray[np.float64] = self._grid.torque(a.astype(np.float64))
             return torques
         try:
@@ -562,10 +561,11 @@ class MineLocoVectorEnv(VectorEnv):
                              f"{self.action_space}; got shape {a.shape}.")
         u: npt.NDArray[np.float64] = a[:, 0]
         if not np.all((u >= -1.0 - 1e-6) & (u <= 1.0 + 1e-6)):  # also rejects nan
-            raise ValueError(f"actions must lie in [-1, 1] (mapped onto [{self._tmin:g}, "
-                             f"{self._tmax:g}] Nm).")
+            raise ValueError(f"actions must lie in [-1, 1] (mapped onto [{self._grid.min_nm:g}, "
+                             f"{self._grid.max_nm:g}] Nm).")
         u = np.clip(u, -1.0, 1.0)
-        return self._tmin + 0.5 * (u + 1.0) * (self._tmax - self._tmin)
+        lo, hi = self._grid.min_nm, self._grid.max_nm
+        return lo + 0.5 * (u + 1.0) * (hi - lo)
 
     def _info(self, codes: np.ndarray) -> dict[str, Any]:
         codes = codes.astype(np.int64)
