@@ -21,7 +21,7 @@ def test_train_writes_the_run_folder_and_summary(tmp_path, capsys):
     assert "ep" in text.err  # the progress bar is on stderr
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["complete"] and manifest["schedule"] == "linear" and manifest["seed"] == 2
-    assert manifest["env_id"] == "minerail/MineLoco-v1"  # the reward the run used
+    assert manifest["env_id"] == "minerail/MineLoco-v2"  # the reward the run used
     assert manifest["config"]["mdp"]["run_time_s"] == 6.0
     assert manifest["config"]["training"]["episodes"] == 6
     assert {"versions", "git_commit", "timings", "summary"} <= set(manifest)

@@ -26,7 +26,7 @@ from minerail.envs.mine_loco import MineLocoEnv
 from minerail.errors import ConfigError
 from minerail.physics.dynamics import S_BRAKE
 
-ID = "minerail/MineLoco-v1"
+ID = "minerail/MineLoco-v2"
 INFO_KEYS = {"state", "state_name", "terms", "torque_nm", "action_applied", "gap_m",
              "min_gap_m", "spin", "slide", "end_reason", "time_s", "position_m", "speed_mps",
              "mu0", "scenario", "cost", "cost_terms"}
@@ -849,11 +849,24 @@ def test_the_safety_cost_is_in_info_and_summed_per_episode():
     assert sum(i["cost"] for i in infos) == 0.0  # the PI keeps every limit
 
 
-def test_v1_is_the_objective_and_v0_the_mine_reading():
+def test_v2_is_the_objective_v1_it_without_the_price_per_second_and_v0_the_mine_reading():
+    v2 = gym.make("minerail/MineLoco-v2")
     v1 = gym.make("minerail/MineLoco-v1")
     v0 = gym.make("minerail/MineLoco-v0")
-    assert menvs.ENV_ID == "minerail/MineLoco-v1"
-    assert v1.unwrapped.cfg.mdp.reading == "objective"
+    assert menvs.ENV_ID == "minerail/MineLoco-v2"
+    assert v2.unwrapped.cfg.mdp.reading == v1.unwrapped.cfg.mdp.reading == "objective"
+    assert v2.unwrapped.cfg.reward.overspeed_cost_per_s == 10.0
+    assert v2.unwrapped.cfg.reward.overspeed_ramp_mps == 0.05
+    assert v1.unwrapped.cfg.reward.overspeed_cost_per_s == 0.0
+    assert v1.unwrapped.cfg == menvs.make(
+        "paper", max_episode_steps=None).unwrapped.cfg.replace(
+        **{"reward.overspeed_cost_per_s": 0.0, "reward.overspeed_ramp_mps": 0.01})
+    venv1 = gym.make_vec("minerail/MineLoco-v1", 2)
+    assert venv1.cfg.reward.overspeed_cost_per_s == 0.0
+    venv1.close()
+    assert menvs.env_id_of("paper") == "minerail/MineLoco-v2"
+    assert menvs.env_id_of(load_config("paper", overrides=["reward.overspeed_cost_per_s=0"])) \
+        == "minerail/MineLoco-v1"
     assert v0.unwrapped.cfg.mdp.reading == "mine"
     assert gym.make("minerail/MineLoco-v0", config="paper-literal").unwrapped.cfg.mdp.reading \
         == "paper-literal"
@@ -861,9 +874,8 @@ def test_v1_is_the_objective_and_v0_the_mine_reading():
     venv = gym.make_vec("minerail/MineLoco-v0", 2)
     assert venv.cfg.mdp.reading == "mine"
     venv.close()
-    assert menvs.env_id_of("paper") == "minerail/MineLoco-v1"
     assert menvs.env_id_of("paper-literal") == "minerail/MineLoco-v0"
-    for env in (v0, v1):
+    for env in (v0, v1, v2):
         env.reset(seed=0)
         *_, info = env.step(300)
         assert set(info) >= {"cost", "cost_terms"}

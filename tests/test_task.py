@@ -293,13 +293,15 @@ def test_objective_terms():
     assert t["shaping"] == pytest.approx(1.0) and total == pytest.approx(sum(t.values()))
     assert {k for k, v in t.items() if v != 0.0} == {"time", "shaping"}
     # overspeed: continuous in the excess, either direction, per second
-    for v in (2.93, -2.93):
-        assert _obj(20.0, v)[1]["overspeed"] == pytest.approx(-r.overspeed_cost * 0.1 * DT)
+    for v in (2.93, -2.93):  # past the ramp: the price of the excess plus the price per second
+        assert _obj(20.0, v)[1]["overspeed"] == pytest.approx(
+            -(r.overspeed_cost * 0.1 + r.overspeed_cost_per_s) * DT)
     assert _obj(20.0, 2.83)[1]["overspeed"] == 0.0
-    a, b = (_obj(20.0, 2.83 + e)[1]["overspeed"] for e in (1e-3, 2e-3))
+    a, b = (_obj(20.0, 2.83 + e)[1]["overspeed"] for e in (1e-3, 2e-3))  # on the ramp: linear
     assert b == pytest.approx(2 * a) and a < 0.0
-    # the optional price per second over a limit: rises linearly over the ramp, then flat
-    # (besides the price of the excess), so that riding a hair over a limit is not free
+    assert (r.overspeed_cost_per_s, r.overspeed_ramp_mps) == (10.0, 0.05)  # MineLoco-v2
+    # the price per second over a limit: rises linearly over the ramp, then flat (besides the
+    # price of the excess), so that riding a hair over a limit is not free
     ramp = task_params(load_config("paper", overrides=["reward.overspeed_cost_per_s=20",
                                                        "reward.overspeed_ramp_mps=0.01"]))
     per_s = [-_obj(20.0, 2.83 + e, task=ramp)[1]["overspeed"] / DT for e in

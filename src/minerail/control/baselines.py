@@ -105,7 +105,12 @@ KIND_NAMES = ("pi", "car_following", "min_time_open_loop", "min_time_tracking")
 N_CP = 21
 (CS_INT, CS_PREV_GAP, CS_LEAD_V, CS_STEP, CS_PREV_V) = range(5)
 N_CS = 5
-INTEGRATION_ZONE_MPS = 0.1  # the PI integrates only this close to its target
+# The PI integrates only this close to its target. The feedforward carries the transients and
+# the P term alone holds the speed within a few mm/s of it (2.8 mm/s at 2.82 m/s on `paper`);
+# integrating over a wider zone (0.1 m/s before) winds the integrator up on the approach from
+# below, and the speed overshoots the target by about 12 mm/s: 2.6 mm/s over the limit for 4 s
+# per trip at a 0.01 m/s margin, which a price per second over a limit charges.
+INTEGRATION_ZONE_MPS = 0.01
 
 
 @nb.njit(cache=True)

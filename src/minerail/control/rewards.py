@@ -8,8 +8,9 @@ optimal):
 ``overspeed``  -(overspeed_cost * e + overspeed_cost_per_s * min(1, e / overspeed_ramp_mps))
                per second, e = max(0, |v| - limit): continuous in the excess, no band edges;
                priced far above the time a second over a limit can save. The second part
-               (0 by default) prices the time over a limit itself, reached over a ramp of
-               overspeed_ramp_mps so that it stays continuous.
+               (10 per second at 0.05 m/s over, since MineLoco-v2) prices the time over a
+               limit itself, reached over a ramp of overspeed_ramp_mps so that it stays
+               continuous.
 ``terminal``   arrival: +arrival_bonus - stop_error_cost_per_m * |x - destination|;
                a failure: -(failure_cost + severity + time_cost_per_s x the run time it leaves
                unused), the severity impact_cost_per_kj x the kinetic energy at impact

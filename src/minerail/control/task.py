@@ -222,11 +222,12 @@ class RewardParams:
     time_cost_per_s: float = param(1.0, 0.0, 1e6, "objective: cost per second of the run")
     overspeed_cost: float = param(20.0, 0.0, 1e6, "objective: cost per m/s over a limit, per "
                                   "second (both directions)")
-    overspeed_cost_per_s: float = param(0.0, 0.0, 1e6, "objective: cost per second over a "
+    overspeed_cost_per_s: float = param(10.0, 0.0, 1e6, "objective: cost per second over a "
                                         "limit once the excess reaches overspeed_ramp_mps "
                                         "(rising linearly from 0 at the limit; 0: off, "
+                                        "MineLoco-v1's reward; below 12 the ranking holds, "
                                         "docs/mdp.md)")
-    overspeed_ramp_mps: float = param(0.01, 1e-6, 10.0, "objective: the excess at which the "
+    overspeed_ramp_mps: float = param(0.05, 1e-6, 10.0, "objective: the excess at which the "
                                       "per-second overspeed cost is reached")
     arrival_bonus: float = param(10.0, 0.0, 1e6, "objective: bonus on stopping in the "
                                  "arrival zone (every arrival already outranks every "

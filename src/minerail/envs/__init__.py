@@ -1,15 +1,16 @@
 """Gymnasium environments of minerail.
 
-``import minerail`` registers ``minerail/MineLoco-v1`` (the objective reward, the default) and
-``minerail/MineLoco-v0`` (the paper's eq. 7 reward in its ``mine`` reading, as first built);
-the class is imported only when an env is made. Each env truncates at its config's own run
+``import minerail`` registers ``minerail/MineLoco-v2`` (the objective reward, the default),
+``minerail/MineLoco-v1`` (the objective as first built, without the price per second over a
+limit) and ``minerail/MineLoco-v0`` (the paper's eq. 7 reward in its ``mine`` reading, as first
+built); the class is imported only when an env is made. Each env truncates at its config's own run
 time (``[mdp] run_time_s``; the paper preset: 150 s = 15000 steps of 10 ms, ``paper-45s``:
 4500), through ``gymnasium.make`` and
 ``gymnasium.make_vec`` alike; :func:`make` and :func:`make_vec` do the same and take
 ``max_episode_steps`` to change it:
 
 >>> import gymnasium, minerail
->>> gymnasium.make("minerail/MineLoco-v1", config="paper-45s").spec.max_episode_steps
+>>> gymnasium.make("minerail/MineLoco-v2", config="paper-45s").spec.max_episode_steps
 4500
 """
 
@@ -20,16 +21,19 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import gymnasium
 
-ENV_ID = "minerail/MineLoco-v1"
+ENV_ID = "minerail/MineLoco-v2"
+ENV_ID_V1 = "minerail/MineLoco-v1"
 ENV_ID_V0 = "minerail/MineLoco-v0"
 ENTRY_POINT = "minerail.envs.mine_loco:make_env"
 VECTOR_ENTRY_POINT = "minerail.envs.vector:MineLocoVectorEnv"
 _ENTRY_POINTS = {ENV_ID: (ENTRY_POINT, VECTOR_ENTRY_POINT),
+                 ENV_ID_V1: ("minerail.envs.mine_loco:make_env_v1",
+                             "minerail.envs.vector:make_vector_env_v1"),
                  ENV_ID_V0: ("minerail.envs.mine_loco:make_env_v0",
                              "minerail.envs.vector:make_vector_env_v0")}
 
-__all__ = ["ENV_ID", "ENV_ID_V0", "MineLocoEnv", "MineLocoVectorEnv", "env_id_of", "make",
-           "make_vec", "max_episode_steps", "register_envs"]
+__all__ = ["ENV_ID", "ENV_ID_V0", "ENV_ID_V1", "MineLocoEnv", "MineLocoVectorEnv", "env_id_of",
+           "make", "make_vec", "max_episode_steps", "register_envs"]
 
 
 def register_envs() -> None:
@@ -46,12 +50,17 @@ def register_envs() -> None:
 
 
 def env_id_of(config: Any = "paper") -> str:
-    """The env id (and version) whose reward a config's runs use: ``minerail/MineLoco-v1`` for
-    the ``objective`` reading, ``minerail/MineLoco-v0`` for the eq. 7 readings (``mine``,
-    ``paper-literal``). Commands write it into their manifests."""
+    """The env id (and version) whose reward a config's runs use: ``minerail/MineLoco-v2`` for
+    the ``objective`` reading, ``minerail/MineLoco-v1`` for it without the price per second
+    over a limit (``reward.overspeed_cost_per_s = 0``, v1's reward), ``minerail/MineLoco-v0``
+    for the eq. 7 readings (``mine``, ``paper-literal``). Commands write it into their
+    manifests."""
     from minerail.config import resolve
 
-    return ENV_ID if resolve(config).mdp.reading == "objective" else ENV_ID_V0
+    cfg = resolve(config)
+    if cfg.mdp.reading != "objective":
+        return ENV_ID_V0
+    return ENV_ID if cfg.reward.overspeed_cost_per_s > 0.0 else ENV_ID_V1
 
 
 def max_episode_steps(config: Any = "paper") -> int:

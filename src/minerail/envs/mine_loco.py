@@ -141,10 +141,11 @@ class MineLocoEnv(gym.Env):
     ## Rewards
 
     The sum of named terms (``info["terms"]``, coefficients in ``[reward]``, names in
-    ``minerail.control.rewards.TERM_NAMES``). ``minerail/MineLoco-v1`` (``[mdp] reading =
+    ``minerail.control.rewards.TERM_NAMES``). ``minerail/MineLoco-v2`` (``[mdp] reading =
     "objective"``, the default): what the mine pays for, ``time`` (1 per second),
-    ``overspeed`` (20 per m/s over a limit per second, either direction) and ``terminal``
-    (arrival bonus 100 less 10 per metre of stopping error; a failure costs 1000 plus its
+    ``overspeed`` (per second over a limit, either direction: 20 per m/s of excess plus 10,
+    reached linearly over the first 0.05 m/s of excess) and ``terminal`` (arrival bonus 10
+    less 10 per metre of stopping error; a failure costs 1000 plus its
     severity, the kinetic energy at a collision or an overrun, the distance run backwards at a
     rollback or reverse end, plus the run time it leaves unused), and ``shaping``, the
     potential-based F = Phi(s') - Phi(s) with Phi(terminal) = 0, Phi = -40 |v_target - v| -
@@ -190,7 +191,7 @@ class MineLocoEnv(gym.Env):
     ```python
     import gymnasium as gym
     import minerail
-    env = gym.make("minerail/MineLoco-v1", config="paper", mu0=None, observation="paper",
+    env = gym.make("minerail/MineLoco-v2", config="paper", mu0=None, observation="paper",
                    action="paper", render_mode=None, render_every=1, smoothing=None,
                    smoothing_threshold_nm=None, backend=None, start_spread=0.0,
                    time_limit_steps=None)
@@ -209,13 +210,18 @@ class MineLocoEnv(gym.Env):
 
     ## Version History
 
+    - v2: the objective also prices the time over a limit: 10 per second once the excess
+      reaches 0.05 m/s, rising linearly from 0 at the limit (``reward.overspeed_cost_per_s``,
+      ``reward.overspeed_ramp_mps``), so that a learner holding the limits pays for every
+      second it spends over them, not only for the few hundredths of a m/s of excess.
     - v1: the objective reading is the default: a return of what the mine pays for (time,
       overspeed as a continuous cost of the excess, the arrival, failures priced by severity)
       plus a potential-based shaping term, and a safety ``cost`` in ``info``; the time limit
       is each config's run time, and a truncation reports ``end_reason == "truncated"``.
     - v0: the paper's reward eq. 7 as first built (the ``mine`` reading: per-state speed
       terms, flat failure penalties); a config's ``paper-literal`` reading is kept. Still
-      registered, with the v1 time limits, ``end_reason`` and ``cost``.
+      registered, with the v1 time limits, ``end_reason`` and ``cost``. v1 is still
+      registered too (the v2 env on :func:`v1_config`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -540,6 +546,22 @@ def v0_config(config: str | Path | Config | None = "paper") -> Config:
 def make_env_v0(config: str | Path | Config | None = "paper", **kwargs: Any) -> gym.Env:
     """``minerail/MineLoco-v0``'s entry point: :func:`make_env` on :func:`v0_config`."""
     return make_env(config=v0_config(config), **kwargs)
+
+
+def v1_config(config: str | Path | Config | None = "paper") -> Config:
+    """The config as ``minerail/MineLoco-v1`` reads it: the ``objective`` reading without the
+    price per second over a limit (``reward.overspeed_cost_per_s = 0``, the ramp at v1's
+    0.01 m/s), as v1 was built; the eq. 7 readings stay."""
+    cfg = resolve(config)
+    if cfg.mdp.reading == "objective":
+        cfg = cfg.replace(**{"reward.overspeed_cost_per_s": 0.0,
+                             "reward.overspeed_ramp_mps": 0.01})
+    return cfg
+
+
+def make_env_v1(config: str | Path | Config | None = "paper", **kwargs: Any) -> gym.Env:
+    """``minerail/MineLoco-v1``'s entry point: :func:`make_env` on :func:`v1_config`."""
+    return make_env(config=v1_config(config), **kwargs)
 
 
 def make_env(time_limit_steps: int | None = None, **kwargs: Any) -> gym.Env:

@@ -1,6 +1,6 @@
 """N locomotives stepped together: a native Gymnasium ``VectorEnv`` on the batched physics.
 
-``gymnasium.make_vec("minerail/MineLoco-v0", num_envs=N)`` builds :class:`MineLocoVectorEnv`
+``gymnasium.make_vec("minerail/MineLoco-v2", num_envs=N)`` builds :class:`MineLocoVectorEnv`
 (the id's ``vector_entry_point``); :func:`minerail.envs.make_vec` does the same with the time
 limit taken from the config's run time, as :func:`minerail.envs.make` does for one env.
 
@@ -641,3 +641,12 @@ def make_vector_env_v0(num_envs: int = 1, config: str | Path | Config | None = "
     from minerail.envs.mine_loco import v0_config
 
     return MineLocoVectorEnv(num_envs, v0_config(config), **kwargs)
+
+
+def make_vector_env_v1(num_envs: int = 1, config: str | Path | Config | None = "paper",
+                       **kwargs: Any) -> MineLocoVectorEnv:
+    """``minerail/MineLoco-v1``'s vector entry point: the vector env on
+    :func:`~minerail.envs.mine_loco.v1_config`."""
+    from minerail.envs.mine_loco import v1_config
+
+    return MineLocoVectorEnv(num_envs, v1_config(config), **kwargs)
