@@ -54,7 +54,7 @@ def _drive(state, p, adh, track, torques, brakes, n_sub, dt):
 @nb.njit
 def _drive_batch(states, p, adh, track, torques, brakes, n_sub, dt, ok):
     for k in range(torques.shape[0]):
-        dyn.advance_batch(states, p, adh, track, torques[k], brakes[k], n_sub, dt, ok)
+        dyn.advance_batch((states, adh, ok), p, track, (torques[k], brakes[k]), n_sub, dt)
 
 
 def _best(fn, args: tuple, reps: int) -> float:

@@ -62,9 +62,9 @@ def test_electric_brake_fades_to_zero_at_standstill():
     assert half == pytest.approx(0.5 * full, rel=1e-9)
     # the brake's magnitude is recorded against the reverser, whichever way the wheels turn
     # (the core applies it against each wheel's own rotation)
-    assert env.motor_torque(P, -300.0, 5.0, 5.0, 1.0, 1.0, 0.01) < 0.0
-    assert env.motor_torque(P, -300.0, -5.0, -5.0, -1.0, 1.0, 0.01) < 0.0
-    assert env.motor_torque(P, -300.0, 0.0, 0.0, 0.0, 1.0, 0.01) == 0.0
+    assert env.motor_torque(P, -300.0, env.Drive(5.0, 5.0, 1.0, 1.0), 0.01) < 0.0
+    assert env.motor_torque(P, -300.0, env.Drive(-5.0, -5.0, -1.0, 1.0), 0.01) < 0.0
+    assert env.motor_torque(P, -300.0, env.Drive(0.0, 0.0, 0.0, 1.0), 0.01) == 0.0
 
 
 @pytest.mark.parametrize("torque,mu0,held", [(-388.0, 0.4, False), (-300.0, 0.2, False),

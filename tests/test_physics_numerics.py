@@ -166,7 +166,7 @@ def test_batched_kernel_gives_the_single_vehicle_numbers_byte_for_byte(model):
         if step % 40 == 0:
             torques = rng.uniform(-450, 450, n)
             brakes = np.where(rng.random(n) < 0.2, rng.uniform(0, 600, n), 0.0)
-        dyn.advance_batch(states, p, adh, track, torques, brakes, 10, 0.001, ok)
+        dyn.advance_batch((states, adh, ok), p, track, (torques, brakes), 10, 0.001)
         for j in range(n):
             dyn.advance(single[j], p, adh[j:j + 1], track, torques[j], brakes[j], 10, 0.001)
         assert ok.all()
@@ -196,8 +196,8 @@ def test_batched_rows_step_only_the_given_rows_exactly(model):
         buf[:rows.size] = rows
         torques = np.clip(rng.normal(60.0, 120.0, n), -300, 300)
         brakes = np.zeros(n)
-        dyn.advance_rows(states, p, adh, track, torques, brakes, buf, rows.size, 10, 0.001, ok,
-                         scratch)
+        dyn.advance_rows((states, adh, ok), p, track, (torques, brakes, buf[:rows.size]), 10,
+                         0.001, scratch)
         for j in rows:
             dyn.advance(single[j], p, adh[j:j + 1], track, torques[j], brakes[j], 10, 0.001)
         assert states.tobytes() == single.tobytes(), f"control step {step}"
@@ -214,13 +214,12 @@ def test_batched_rows_refuse_bad_arguments():
     before = states.copy()
     tq, br, ok = np.zeros(n), np.zeros(n), np.ones(n, np.bool_)
     scratch = dyn.lane_scratch()
-    cases = [(np.array([0, 0]), 2, scratch, "twice"),
-             (np.array([0, 4]), 2, scratch, "outside"),
-             (np.array([0, 1]), 3, scratch, "n_rows"),
-             (np.array([0, 1]), 2, np.zeros(10), "scratch")]
-    for rows, n_rows, scr, fragment in cases:
+    cases = [(np.array([0, 0]), scratch, "twice"),
+             (np.array([0, 4]), scratch, "outside"),
+             (np.array([0, 1]), np.zeros(10), "scratch")]
+    for rows, scr, fragment in cases:
         with pytest.raises(ValueError, match=fragment):
-            dyn.advance_rows(states, p, adh, track, tq, br, rows, n_rows, 10, 0.001, ok, scr)
+            dyn.advance_rows((states, adh, ok), p, track, (tq, br, rows), 10, 0.001, scr)
         assert states.tobytes() == before.tobytes()
     with pytest.raises(ValueError, match="one entry per state row"):
-        dyn.advance_batch(states, p, adh[:2], track, tq, br, 10, 0.001, ok)
+        dyn.advance_batch((states, adh[:2], ok), p, track, (tq, br), 10, 0.001)

@@ -206,7 +206,7 @@ def lanes_step(lane_rows: LaneRows, lanes: np.ndarray, p: np.ndarray, track: np.
                     tq = _on_action_space(tq, pr.grid)
             ln.applied = task_pre(ep[k], tk, tq)
             ln.v_record = locos[k, S_V]
-        integrate_rows(locos, p, adh, track, applied, brakes, active, n_act, n_sub, dt, ok,
+        integrate_rows((locos, adh, ok), p, track, (applied, brakes, active[:n_act]), n_sub, dt,
                        physics)
         m = 0
         for i in range(n_act):

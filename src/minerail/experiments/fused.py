@@ -359,8 +359,8 @@ def fused_lanes(locos, p, adh, track, n_sub, dt, task, episode, learner, table, 
             ln.proposed = proposed
             torques[k] = applied
             ln.v_record = locos[k, S_V]
-        integrate_rows(locos, p, adh, track, torques, scratch.brakes, rows, n_rows, n_sub, dt,
-                       scratch.ok, scratch.physics)
+        integrate_rows((locos, adh, scratch.ok), p, track, (torques, scratch.brakes, rows[:n_rows]),
+                       n_sub, dt, scratch.physics)
         for i in range(n_rows):
             k = rows[i]
             ln = lanes[k]

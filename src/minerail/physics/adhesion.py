@@ -9,6 +9,7 @@ with creep s and slip velocity w. ``contact_n`` is G a b c11.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba as nb
 import numpy as np
@@ -99,12 +100,32 @@ def exp_neg(x):
     return _EXP_TABLE[k] * _exp_taylor(xc - k * (1.0 / _EXP_STEPS))
 
 
+# Polach's coefficients of one adhesion record unpacked for :func:`polach`: values, not an
+# array, so that after inlining they live in registers (the batched kernel fills them from its
+# lanes, :mod:`minerail.physics.dynamics`).
+Coefficients = namedtuple("Coefficients", (
+    "mu_inf",  # A mu0: the friction coefficient at infinite slip velocity
+    "mu_fall",  # (1 - A) mu0: the part of mu0 that falls off with the slip velocity
+    "b_fall",  # B, s/m: the rate of that fall-off
+    "ka",  # kA: Polach's reduction factor in the adhesion area
+    "ks",  # kS: Polach's reduction factor in the slip area
+))
+
+
 @nb.njit(fastmath=FASTMATH, inline="always", **JIT)
-def polach(slip_mps, denom_mps, load_n, mu_inf, mu_fall, b_fall, ka, ks, c_eps):
-    """(creep force, slope dF/dw, de/dw) with the coefficients unpacked: ``mu_inf = A mu0``,
-    ``mu_fall = (1 - A) mu0``, ``b_fall = B``, ``c_eps = pi G a b c11 / 4``. The last value,
-    the rate of Polach's gradient ``e`` with the slip velocity, tells the integrator how far
-    along the curve a slip change goes."""
+def coefficients(a):
+    """:data:`Coefficients` of the adhesion record ``a`` (a row of the adhesion bundle)."""
+    mu_inf = a.mu0 * a.a
+    return Coefficients(mu_inf, a.mu0 - mu_inf, a.b, a.ka, a.ks)
+
+
+@nb.njit(fastmath=FASTMATH, inline="always", **JIT)
+def polach(slip_mps, denom_mps, load_n, c, c_eps):
+    """(creep force, slope dF/dw, de/dw) with the coefficients ``c`` unpacked
+    (:data:`Coefficients`: ``mu_inf = A mu0``, ``mu_fall = (1 - A) mu0``, ``b_fall = B``, kA,
+    kS) and ``c_eps = pi G a b c11 / 4``. The last value, the rate of Polach's gradient ``e``
+    with the slip velocity, tells the integrator how far along the curve a slip change goes."""
+    mu_inf, mu_fall, b_fall, ka, ks = c.mu_inf, c.mu_fall, c.b_fall, c.ka, c.ks
     if load_n <= 0.0:
         return 0.0, 0.0, 0.0
     # Two divisions: 1/(Q mu d) gives e and the slope's scale, 1/((1+x^2)(1+y^2)) both
@@ -140,9 +161,7 @@ def creep_force(slip_mps, denom_mps, load_n, adh, contact_n):
     denominator. The slope excludes the friction fall-off with slip velocity, which is
     slow compared with the contact stiffness and is integrated explicitly. ``adh`` is the
     adhesion bundle (:func:`minerail.physics.params.polach_coefficients`)."""
-    a = adh[0]
-    mu_inf = a.mu0 * a.a
-    f, slope, _ = polach(slip_mps, denom_mps, load_n, mu_inf, a.mu0 - mu_inf, a.b, a.ka, a.ks,
+    f, slope, _ = polach(slip_mps, denom_mps, load_n, coefficients(adh[0]),
                          _PI_OVER_4 * contact_n)
     return f, slope
 

@@ -43,6 +43,16 @@ _WSP_FLOOR = 0.3
 (M_SHARE_SUM, M_SHARE_N, M_SHARE_MIN, M_RELEASES, M_LIMITED_S) = range(5)
 N_MEAS = 5
 
+BRAKE_RUN_DTYPE = np.dtype([
+    ("n_sub", np.int64),  # physics substeps per control step
+    ("dt", np.float64),  # the substep, s
+    ("max_steps", np.int64),  # control steps at most before the run counts as not stopping
+    ("share0", np.float64),  # the wheel-slide protection's target share of the adhesion peak
+    ("t_electric", np.float64),  # the electric brake acts from this time, s (NaN: never)
+    ("t_hydraulic", np.float64),  # the hydraulic brake acts from this time, s (NaN: never)
+], align=True)
+"""The settings of a :func:`brake_to_stop` run, one record (a 0-d array)."""
+
 
 @nb.njit(**JIT)
 def wsp_brake_commands(state, p, adh, track, share, dt_control_s, electric=True,
@@ -89,10 +99,12 @@ def _lighter_share(state, f_peak):
 
 
 @nb.njit(**JIT)
-def brake_to_stop(state, p, adh, track, n_sub, dt, max_steps, share0, meas, t_electric=0.0,
-                  t_hydraulic=0.0):
+def brake_to_stop(state, p, adh, track, settings, meas):
     """Brake from ``state`` (moving in +x) with :func:`wsp_brake_commands` under wheel-slide
-    protection until the vehicle stands, then hold it for one second with the hydraulic brake.
+    protection until the vehicle stands, then hold it for one second with the hydraulic brake;
+    ``p``, ``adh``, ``track`` are the vehicle, adhesion and track bundles, ``settings`` a 0-d
+    array of :data:`BRAKE_RUN_DTYPE` (``n_sub`` substeps of ``dt`` per control step,
+    ``max_steps``, ``share0``, ``t_electric``, ``t_hydraulic``).
 
     The electric brake acts from ``t_electric`` s, the hydraulic brake from ``t_hydraulic`` s
     after the start (the driver's action; NaN: that brake is not used); before either acts the
@@ -112,6 +124,9 @@ def brake_to_stop(state, p, adh, track, n_sub, dt, max_steps, share0, meas, t_el
     brakes applied the whole adhesion target (not limited by the electric envelope, the
     hydraulic build-up or B_max), its smallest value there (M_SHARE_MIN), the releases and the
     time the braking was adhesion-limited."""
+    run = settings[()]
+    n_sub, dt, max_steps, share0 = run.n_sub, run.dt, run.max_steps, run.share0
+    t_electric, t_hydraulic = run.t_electric, run.t_hydraulic
     x0 = state[dyn.S_X]
     t0 = state[dyn.S_T]
     dtc = n_sub * dt
@@ -186,8 +201,11 @@ def _run_stop(cfg: PhysicsSetup, consist, speed_mps: float, grade_permille: floa
     loco.reset(0.0, float(speed_mps), reverser=1)
     steps = int(math.ceil(max_time_s / loco.control_dt_s))
     meas = np.zeros(N_MEAS)
-    out = brake_to_stop(loco.state, loco.p, loco.adh, loco.track_array, loco.n_sub, loco.dt,
-                        steps, float(share), meas, float(t_electric), float(t_hydraulic))
+    settings = np.zeros((), BRAKE_RUN_DTYPE)
+    settings["n_sub"], settings["dt"], settings["max_steps"] = loco.n_sub, loco.dt, steps
+    settings["share0"] = float(share)
+    settings["t_electric"], settings["t_hydraulic"] = float(t_electric), float(t_hydraulic)
+    out = brake_to_stop(loco.state, loco.p, loco.adh, loco.track_array, settings, meas)
     return (*out, meas, loco)
 
 

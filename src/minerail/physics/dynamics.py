@@ -42,8 +42,9 @@ from collections import namedtuple
 import numba as nb
 import numpy as np
 
-from minerail.physics.adhesion import FASTMATH, JIT, polach
+from minerail.physics.adhesion import FASTMATH, JIT, Coefficients, coefficients, polach
 from minerail.physics.envelope import (
+    Drive,
     _at_standstill,
     _direction_of,
     _heat_after,
@@ -163,8 +164,9 @@ def form_commands(state, veh, torque_nm, brake_nm, dt_control_s):
     :func:`advance` and the batched kernel."""
     state[S_TORQUE] = torque_nm
     state[S_BRAKE] = brake_nm
-    tq = _motor_torque(veh, torque_nm, state[S_W1], state[S_W2], state[S_V], state[S_REVERSER],
-                      dt_control_s, state[S_F1], state[S_F2])
+    tq = _motor_torque(veh, torque_nm, Drive(state[S_W1], state[S_W2], state[S_V],
+                                             state[S_REVERSER], state[S_F1], state[S_F2]),
+                       dt_control_s)
     if veh.ideal == 0.0 and veh.tau_heat > 0.0:
         heat = _heat_after(veh, state[S_HEAT], state[S_MOTOR_TORQUE], dt_control_s)
         state[S_HEAT] = heat
@@ -313,12 +315,13 @@ _Vehicle = namedtuple("_Vehicle", (
     "davis_a", "curve_a", "curve_b", "veps",
     "c_eps",  # pi G a b c11 / 4, N
     "spin_creep", "spin_vel",
+    "dt",  # the substep, s
     "alpha",  # weight of the acceleration filter over one substep dt
     "inv_dt",
     "chain",  # the axles are chain-coupled (the careful pass only)
 ))
-_Grip = namedtuple("_Grip", ("mu_inf", "mu_fall", "b_fall", "ka", "ks",
-                             "tol"))  # A mu0, (1 - A) mu0, B, kA, kS, FORCE_TOL mu0
+_Grip = namedtuple("_Grip", ("coef",  # Polach's Coefficients (adhesion.py)
+                             "tol"))  # FORCE_TOL mu0, N per N of axle load
 _Section = namedtuple("_Section", ("sec", "lo", "hi", "q_total", "grade_force", "res_static",
                                    "car_grade"))  # the cars' grade force, N
 _Body = namedtuple("_Body", ("x", "v", "w1", "w2", "acc"))
@@ -327,6 +330,25 @@ _Work = namedtuple("_Work", ("fe1", "fe2", "power", "d_creep", "d_brake", "d_res
                              "spin", "slide"))
 _Tally = namedtuple("_Tally", ("fe1", "fe2", "power", "e_trac", "e_regen", "e_creep", "e_res",
                                "e_brake", "e_pot", "spin_time", "slide_time", "spun", "slid"))
+# The solver's groups: a control step's commands, a substep's length, the masses a solution
+# accelerates, what drives them, which of them are held at rest, and the solved increments.
+_Control = namedtuple("_Control", (
+    "tq",  # motor torque per axle, N m (0 while the electric brake acts)
+    "bcmd",  # brake torque per axle, N m: hydraulic plus electric (:func:`_brakes`)
+    "braking",  # bcmd > 0
+    "esh",  # the electric brake's share of bcmd (its work is regenerated)
+    "n_sub",  # substeps of the control step
+))
+_Step = namedtuple("_Step", ("h",  # the step, s
+                             "inv_h",  # 1 / h, 1/s
+                             "alpha_h"))  # weight of the acceleration filter over h
+_Masses = namedtuple("_Masses", ("inertia",  # of a wheel (of the pair when chained), kg m^2
+                                 "r",  # wheel radius, m
+                                 "mass"))  # the body's, kg
+_Drive = namedtuple("_Drive", ("t1", "t2",  # torque on wheelset 1 and 2, N m
+                               "e_body"))  # force on the body besides the creep forces, N
+_Fixed = namedtuple("_Fixed", ("w1", "w2", "v"))  # wheel 1, wheel 2, the body held at rest
+_Delta = namedtuple("_Delta", ("dw1", "dw2", "dv"))  # the increments, rad/s and m/s
 
 
 @nb.njit(inline="always", **CORE)
@@ -341,15 +363,21 @@ def _vehicle(veh, dt):
                     veh.car_mass * veh.g, veh.car_davis_a, veh.car_davis_b,
                     weight * veh.davis_b, weight * veh.davis_c, veh.davis_a, veh.curve_a,
                     veh.curve_b, veh.veps, 0.25 * math.pi * veh.contact, veh.spin_creep,
-                    veh.spin_vel, min(1.0, dt / ACCEL_FILTER_S), 1.0 / dt, veh.chain != 0.0)
+                    veh.spin_vel, dt, min(1.0, dt / ACCEL_FILTER_S), 1.0 / dt,
+                    veh.chain != 0.0)
+
+
+@nb.njit(inline="always", **CORE)
+def _masses(k):
+    """The masses of the vehicle constants ``k`` that a substep's solution accelerates."""
+    return _Masses(k.inertia, k.r, k.mass)
 
 
 @nb.njit(inline="always", **CORE)
 def _grip(adh):
     """Polach's coefficients of one vehicle's adhesion record, unpacked for :func:`polach`, and
     the force tolerance of the linearisation checks."""
-    mu_inf = adh.mu0 * adh.a
-    return _Grip(mu_inf, adh.mu0 - mu_inf, adh.b, adh.ka, adh.ks, FORCE_TOL * adh.mu0)
+    return _Grip(coefficients(adh), FORCE_TOL * adh.mu0)
 
 
 @nb.njit(inline="always", **CORE)
@@ -383,10 +411,8 @@ def _forces(b, sc, k, g):
     av = abs(v)
     wr1 = b.w1 * k.r
     wr2 = b.w2 * k.r
-    f1, k1, e1 = polach(wr1 - v, max(av, abs(wr1), k.veps), q1, g.mu_inf, g.mu_fall, g.b_fall,
-                        g.ka, g.ks, k.c_eps)
-    f2, k2, e2 = polach(wr2 - v, max(av, abs(wr2), k.veps), q2, g.mu_inf, g.mu_fall, g.b_fall,
-                        g.ka, g.ks, k.c_eps)
+    f1, k1, e1 = polach(wr1 - v, max(av, abs(wr1), k.veps), q1, g.coef, k.c_eps)
+    f2, k2, e2 = polach(wr2 - v, max(av, abs(wr2), k.veps), q2, g.coef, k.c_eps)
     return _Forces(res_run, q1, q2, f1, k1, e1, f2, k2, e2)
 
 
@@ -404,29 +430,38 @@ def _disagree(f, fe1, fe2, tol):
 
 
 @nb.njit(inline="always", **CORE)
-def _far(f, r, dw1, dw2, dv):
-    """The substep moved a wheel's slip far along the creep curve (Polach's gradient e by more
-    than LIN_DE): its linearisation is to be checked against the forces at its end."""
-    return f.e1 * abs(r * dw1 - dv) > LIN_DE or f.e2 * abs(r * dw2 - dv) > LIN_DE
+def _far(f, r, d):
+    """The substep's increments ``d`` moved a wheel's slip far along the creep curve (Polach's
+    gradient e by more than LIN_DE): its linearisation is to be checked against the forces at
+    its end."""
+    return f.e1 * abs(r * d.dw1 - d.dv) > LIN_DE or f.e2 * abs(r * d.dw2 - d.dv) > LIN_DE
+
+
 @nb.njit(inline="always", **CORE)
-def _solve(dt, inertia, r, mass, t1, f1, k1, fix1, d1, t2, f2, k2, fix2, d2, e_body, fixv, dvf):
-    """Closed-form solution of the linearly implicit substep for (dω1, dω2, dv)."""
-    if fix1:
-        a1 = d1
+def _solve(dt, m, drive, f, b, fixed):
+    """Closed-form solution of the linearly implicit substep ``dt`` for (dω1, dω2, dv): the
+    masses ``m`` (:data:`_Masses`) under ``drive`` (:data:`_Drive`) and the creep forces and
+    slopes of ``f``; a wheel or the body held (``fixed``, :data:`_Fixed`) stops from its speed
+    in ``b``."""
+    inertia, r, mass = m.inertia, m.r, m.mass
+    t1, t2, e_body = drive.t1, drive.t2, drive.e_body
+    f1, k1, f2, k2 = f.f1, f.k1, f.f2, f.k2
+    if fixed.w1:
+        a1 = -b.w1
         b1 = 0.0
     else:
         inv = 1.0 / (inertia + dt * r * r * k1)
         a1 = dt * (t1 - r * f1) * inv
         b1 = dt * r * k1 * inv
-    if fix2:
-        a2 = d2
+    if fixed.w2:
+        a2 = -b.w2
         b2 = 0.0
     else:
         inv = 1.0 / (inertia + dt * r * r * k2)
         a2 = dt * (t2 - r * f2) * inv
         b2 = dt * r * k2 * inv
-    if fixv:
-        dv = dvf
+    if fixed.v:
+        dv = -b.v
     else:
         num = f1 + f2 + k1 * r * a1 + k2 * r * a2 + e_body
         dv = dt * num / (mass - dt * (k1 * (r * b1 - 1.0) + k2 * (r * b2 - 1.0)))
@@ -434,9 +469,12 @@ def _solve(dt, inertia, r, mass, t1, f1, k1, fix1, d1, t2, f2, k2, fix2, d2, e_b
 
 
 @nb.njit(inline="always", **CORE)
-def _solve_free(dt, inertia, r, mass, t1, f1, k1, t2, f2, k2, e_body):
+def _solve_free(dt, m, drive, f):
     """:func:`_solve` with nothing fixed (the common case), multiplied through by both wheel
     denominators so that only one division lies on the dependency chain."""
+    inertia, r, mass = m.inertia, m.r, m.mass
+    t1, t2, e_body = drive.t1, drive.t2, drive.e_body
+    f1, k1, f2, k2 = f.f1, f.k1, f.f2, f.k2
     d1 = inertia + dt * r * r * k1
     d2 = inertia + dt * r * r * k2
     inv1 = 1.0 / d1  # off the dependency chain: ready before dv
@@ -449,10 +487,17 @@ def _solve_free(dt, inertia, r, mass, t1, f1, k1, t2, f2, k2, e_body):
 
 
 @nb.njit(inline="always", **CORE)
-def _complementarity(dt, inv_dt, inertia, r, mass, tq, bcmd, braking, v, w1, w2, f1, k1, f2, k2,
-                     grade_force, res_run, res_static):
+def _complementarity(st, m, cmd, b, f, sc):
     """The substep's solution with stiction of the body and the hydraulic brake on each wheel as
-    complementarity conditions (fixed/free switching, at most a few sweeps)."""
+    complementarity conditions (fixed/free switching, at most a few sweeps): the step ``st``
+    (:data:`_Step`), the masses ``m`` (:data:`_Masses`), the commands ``cmd``
+    (:data:`_Control`), the body ``b``, its forces ``f`` and the section ``sc``."""
+    dt, inv_dt = st.h, st.inv_h
+    inertia, r, mass = m.inertia, m.r, m.mass
+    tq, bcmd, braking = cmd.tq, cmd.bcmd, cmd.braking
+    v, w1, w2 = b.v, b.w1, b.w2
+    f1, k1, f2, k2 = f.f1, f.k1, f.f2, f.k2
+    grade_force, res_run, res_static = sc.grade_force, f.res_run, sc.res_static
     # Complementarity: a braked wheel at rest starts fixed (held by the brake), a body at
     # rest starts fixed (held by stiction); each is released if the holding force exceeds
     # what is available. Anything crossing zero within the substep stops at zero.
@@ -473,10 +518,9 @@ def _complementarity(dt, inv_dt, inertia, r, mass, tq, bcmd, braking, v, w1, w2,
         t2 = tq if fix2 else tq - bcmd * dir2
         e_body = -grade_force if fixv else -grade_force - dirv * res_run
         if fix1 or fix2 or fixv:
-            dw1, dw2, dv = _solve(dt, inertia, r, mass, t1, f1, k1, fix1, -w1, t2, f2, k2,
-                                  fix2, -w2, e_body, fixv, -v)
+            dw1, dw2, dv = _solve(dt, m, _Drive(t1, t2, e_body), f, b, _Fixed(fix1, fix2, fixv))
         else:
-            dw1, dw2, dv = _solve_free(dt, inertia, r, mass, t1, f1, k1, t2, f2, k2, e_body)
+            dw1, dw2, dv = _solve_free(dt, m, _Drive(t1, t2, e_body), f)
         changed = False
         if hold1:
             need = inertia * dw1 * inv_dt - tq + r * (f1 + k1 * (r * dw1 - dv))
@@ -520,22 +564,23 @@ def _free_step(h, k, tq, b, f, sc):
     """The free solution of a substep ``h`` (no brake, no stiction) and whether it holds: the
     body moves and does not cross zero speed."""
     dirv = _sign(b.v)
-    dw1, dw2, dv = _solve_free(h, k.inertia, k.r, k.mass, tq, f.f1, f.k1, tq, f.f2, f.k2,
-                               -sc.grade_force - dirv * f.res_run)
+    dw1, dw2, dv = _solve_free(h, _masses(k), _Drive(tq, tq, -sc.grade_force - dirv * f.res_run),
+                               f)
     return dw1, dw2, dv, dirv != 0.0 and (b.v + dv) * dirv >= 0.0
 
 
 @nb.njit(inline="always", **CORE)
-def _solve_step(h, inv_h, k, tq, bcmd, braking, b, f, sc, complementarity):
-    """(dω1, dω2, dv) of a substep ``h``: the free solution where it holds (moving, no hydraulic
-    brake), else ``complementarity`` (:func:`_complementarity`, inlined in the fast pass, or
-    its compiled call in the careful pass)."""
-    if not braking and _sign(b.v) != 0.0:
-        dw1, dw2, dv, free = _free_step(h, k, tq, b, f, sc)
+def _solve_step(st, k, cmd, b, f, sc, complementarity):
+    """The increments (:data:`_Delta`) of a substep ``st`` (:data:`_Step`) under ``cmd``
+    (:data:`_Control`): the free solution where it holds (moving, no brake), else
+    ``complementarity`` (:func:`_complementarity`, inlined in the fast pass, or its compiled
+    call in the careful pass)."""
+    if not cmd.braking and _sign(b.v) != 0.0:
+        dw1, dw2, dv, free = _free_step(st.h, k, cmd.tq, b, f, sc)
         if free:
-            return dw1, dw2, dv
-    return complementarity(h, inv_h, k.inertia, k.r, k.mass, tq, bcmd, braking, b.v, b.w1, b.w2,
-                           f.f1, f.k1, f.f2, f.k2, sc.grade_force, f.res_run, sc.res_static)
+            return _Delta(dw1, dw2, dv)
+    dw1, dw2, dv = complementarity(st, _masses(k), cmd, b, f, sc)
+    return _Delta(dw1, dw2, dv)
 
 
 @nb.njit(inline="always", **CORE)
@@ -562,8 +607,9 @@ def _slipping(b, k):
 
 
 @nb.njit(inline="always", **CORE)
-def _update(h, inv_h, alpha_h, k, tq, braking, esh, b, f, dw1, dw2, dv, grade_force):
-    """The new state from the solved increments, and the work of each force over the substep.
+def _update(st, k, cmd, b, f, d, grade_force):
+    """The new state from the solved increments ``d`` (:data:`_Delta`) of the substep ``st``
+    (:data:`_Step`) under ``cmd`` (:data:`_Control`), and the work of each force over it.
 
     The brake torque and the resistance force are what the solution actually applied (impulse
     minus the other forces' impulse), so the energy balance closes to rounding; the share
@@ -572,6 +618,9 @@ def _update(h, inv_h, alpha_h, k, tq, braking, esh, b, f, dw1, dw2, dv, grade_fo
     new body (position, speeds, filtered acceleration) and the :class:`_Work`: the applied
     creep forces, the motor power, the dissipated creep, brake and resistance work, the
     potential energy gained and the spin/slide flags at the new state."""
+    h, inv_h, alpha_h = st.h, st.inv_h, st.alpha_h
+    tq, braking, esh = cmd.tq, cmd.braking, cmd.esh
+    dw1, dw2, dv = d.dw1, d.dw2, d.dv
     r = k.r
     fe1 = f.f1 + f.k1 * (r * dw1 - dv)
     fe2 = f.f2 + f.k2 * (r * dw2 - dv)
@@ -628,24 +677,25 @@ def _accumulate(h, t, w):
 
 
 @nb.njit(**CORE)
-def _chain_solve(h, inv_h, inertia, r, mass, tq, bcmd, braking, v, w, f1, k1, f2, k2,
-                 grade_force, res_run, res_static):
-    """The substep of chain-coupled axles (one rotation for both wheelsets): the two-wheel
-    solution with the pair as one wheel of inertia 2 J under both torques, brakes and creep
-    forces (linearised with the summed slope) and the second wheel absent. Returns
-    (dω, dω, dv)."""
-    f = f1 + f2
-    k = k1 + k2
+def _chain_solve(st, k, cmd, b, f, sc):
+    """The substep of chain-coupled axles (one rotation for both wheelsets, that of wheel 1 in
+    ``b``): the two-wheel solution with the pair as one wheel of inertia 2 J under both torques,
+    brakes and creep forces (linearised with the summed slope) and the second wheel absent.
+    Returns the increments (dω, dω, dv) (:data:`_Delta`)."""
+    v = b.v
+    pair = _Masses(2.0 * k.inertia, k.r, k.mass)
+    one = _Forces(f.res_run, f.q1, f.q2, f.f1 + f.f2, f.k1 + f.k2, 0.0, 0.0, 0.0, 0.0)
     dirv = _sign(v)
-    if not braking and dirv != 0.0:
-        dw, _dw2, dv = _solve_free(h, 2.0 * inertia, r, mass, 2.0 * tq, f, k, 0.0, 0.0, 0.0,
-                                   -grade_force - dirv * res_run)
+    if not cmd.braking and dirv != 0.0:
+        dw, _dw2, dv = _solve_free(st.h, pair,
+                                   _Drive(2.0 * cmd.tq, 0.0, -sc.grade_force - dirv * f.res_run),
+                                   one)
         if (v + dv) * dirv >= 0.0:
-            return dw, dw, dv
-    dw, _dw2, dv = _complementarity(h, inv_h, 2.0 * inertia, r, mass, 2.0 * tq, 2.0 * bcmd,
-                                    braking, v, w, 0.0, f, k, 0.0, 0.0, grade_force, res_run,
-                                    res_static)
-    return dw, dw, dv
+            return _Delta(dw, dw, dv)
+    dw, _dw2, dv = _complementarity(st, pair, _Control(2.0 * cmd.tq, 2.0 * cmd.bcmd, cmd.braking,
+                                                       cmd.esh, cmd.n_sub),
+                                    _Body(b.x, v, b.w1, 0.0, b.acc), one, sc)
+    return _Delta(dw, dw, dv)
 
 
 # The careful pass calls these as functions (not inlined): it is the slow path, and inlining
@@ -713,28 +763,26 @@ def _load(state):
 
 
 @nb.njit(inline="always", **CORE)
-def _fast_pass(track, k, g, tq, bcmd, esh, b, t, f, sc, n_sub, dt):
-    """All ``n_sub`` substeps of ``dt`` with one linearly implicit step each and no calls (so
-    the state stays in registers). A substep that moved a wheel's slip far along the creep
+def _fast_pass(track, k, g, cmd, b, t, f, sc):
+    """All ``cmd.n_sub`` substeps of ``k.dt`` with one linearly implicit step each and no calls
+    (so the state stays in registers). A substep that moved a wheel's slip far along the creep
     curve (:func:`_far`) is checked: its linearised creep forces must agree with the creep
     forces at its end, which are the next substep's start forces, so the check costs one
     creep-force evaluation after the last substep only. Returns (every check passed, body,
     tally, forces, section); where every check passes, the careful pass would accept every
     substep as this pass made it, so its result is the careful one."""
-    braking = bcmd > 0.0
+    st = _Step(k.dt, k.inv_dt, k.alpha)
     check = False
     failed = False
-    for _ in range(n_sub):
+    for _ in range(cmd.n_sub):
         sc = _section_at(track, b.x, sc, k)
         f = _forces(b, sc, k, g)
         if check and _disagree(f, t.fe1, t.fe2, g.tol):
             failed = True  # finish the pass (cheaper than leaving the loop), then redo
-        dw1, dw2, dv = _solve_step(dt, k.inv_dt, k, tq, bcmd, braking, b, f, sc,
-                                   _complementarity)
-        check = _far(f, k.r, dw1, dw2, dv)
-        b, w = _update(dt, k.inv_dt, k.alpha, k, tq, braking, esh, b, f, dw1, dw2, dv,
-                       sc.grade_force)
-        t = _accumulate(dt, t, w)
+        d = _solve_step(st, k, cmd, b, f, sc, _complementarity)
+        check = _far(f, k.r, d)
+        b, w = _update(st, k, cmd, b, f, d, sc.grade_force)
+        t = _accumulate(k.dt, t, w)
     if check and not failed:  # the last substep's end forces (the careful pass's check)
         sc_n, f_n = _end_forces(track, b, sc, k, g)
         if _disagree(f_n, t.fe1, t.fe2, g.tol):
@@ -745,11 +793,12 @@ def _fast_pass(track, k, g, tq, bcmd, esh, b, t, f, sc, n_sub, dt):
 
 
 @nb.njit(_nrt=False, **CORE)
-def _careful_pass(state, k, g, track, tq, bcmd, esh, n_sub, dt):
+def _careful_pass(state, k, g, track, cmd):
     """The control step from the state at its start again, with every check of the fast pass,
     integrating a substep whose check fails in shorter steps: a quarter each time, down to
     dt / REFINE_TICKS, growing back after. A call of its own: it is the rare, slow path."""
-    braking = bcmd > 0.0
+    dt = k.dt
+    n_sub = cmd.n_sub
     b, t, f = _load(state)
     if k.chain:  # the chain keeps both wheelsets at one speed
         w = 0.5 * (b.w1 + b.w2)
@@ -767,16 +816,13 @@ def _careful_pass(state, k, g, track, tq, bcmd, esh, n_sub, dt):
             if not have:
                 sc = _section_at(track, b.x, sc, k)
                 f = _forces_call(b, sc, k, g)
+            st = _Step(h, inv_h, alpha_h)
             if k.chain:
-                dw1, dw2, dv = _chain_solve(h, inv_h, k.inertia, k.r, k.mass, tq, bcmd, braking,
-                                            b.v, b.w1, f.f1, f.k1, f.f2, f.k2, sc.grade_force,
-                                            f.res_run, sc.res_static)
+                d = _chain_solve(st, k, cmd, b, f, sc)
             else:
-                dw1, dw2, dv = _solve_step(h, inv_h, k, tq, bcmd, braking, b, f, sc,
-                                           _complementarity_call)
-            checked = _far(f, k.r, dw1, dw2, dv)
-            b_n, w = _update_call(h, inv_h, alpha_h, k, tq, braking, esh, b, f, dw1, dw2, dv,
-                                  sc.grade_force)
+                d = _solve_step(st, k, cmd, b, f, sc, _complementarity_call)
+            checked = _far(f, k.r, d)
+            b_n, w = _update_call(st, k, cmd, b, f, d, sc.grade_force)
             if checked:
                 sc_n, f_n = _end_forces(track, b_n, sc, k, g)
                 if ticks > 1 and _disagree(f_n, w.fe1, w.fe2, g.tol):
@@ -834,16 +880,17 @@ def _integrate(state, veh, adh, track, tq, bcmd, n_sub, dt):
     wheel spinning or sliding, or with chain-coupled axles, goes to the careful pass
     directly."""
     tq, bcmd, esh = _brakes(veh, tq, bcmd, state[S_REVERSER])
+    cmd = _Control(tq, bcmd, bcmd > 0.0, esh, n_sub)
     k = _vehicle(veh, dt)
     g = _grip(adh)
     b, t, f = _load(state)
     if not (k.chain or _slipping(b, k)):
         sc = _section(track, section_index(track, b.x, int(state[S_SEC])), k)
-        ok, b, t, f, sc = _fast_pass(track, k, g, tq, bcmd, esh, b, t, f, sc, n_sub, dt)
+        ok, b, t, f, sc = _fast_pass(track, k, g, cmd, b, t, f, sc)
         if ok:
             _store(state, b, t, f, sc, n_sub, dt, k)
             return
-    _careful_pass(state, k, g, track, tq, bcmd, esh, n_sub, dt)
+    _careful_pass(state, k, g, track, cmd)
 
 
 @nb.njit(**JIT)
@@ -913,8 +960,8 @@ def _lane_section(lane, i):
 
 @nb.njit(inline="always", **CORE)
 def _lane_grip(lane, i):
-    return _Grip(lane[_L_MU_INF + i], lane[_L_MU_FALL + i], lane[_L_B_FALL + i],
-                 lane[_L_KA + i], lane[_L_KS + i], lane[_L_TOL + i])
+    return _Grip(Coefficients(lane[_L_MU_INF + i], lane[_L_MU_FALL + i], lane[_L_B_FALL + i],
+                              lane[_L_KA + i], lane[_L_KS + i]), lane[_L_TOL + i])
 
 
 @nb.njit(inline="always", **CORE)
@@ -957,31 +1004,34 @@ def _lane_put(lane, i, b, t, f):
 
 
 @nb.njit(inline="always", **CORE)
-def _lane_load(lane, i, j, tq, g, b, t, f, sc):
+def _lane_load(lane, i, j, tq, g):
     """Lane ``i`` from state row ``j`` as :func:`_integrate` starts it: the motor torque, the
-    grip, the body, the tally, the recorded axle loads and the section."""
+    grip and no check pending (the body, the tally, the loads and the section:
+    :func:`_lane_put`, :func:`_lane_put_section`)."""
     lane[_L_ROW + i] = j
     lane[_L_TQ + i] = tq
     lane[_L_TOL + i] = g.tol
-    lane[_L_MU_INF + i] = g.mu_inf
-    lane[_L_MU_FALL + i] = g.mu_fall
-    lane[_L_B_FALL + i] = g.b_fall
-    lane[_L_KA + i] = g.ka
-    lane[_L_KS + i] = g.ks
-    _lane_put(lane, i, b, t, f)
-    _lane_put_section(lane, i, sc)
+    c = g.coef
+    lane[_L_MU_INF + i] = c.mu_inf
+    lane[_L_MU_FALL + i] = c.mu_fall
+    lane[_L_B_FALL + i] = c.b_fall
+    lane[_L_KA + i] = c.ka
+    lane[_L_KS + i] = c.ks
     lane[_L_CHECK + i] = 0.0
     lane[_L_REDO + i] = 0.0
 
 
 @nb.njit(inline="always", **CORE)
-def _lane_fill(lane, states, vehicle, adh, track, torques, brakes, rows, r, n_rows, n_sub, dt,
-               ok, k):
-    """Fill the lanes from ``rows[r:]`` as :func:`advance` starts each row, with the rows the
-    free fast pass can take; a row it cannot (a wheel spinning or sliding, the hydraulic brake
-    commanded, or chain-coupled axles) is integrated at once by the single-vehicle
-    integrator. Returns (lanes filled, next row)."""
-    veh = vehicle[0]
+def _lane_fill(lane, fleet, veh, track, commands, r, n_sub, k):
+    """Fill the lanes from ``rows[r:]`` of ``commands`` as :func:`advance` starts each row
+    (:func:`integrate_rows`' ``fleet`` and ``commands``; the vehicle record ``veh`` and its
+    constants ``k``), with the rows the free fast pass can take; a row it cannot (a wheel
+    spinning or sliding, the hydraulic brake commanded, or chain-coupled axles) is integrated
+    at once by the single-vehicle integrator. Returns (lanes filled, next row)."""
+    states, adh, ok = fleet
+    torques, brakes, rows = commands
+    n_rows = rows.shape[0]
+    dt = k.dt
     m = 0
     while m < LANES and r < n_rows:
         j = rows[r]
@@ -996,7 +1046,9 @@ def _lane_fill(lane, states, vehicle, adh, track, torques, brakes, rows, r, n_ro
             ok[j] = is_finite_state(s)
         else:
             sc = _section(track, section_index(track, b.x, int(s[S_SEC])), k)
-            _lane_load(lane, m, j, tq, _grip(adh[j]), b, t, f, sc)
+            _lane_load(lane, m, j, tq, _grip(adh[j]))
+            _lane_put(lane, m, b, t, f)
+            _lane_put_section(lane, m, sc)
             m += 1
     return m, r
 
@@ -1017,8 +1069,9 @@ def _lane_substep(lane, i, k, dt):
     dw1, dw2, dv, free = _free_step(dt, k, tq, b, f, sc)
     redo = lane[_L_REDO + i] != 0.0 or failed or not free
     lane[_L_REDO + i] = 1.0 if redo else 0.0
-    lane[_L_CHECK + i] = 1.0 if _far(f, k.r, dw1, dw2, dv) else 0.0
-    b, w = _update(dt, k.inv_dt, k.alpha, k, tq, False, 0.0, b, f, dw1, dw2, dv,
+    d = _Delta(dw1, dw2, dv)
+    lane[_L_CHECK + i] = 1.0 if _far(f, k.r, d) else 0.0
+    b, w = _update(_Step(dt, k.inv_dt, k.alpha), k, _Control(tq, 0.0, False, 0.0, 1), b, f, d,
                    sc.grade_force)
     _lane_put(lane, i, b, _accumulate(dt, t, w), f)
 
@@ -1039,10 +1092,17 @@ def _lane_end_check(lane, i, track, k):
 
 
 @nb.njit(_nrt=False, **CORE)
-def integrate_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok,
-                   lane):
-    """:func:`advance` on each row ``rows[:n_rows]`` of ``states``, byte for byte, with the
-    vehicles in the inner loop so that the compiler vectorises the fast pass across them.
+def integrate_rows(fleet, vehicle, track, commands, n_sub, dt, scratch):
+    """:func:`advance` on each row ``rows`` of ``states``, byte for byte, with the vehicles in
+    the inner loop so that the compiler vectorises the fast pass across them.
+
+    - state rows: ``fleet`` = (``states``, shape (n, N_STATE); ``adh``, one adhesion record per
+      row, ``ADHESION_DTYPE``; ``ok``, one flag per row, set False where the state became
+      non-finite);
+    - parameters: the vehicle and track bundles, ``n_sub`` substeps of ``dt`` per control step;
+    - commands: ``commands`` = (``torques``, ``brakes``: the torque and hydraulic brake
+      commands, one entry per state row; ``rows``: the rows to step, distinct indices);
+    - scratch: ``scratch``, :func:`lane_scratch`'s block.
 
     The fast pass (:func:`_fast_pass`) runs for every lane at once (:func:`_lane_substep`),
     as the same operations in the same order (its branches as selects), with no brake, no
@@ -1054,13 +1114,15 @@ def integrate_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n
 
     Unchecked and compiled without reference counting: the caller guarantees what
     :func:`advance_rows` checks (distinct rows in range, one entry per row in every array,
-    ``lane`` of N_LANE_SCRATCH entries)."""
+    ``scratch`` of N_LANE_SCRATCH entries)."""
+    states, adh, ok = fleet
+    n_rows = commands[2].shape[0]
+    lane = scratch
     veh = vehicle[0]
     k = _vehicle(veh, dt)
     r = 0
     while r < n_rows:
-        m, r = _lane_fill(lane, states, vehicle, adh, track, torques, brakes, rows, r, n_rows,
-                          n_sub, dt, ok, k)
+        m, r = _lane_fill(lane, fleet, veh, track, commands, r, n_sub, k)
         for _ in range(n_sub):
             for i in range(m):  # the section at the start of the substep, as in _fast_pass
                 x = lane[_L_X + i]
@@ -1092,30 +1154,33 @@ def lane_scratch() -> np.ndarray:
 
 
 @nb.njit(**JIT)
-def advance_batch(states, vehicle, adh, track, torques, brakes, n_sub, dt, ok):
-    """One control step for each of ``len(states)`` independent vehicles: row ``j`` of
-    ``states`` (shape (n, N_STATE)) under ``torques[j]``, ``brakes[j]`` and the adhesion row
-    ``adh[j]`` (a record array of ``ADHESION_DTYPE``, one row per vehicle:
+def advance_batch(fleet, vehicle, track, commands, n_sub, dt):
+    """One control step for each of ``len(states)`` independent vehicles, ``fleet`` =
+    (``states``, ``adh``, ``ok``): row ``j`` of ``states`` (shape (n, N_STATE)) under
+    ``torques[j]``, ``brakes[j]`` of ``commands`` = (``torques``, ``brakes``) and the adhesion
+    row ``adh[j]`` (a record array of ``ADHESION_DTYPE``, one row per vehicle:
     :func:`minerail.physics.params.adhesion_rows`); the vehicle and track bundles are shared.
     Exactly :func:`advance` on each row, byte for byte (tested). ``ok[j]`` is False where the
     state became non-finite."""
-    rows = np.arange(states.shape[0])
-    advance_rows(states, vehicle, adh, track, torques, brakes, rows, rows.shape[0], n_sub, dt, ok,
+    torques, brakes = commands
+    rows = np.arange(fleet[0].shape[0])
+    advance_rows(fleet, vehicle, track, (torques, brakes, rows), n_sub, dt,
                  np.empty(N_LANE_SCRATCH))
 
 
 @nb.njit(**JIT)
-def advance_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok,
-                 scratch):
-    """:func:`advance_batch` on the rows ``rows[:n_rows]`` only (distinct indices into
-    ``states``; the other rows, and their ``torques``, ``brakes`` and ``ok`` entries, are left
-    alone); ``scratch`` is :func:`lane_scratch`'s block. The arguments are checked here, since
-    the kernel behind it keeps no reference counts and checks no bounds."""
+def advance_rows(fleet, vehicle, track, commands, n_sub, dt, scratch):
+    """:func:`advance_batch` on the rows ``rows`` of ``commands`` = (``torques``, ``brakes``,
+    ``rows``) only (distinct indices into ``states``; the other rows, and their ``torques``,
+    ``brakes`` and ``ok`` entries, are left alone): :func:`integrate_rows` with its arguments
+    checked, since that kernel keeps no reference counts and checks no bounds; ``scratch`` is
+    :func:`lane_scratch`'s block."""
+    states, adh, ok = fleet
+    torques, brakes, rows = commands
     n = states.shape[0]
+    n_rows = rows.shape[0]
     if scratch.shape[0] < N_LANE_SCRATCH:
         raise ValueError("advance_rows: scratch is shorter than lane_scratch()'s block")
-    if n_rows < 0 or n_rows > rows.shape[0]:
-        raise ValueError("advance_rows: n_rows must lie in [0, len(rows)]")
     if adh.shape[0] < n or torques.shape[0] < n or brakes.shape[0] < n or ok.shape[0] < n:
         raise ValueError("advance_rows: adh, torques, brakes and ok need one entry per state row")
     seen = np.zeros(n, np.bool_)
@@ -1126,8 +1191,7 @@ def advance_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n_s
         if seen[j]:
             raise ValueError("advance_rows: a row is given twice")
         seen[j] = True
-    integrate_rows(states, vehicle, adh, track, torques, brakes, rows, n_rows, n_sub, dt, ok,
-                   scratch)
+    integrate_rows(fleet, vehicle, track, commands, n_sub, dt, scratch)
 
 
 @nb.njit(**JIT)

@@ -35,6 +35,7 @@ the envelope's magnitudes for other compiled code (the shield, the minimum-time 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba as nb
 
@@ -45,6 +46,18 @@ CORE = dict(fastmath=FASTMATH, **JIT)
 # The inline bodies below take the vehicle record ``veh`` (row 0 of the vehicle bundle,
 # :meth:`minerail.physics.params.VehicleParams.bundle`); the public functions at the end take
 # the bundle itself.
+
+# The drive's state at the start of a control step, as the motor's envelope reads it
+# (:func:`motor_torque`): values, not an array, so that inlined into the core they stay in
+# registers (``dynamics.form_commands`` fills them from the state vector).
+Drive = namedtuple("Drive", (
+    "omega1",  # wheelset 1's angular speed, rad/s
+    "omega2",  # wheelset 2's, rad/s
+    "speed_mps",  # the vehicle's speed along +x, m/s
+    "reverser",  # +1 forward, -1 reverse (0 counts as forward)
+    "force1",  # creep force on wheelset 1 along +x in the step before, N
+    "force2",  # on wheelset 2, N
+), defaults=(0.0, 0.0))
 
 
 @nb.njit(inline="always", **CORE)
@@ -132,13 +145,15 @@ def _electric_brake_limit(veh, omega_radps, dt_control_s):
 
 
 @nb.njit(inline="always", **CORE)
-def _motor_torque(veh, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control_s,
-                 force1=0.0, force2=0.0):
+def _motor_torque(veh, torque_cmd, drive, dt_control_s):
     """The torque per axle the motor applies for a command ``torque_cmd`` (N m, signed along
-    +x) with the wheels at ``omega1``, ``omega2`` and the vehicle at ``speed_mps`` at the start
-    of the control step, under the creep forces ``force1``, ``force2`` of the step before
-    (motoring: the power limit holds to the end of the step, :func:`_power_over_step`). A NaN
-    command gives NaN (the step then fails visibly)."""
+    +x) over a control step ``dt_control_s`` with the drive at ``drive`` (:data:`Drive`) at its
+    start: the wheels at ``omega1``, ``omega2``, the vehicle at ``speed_mps``, under the creep
+    forces ``force1``, ``force2`` of the step before (motoring: the power limit holds to the
+    end of the step, :func:`_power_over_step`). A NaN command gives NaN (the step then fails
+    visibly)."""
+    omega1, omega2, speed_mps = drive.omega1, drive.omega2, drive.speed_mps
+    reverser, force1, force2 = drive.reverser, drive.force1, drive.force2
     tmax = veh.torque_max
     if veh.ideal != 0.0 or torque_cmd != torque_cmd:
         tq = torque_cmd
@@ -240,11 +255,9 @@ def electric_brake_limit(vehicle, omega_radps, dt_control_s):
 
 
 @nb.njit(**CORE)
-def motor_torque(vehicle, torque_cmd, omega1, omega2, speed_mps, reverser, dt_control_s,
-                 force1=0.0, force2=0.0):
-    """:func:`_motor_torque` of the vehicle bundle."""
-    return _motor_torque(vehicle[0], torque_cmd, omega1, omega2, speed_mps, reverser,
-                         dt_control_s, force1, force2)
+def motor_torque(vehicle, torque_cmd, drive, dt_control_s):
+    """:func:`_motor_torque` of the vehicle bundle (``drive``: a :data:`Drive`)."""
+    return _motor_torque(vehicle[0], torque_cmd, drive, dt_control_s)
 
 
 @nb.njit(**CORE)
@@ -272,7 +285,7 @@ def envelope_curve(p, speeds_mps, direction: float = 1.0):
     return tr, br
 
 
-__all__ = ["traction_limit", "electric_brake_limit", "motor_torque", "hydraulic_brake",
+__all__ = ["Drive", "traction_limit", "electric_brake_limit", "motor_torque", "hydraulic_brake",
            "speed_taper", "direction_of", "at_standstill", "envelope_curve"]
 
 

@@ -67,6 +67,14 @@ SUMMARY_FIELDS = (
 ) = range(len(SUMMARY_FIELDS))
 N_SUMMARY = len(SUMMARY_FIELDS)
 
+OPEN_LOOP_DTYPE = np.dtype([
+    ("n_sub", np.int64),  # physics substeps per control step
+    ("dt", np.float64),  # the substep, s
+    ("hold", np.bool_),  # the driving torque follows hold_torque
+    ("every", np.int64),  # record the state after every ``every``-th control step (>= 1)
+], align=True)
+"""The settings of an :func:`open_loop` run, one record (a 0-d array)."""
+
 
 @nb.njit(**JIT)
 def hold_torque(torque_nm, speed_mps, limit_mps):
@@ -82,10 +90,14 @@ def hold_torque(torque_nm, speed_mps, limit_mps):
 
 
 @nb.njit(**JIT)
-def _refine(prev, p, adh, track, motor_nm, brake_nm, n_sub, dt, what, level):
-    """Replay one control step substep by substep from ``prev`` at the motor torque and brake
-    it applied and return (time, position) of the first substep at which |v| <= level
-    (``what`` = 0) or v >= level (``what`` = 1)."""
+def _refine(prev, state, p, adh, track, settings, what, level):
+    """Replay the control step from ``prev`` to ``state`` substep by substep at the motor torque
+    and brake it applied (``state``'s) and return (time, position) of the first substep at
+    which |v| <= level (``what`` = 0) or v >= level (``what`` = 1); ``settings`` is
+    :func:`open_loop`'s."""
+    run = settings[()]
+    n_sub, dt = run.n_sub, run.dt
+    motor_nm, brake_nm = state[dyn.S_MOTOR_TORQUE], state[dyn.S_BRAKE_APPLIED]
     tmp = prev.copy()
     for _ in range(n_sub):
         dyn.substep(tmp, p, adh, track, motor_nm, brake_nm, dt)
@@ -96,12 +108,17 @@ def _refine(prev, p, adh, track, motor_nm, brake_nm, n_sub, dt, what, level):
 
 
 @nb.njit(**JIT)
-def open_loop(state, p, adh, track, torque, brake, n_sub, dt, hold, every, out, summary):
-    """Run ``len(torque)`` control steps with commands ``torque[k]``, ``brake[k]``; with
-    ``hold`` the driving torque follows :func:`hold_torque`. The state is recorded into ``out``
-    at the start and after every ``every``-th step (and after the last); ``summary`` gets the
-    ``SUMMARY_FIELDS`` over all steps. Stops early if the state becomes non-finite. Returns the
-    number of rows written."""
+def open_loop(state, p, adh, track, commands, settings, out, summary):
+    """Run ``len(torque)`` control steps with ``commands`` = (``torque``, ``brake``), the
+    commands ``torque[k]``, ``brake[k]`` of step ``k``, from the state ``state`` of the vehicle,
+    adhesion and track bundles; ``settings`` is a 0-d array of :data:`OPEN_LOOP_DTYPE`
+    (``n_sub`` substeps of ``dt`` per control step; with ``hold`` the driving torque follows
+    :func:`hold_torque`). The state is recorded into ``out`` at the start and after every
+    ``every``-th step (and after the last); ``summary`` gets the ``SUMMARY_FIELDS`` over all
+    steps. Stops early if the state becomes non-finite. Returns the number of rows written."""
+    torque, brake = commands
+    run = settings[()]
+    n_sub, dt, hold, every = run.n_sub, run.dt, run.hold, run.every
     n = torque.shape[0]
     eps = p[0].stop_speed
     v = state[dyn.S_V]
@@ -155,9 +172,8 @@ def open_loop(state, p, adh, track, torque, brake, n_sub, dt, hold, every, out, 
         # (the core stops the body at zero there, so the replay finds the standstill)
         passed = direction != 0.0 and v * direction < 0.0
         if moved and math.isnan(summary[U_STOP_T]) and (abs(v) <= eps or passed):
-            summary[U_STOP_T], summary[U_STOP_X] = _refine(
-                prev, p, adh, track, state[dyn.S_MOTOR_TORQUE], state[dyn.S_BRAKE_APPLIED],
-                n_sub, dt, 0, eps)
+            summary[U_STOP_T], summary[U_STOP_X] = _refine(prev, state, p, adh, track, settings,
+                                                           0, eps)
         if abs(v) > eps:
             d = math.copysign(1.0, v)
             if direction != 0.0 and d != direction:
@@ -168,9 +184,8 @@ def open_loop(state, p, adh, track, torque, brake, n_sub, dt, hold, every, out, 
             if math.isnan(summary[U_VMIN_AFTER_STOP]) or v < summary[U_VMIN_AFTER_STOP]:
                 summary[U_VMIN_AFTER_STOP] = v
         if math.isnan(summary[U_LIMIT_T]) and v >= limit:
-            summary[U_LIMIT_T], summary[U_LIMIT_X] = _refine(
-                prev, p, adh, track, state[dyn.S_MOTOR_TORQUE], state[dyn.S_BRAKE_APPLIED],
-                n_sub, dt, 1, limit)
+            summary[U_LIMIT_T], summary[U_LIMIT_X] = _refine(prev, state, p, adh, track,
+                                                             settings, 1, limit)
         if (k + 1) % every == 0 or k == n - 1:
             out[rows] = state
             rows += 1
@@ -377,8 +392,11 @@ class Locomotive:
             raise ConfigError(f"every = {every} must be >= 1.")
         out = np.empty((trace_rows(torque.shape[0], every), dyn.N_STATE))
         summary = np.zeros(N_SUMMARY)
-        rows = open_loop(self.state, self.p, self.adh, self.track_array, torque, brake,
-                         self.n_sub, self.dt, bool(speed_hold), int(every), out, summary)
+        settings = np.zeros((), OPEN_LOOP_DTYPE)
+        settings["n_sub"], settings["dt"] = self.n_sub, self.dt
+        settings["hold"], settings["every"] = bool(speed_hold), int(every)
+        rows = open_loop(self.state, self.p, self.adh, self.track_array, (torque, brake),
+                         settings, out, summary)
         result = {k: float(summary[i]) for i, k in enumerate(SUMMARY_FIELDS)}
         return out[:rows], result
 
