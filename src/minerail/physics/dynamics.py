@@ -17,15 +17,16 @@ at zero. Work terms use mid-step speeds and the forces actually applied, so the 
 balance (motor work = kinetic + rotational + potential + dissipation) holds to rounding.
 
 The substep is written once, as inline pieces (:func:`_section_at`, :func:`_forces`,
-:func:`_solve_step`, :func:`_far`, :func:`_update`, :func:`_accumulate`, :func:`_disagree`,
-:func:`_end_forces`), and three drivers run them: :func:`_fast_pass` (one step of ``dt`` per
-substep, the state in registers), :func:`_careful_pass` (the same pieces with refined step
-lengths where a linearisation check fails) and :func:`_lane_substep` (the fast pass's substep on
-one lane of the batched kernel). :func:`advance` steps one vehicle; :func:`advance_batch` and
-:func:`advance_rows` step many independent vehicles (same vehicle and track parameters, own
-friction and commands) lane by lane, so that the compiler vectorises the fast pass across
-vehicles; a lane that leaves the fast pass is integrated by the single-vehicle code. Both give
-the same numbers, byte for byte (tested). Speeds: ``benchmarks/bench_physics.py``.
+:func:`_substep`, which solves and updates it in the mode its driver picks at compile time,
+:func:`_accumulate`, :func:`_disagree`, :func:`_end_forces`), and three drivers run them:
+:func:`_fast_pass` (one step of ``dt`` per substep, the state in registers), :func:`_careful_pass`
+(the same pieces with refined step lengths where a linearisation check fails) and
+:func:`_lane_substep` (the fast pass's substep on one lane of the batched kernel).
+:func:`advance` steps one vehicle; :func:`advance_batch` and :func:`advance_rows` step many
+independent vehicles (same vehicle and track parameters, own friction and commands) lane by
+lane, so that the compiler vectorises the fast pass across vehicles; a lane that leaves the
+fast pass is integrated by the single-vehicle code. Both give the same numbers, byte for byte
+(tested). Speeds: ``benchmarks/bench_physics.py``.
 
 The vehicle, the adhesion and the track are named bundles, record arrays read by field name
 (:mod:`minerail.physics.params`, :mod:`minerail.physics.track`): the public functions take the
@@ -699,10 +700,51 @@ def _chain_solve(st, k, cmd, b, f, sc):
 
 
 # The careful pass calls these as functions (not inlined): it is the slow path, and inlining
-# the creep forces four more times into the core would triple its compile time.
+# the creep forces four more times into the core would triple its compile time. (It inlines
+# :func:`_update`: as a call passing some 50 values it cost the spinning workloads 5-13 %.)
 _forces_call = nb.njit(**CORE)(_forces.py_func)
 _complementarity_call = nb.njit(**CORE)(_complementarity.py_func)
-_update_call = nb.njit(**CORE)(_update.py_func)
+
+
+# The substep's solution and update, written once (:func:`_substep`); the mode is the driver's
+# compile-time choice of ``solve`` (a compiled function as an argument, each driver compiled
+# for its own): the fast pass inlines the complementarity, the careful pass calls it (and
+# solves chain-coupled axles), a lane of the batched kernel takes the free solution only.
+@nb.njit(inline="always", **CORE)
+def _solve_fast(st, k, cmd, b, f, sc):
+    """The fast pass's solution: :func:`_solve_step` with :func:`_complementarity` inlined.
+    Returns (increments, True)."""
+    return _solve_step(st, k, cmd, b, f, sc, _complementarity), True
+
+
+@nb.njit(inline="always", **CORE)
+def _solve_careful(st, k, cmd, b, f, sc):
+    """The careful pass's solution: :func:`_chain_solve` for chain-coupled axles, else
+    :func:`_solve_step` with the complementarity's compiled call. Returns (increments,
+    True)."""
+    if k.chain:
+        return _chain_solve(st, k, cmd, b, f, sc), True
+    return _solve_step(st, k, cmd, b, f, sc, _complementarity_call), True
+
+
+@nb.njit(inline="always", **CORE)
+def _solve_lane(st, k, cmd, b, f, sc):
+    """A lane's solution: the free one (:func:`_free_step`, no brake) and whether it holds."""
+    dw1, dw2, dv, free = _free_step(st.h, k, cmd.tq, b, f, sc)
+    return _Delta(dw1, dw2, dv), free
+
+
+@nb.njit(inline="always", **CORE)
+def _substep(st, k, cmd, b, f, sc, solve):
+    """One substep ``st`` (:data:`_Step`) under ``cmd`` (:data:`_Control`) from the body ``b``
+    with the forces ``f`` on section ``sc`` at its start, in the mode ``solve``
+    (:func:`_solve_fast`, :func:`_solve_careful` or :func:`_solve_lane`), and its update
+    (:func:`_update`): (the solution holds, the step is to be checked against the forces at its
+    end (:func:`_far`), the new body, the work). The drivers evaluate the forces, check the
+    linearisation and accumulate the work where each needs them."""
+    d, free = solve(st, k, cmd, b, f, sc)
+    b_n, w = _update(st, k, cmd, b, f, d, sc.grade_force)
+    return free, _far(f, k.r, d), b_n, w
 
 
 @nb.njit(inline="always", **CORE)
@@ -779,9 +821,7 @@ def _fast_pass(track, k, g, cmd, b, t, f, sc):
         f = _forces(b, sc, k, g)
         if check and _disagree(f, t.fe1, t.fe2, g.tol):
             failed = True  # finish the pass (cheaper than leaving the loop), then redo
-        d = _solve_step(st, k, cmd, b, f, sc, _complementarity)
-        check = _far(f, k.r, d)
-        b, w = _update(st, k, cmd, b, f, d, sc.grade_force)
+        _free, check, b, w = _substep(st, k, cmd, b, f, sc, _solve_fast)
         t = _accumulate(k.dt, t, w)
     if check and not failed:  # the last substep's end forces (the careful pass's check)
         sc_n, f_n = _end_forces(track, b, sc, k, g)
@@ -816,13 +856,8 @@ def _careful_pass(state, k, g, track, cmd):
             if not have:
                 sc = _section_at(track, b.x, sc, k)
                 f = _forces_call(b, sc, k, g)
-            st = _Step(h, inv_h, alpha_h)
-            if k.chain:
-                d = _chain_solve(st, k, cmd, b, f, sc)
-            else:
-                d = _solve_step(st, k, cmd, b, f, sc, _complementarity_call)
-            checked = _far(f, k.r, d)
-            b_n, w = _update_call(st, k, cmd, b, f, d, sc.grade_force)
+            _free, checked, b_n, w = _substep(_Step(h, inv_h, alpha_h), k, cmd, b, f, sc,
+                                              _solve_careful)
             if checked:
                 sc_n, f_n = _end_forces(track, b_n, sc, k, g)
                 if ticks > 1 and _disagree(f_n, w.fe1, w.fe2, g.tol):
@@ -1066,13 +1101,11 @@ def _lane_substep(lane, i, k, dt):
     tq = lane[_L_TQ + i]
     f = _forces(b, sc, k, g)
     failed = lane[_L_CHECK + i] != 0.0 and _disagree(f, t.fe1, t.fe2, g.tol)
-    dw1, dw2, dv, free = _free_step(dt, k, tq, b, f, sc)
+    free, check, b, w = _substep(_Step(dt, k.inv_dt, k.alpha), k, _Control(tq, 0.0, False, 0.0, 1),
+                                 b, f, sc, _solve_lane)
     redo = lane[_L_REDO + i] != 0.0 or failed or not free
     lane[_L_REDO + i] = 1.0 if redo else 0.0
-    d = _Delta(dw1, dw2, dv)
-    lane[_L_CHECK + i] = 1.0 if _far(f, k.r, d) else 0.0
-    b, w = _update(_Step(dt, k.inv_dt, k.alpha), k, _Control(tq, 0.0, False, 0.0, 1), b, f, d,
-                   sc.grade_force)
+    lane[_L_CHECK + i] = 1.0 if check else 0.0
     _lane_put(lane, i, b, _accumulate(dt, t, w), f)
 
 
