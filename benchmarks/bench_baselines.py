@@ -55,9 +55,9 @@ def main() -> None:
     for name, table in (("pi", None), ("car_following", None), ("q_ieg", q),
                         ("q_ieg+shield", q)):
         n = 10
-        mx.run_cell(cfg.raw, name, 0.4, "sudden", 1, 0, 72.0, table)
+        mx.run_cell(cfg, name, 0.4, "sudden", 1, 0, 72.0, table)
         t0 = time.perf_counter()
-        res = mx.run_cell(cfg.raw, name, 0.4, "sudden", n, 0, 72.0, table)
+        res = mx.run_cell(cfg, name, 0.4, "sudden", n, 0, 72.0, table)
         dt = (time.perf_counter() - t0) / n
         steps = np.mean([r["steps"] for r in res])
         rows.append((f"matrix episode, {name} (sudden, {steps:.0f} steps)", dt * 1e3,

@@ -101,11 +101,11 @@ def _warm_up_steps():
             from minerail.config import load_config
             from minerail.experiments.cells import run_cell
 
-            raw = load_config("paper", [short[1]]).raw
+            cfg = load_config("paper", [short[1]])
             q = np.load("tf/q_table.npz", allow_pickle=False)["q"]
             for controller in ("q_ieg", "q_ieg+shield", "pi", "car_following",
                                "min_time_tracking", "min_time_open_loop"):
-                run_cell(raw, controller, 0.4, "sudden", 1, 0, 1.0, qtable=q)
+                run_cell(cfg, controller, 0.4, "sudden", 1, 0, 1.0, qtable=q)
         except (ImportError, AttributeError, TypeError, KeyError):  # renamed by a refactor
             cli("evaluate", "--matrix", "--controllers", "q_ieg,q_ieg+shield,pi,car_following,"
                 "min_time_tracking,min_time_open_loop", "--mu0-list", "0.4", "--families",

@@ -67,10 +67,10 @@ def test_a_resumed_runs_progress_counts_the_episodes_it_has_left(tmp_path):
     (tmp_path / "b" / ck.DIRNAME / ck.STATE_JSON).write_text("{not json")
     assert ck.checkpoint_episode(tmp_path / "b") == 0  # unreadable: counted as not started
     pending = [("ieg", 0, tmp_path / "a"), ("linear", 0, tmp_path / "b")]
-    raw = load_config("paper").raw
-    one_each = training_jobs(pending, raw, 12, 1, 2, "local", lambda s, k: f"{s}{k}")
+    cfg = load_config("paper")
+    one_each = training_jobs(pending, cfg, 12, 1, 2, "local", lambda s, k: f"{s}{k}")
     assert [j.units for j in one_each] == [12 - 5, 12]
-    (together,) = training_jobs(pending, raw, 12, 2, 2, "local", lambda s, k: f"{s}{k}")
+    (together,) = training_jobs(pending, cfg, 12, 2, 2, "local", lambda s, k: f"{s}{k}")
     assert together.units == 12 - 5 + 12
 
 

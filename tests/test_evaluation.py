@@ -66,7 +66,7 @@ def test_greedy_evaluation_is_deterministic_and_independent_of_the_run(run):
     q, _ = load_qtable(out / "runs" / "ieg-seed1" / "q_table.npz")
     spec = greedy.GreedySpec.from_dict(json.loads((out / "manifest.json").read_text())["greedy"])
     again = greedy.evaluate(load_config("paper", SMALL).replace(
-        **{"training.schedule": "ieg", "training.seed": 1}).raw, q, spec, 10)
+        **{"training.schedule": "ieg", "training.seed": 1}), q, spec, 10)
     saved = pd.read_parquet(out / "runs" / "ieg-seed1" / "greedy" / "e000010.parquet")
     pd.testing.assert_frame_equal(again, saved)
 

@@ -20,7 +20,7 @@ def test_compiled_cell_equals_the_environment_path():
     """A matrix cell (compiled loop) and the same controller through the Gymnasium env on the
     same scenario give the same episode."""
     cfg = load_config("paper")
-    rows = mx.run_cell(cfg.raw, "pi", 0.3, "standing", 2, seed=9, t_min_s=72.0)
+    rows = mx.run_cell(cfg, "pi", 0.3, "standing", 2, seed=9, t_min_s=72.0)
     env = menvs.make(cfg, mu0=0.3, action="continuous")
     for i, row in enumerate(rows):
         # reset(seed=None) keeps the generator set here: the cell's scenario i
@@ -35,10 +35,10 @@ def test_compiled_cell_equals_the_environment_path():
 
 def test_cells_are_deterministic_and_paired():
     cfg = load_config("paper")
-    a = mx.run_cell(cfg.raw, "car_following", 0.2, "leading", 2, seed=3, t_min_s=73.0)
-    b = mx.run_cell(cfg.raw, "car_following", 0.2, "leading", 2, seed=3, t_min_s=73.0)
+    a = mx.run_cell(cfg, "car_following", 0.2, "leading", 2, seed=3, t_min_s=73.0)
+    b = mx.run_cell(cfg, "car_following", 0.2, "leading", 2, seed=3, t_min_s=73.0)
     assert a == b
-    c = mx.run_cell(cfg.raw, "pi", 0.2, "leading", 2, seed=3, t_min_s=73.0)
+    c = mx.run_cell(cfg, "pi", 0.2, "leading", 2, seed=3, t_min_s=73.0)
     # same scenarios for every controller: an open-loop replay meets the same leader
     assert [r["scenario"] for r in a] == [r["scenario"] for r in c] == [0, 1]
 

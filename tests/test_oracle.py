@@ -41,7 +41,7 @@ def test_the_search_finds_a_table_better_than_its_start_and_standing_still(tmp_p
     path = save_oracle(tmp_path / "oracle.npz", res, CFG)
     q, meta = load_qtable(path)
     assert meta["kind"] == "oracle" and meta["torques_nm"] == res["torques_nm"]
-    rows = run_cell(CFG.raw, "q_oracle", 0.4, "none", 2, 0, 72.6, qtable=q)
+    rows = run_cell(CFG, "q_oracle", 0.4, "none", 2, 0, 72.6, qtable=q)
     assert len(rows) == 2 and all(r["controller"] == "q_oracle" for r in rows)
 
 

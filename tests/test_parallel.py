@@ -42,6 +42,27 @@ def test_paths_are_made_absolute_before_jobs_leave_for_ray(tmp_path, monkeypatch
     assert kwargs["out_dir"] == "runs/x"  # the driver's copy is left alone
 
 
+def test_a_config_travels_to_the_workers_as_it_is(tmp_path, monkeypatch):
+    import os
+    import pickle
+
+    from minerail.config import load_config, preset_names
+    from minerail.experiments.parallel import absolute_paths
+
+    for name in preset_names():  # NaN fields ("derive it") included
+        cfg = load_config(name)
+        again = pickle.loads(pickle.dumps(cfg))
+        assert again == cfg and again.hash() == cfg.hash() and again.raw == cfg.raw
+    cfg = load_config("paper")
+    assert cfg != cfg.replace(**{"training.seed": 1})
+    monkeypatch.chdir(tmp_path)
+    assert absolute_paths({"cfg": cfg})["cfg"] is cfg  # nothing relative: the same object
+    rel = load_config("paper", ['backend.fmu_path="l.fmu"'])
+    out = absolute_paths({"cfg": rel, "episodes": 3})
+    assert out["cfg"].backend.fmu_path == os.path.join(str(tmp_path), "l.fmu")
+    assert rel.backend.fmu_path == "l.fmu"  # the driver's copy is left alone
+
+
 class _FakeRay:
     """Stands in for ray.init: records the calls; a bad address fails."""
 

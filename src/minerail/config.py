@@ -123,6 +123,18 @@ class Config:
         blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
+    def __eq__(self, other: object) -> bool:
+        """The same tables, values and source mapping. The records' NaN fields ("derive it")
+        count as equal, so that a Config equals its copy through pickle (a worker's); the
+        dataclass' field-wise comparison would not (NaN != NaN)."""
+        if not isinstance(other, Config):
+            return NotImplemented
+
+        def blob(c: Config) -> str:
+            return json.dumps([c.to_dict(), c.raw], sort_keys=True, default=str)
+
+        return self is other or blob(self) == blob(other)
+
     def replace(self, **overrides: Any) -> Config:
         """A new config with ``section.key`` overrides applied (validated like ``--set``)."""
         raw = copy.deepcopy(self.raw)

@@ -20,6 +20,7 @@ import numba as nb
 import numpy as np
 
 from minerail.agents.qlearning import greedy_action
+from minerail.config import Config
 from minerail.control.baselines import (
     CONTROLLERS,
     controller_command,
@@ -117,19 +118,18 @@ def scenario_rng(seed: int, family: str, index: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), FAMILIES.index(family), int(index)])
 
 
-def run_cell(raw_config: dict, controller: str, mu0: float, family: str, scenarios: int,
+def run_cell(cfg: Config, controller: str, mu0: float, family: str, scenarios: int,
              seed: int, t_min_s: float, qtable: np.ndarray | None = None,
              progress=None) -> list[dict[str, Any]]:
-    """The episodes of one matrix cell (a job of :func:`minerail.experiments.parallel`)."""
+    """The episodes of one matrix cell on ``cfg``'s task (a job of
+    :func:`minerail.experiments.parallel`)."""
     from minerail.agents import prng
     from minerail.agents.qlearning import new_tree, tree_build
     from minerail.analysis.metrics import episode_metrics
-    from minerail.config import from_mapping
     from minerail.control.sim import TaskSim
     from minerail.envs.mine_loco import episode_steps
     from minerail.scenarios.obstacles import KINDS
 
-    cfg = from_mapping(raw_config)
     sim = TaskSim(cfg, mu0=mu0)
     lo = sim.loco
     shield_on = controller.endswith("+shield")
@@ -202,15 +202,13 @@ def _finish_row(row, controller, mu0, family, i, t_min_s, s_safe, shield, kinds)
     return out
 
 
-def run_sb3_cell(raw_config: dict, model_dir: str, mu0: float, family: str, scenarios: int,
+def run_sb3_cell(cfg: Config, model_dir: str, mu0: float, family: str, scenarios: int,
                  seed: int, t_min_s: float, progress=None) -> list[dict[str, Any]]:
     """The episodes of one cell for a saved Stable-Baselines3 agent, stepped in lockstep so
     that one network call serves every scenario of the cell."""
-    from minerail.config import from_mapping
     from minerail.experiments.deep import evaluate_batch
     from minerail.scenarios.obstacles import KINDS
 
-    cfg = from_mapping(raw_config)
     rngs = [scenario_rng(seed, family, i) for i in range(scenarios)]
     results = evaluate_batch(model_dir, cfg, rngs, family, mu0)
     rows = []

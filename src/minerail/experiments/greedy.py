@@ -71,13 +71,14 @@ def greedy_spec(cfg: Config, every: int, scenarios: int) -> GreedySpec | None:
     return GreedySpec(int(every), int(scenarios), tuple(families), mu0, float(t_min(cfg, mu0)))
 
 
-def evaluate(raw_config: dict, q: np.ndarray, spec: GreedySpec, episode: int) -> pd.DataFrame:
-    """The greedy episodes of table ``q`` on the fixed scenarios, one row per scenario."""
+def evaluate(cfg: Config, q: np.ndarray, spec: GreedySpec, episode: int) -> pd.DataFrame:
+    """The greedy episodes of table ``q`` on ``cfg``'s task on the fixed scenarios, one row per
+    scenario."""
     from minerail.experiments.cells import run_cell
 
     rows = []
     for family in spec.families:  # "q_ieg": run_cell's name for a greedy Q-table, any schedule
-        rows += run_cell(raw_config, "q_ieg", spec.mu0, family, spec.scenarios, spec.seed,
+        rows += run_cell(cfg, "q_ieg", spec.mu0, family, spec.scenarios, spec.seed,
                          spec.t_min_s, qtable=q)
     frame = pd.DataFrame(rows).drop(columns=["controller", "mu0_cell"], errors="ignore")
     frame.insert(0, "episode", int(episode))
@@ -99,11 +100,11 @@ def load_run(out_dir: Path) -> pd.DataFrame | None:
     return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
 
 
-def warm_up(raw_config: dict, n_actions: int) -> None:
+def warm_up(cfg: Config, n_actions: int) -> None:
     """Compile (or load) the greedy loop once in this process, before workers fork."""
+    from minerail.control.states import N_STATES
     from minerail.experiments.cells import run_cell
 
-    short = {**raw_config, "mdp": {**raw_config.get("mdp", {}), "run_time_s": 0.1}}
-    from minerail.control.states import N_STATES
+    short = cfg.replace(**{"mdp.run_time_s": 0.1})
 
     run_cell(short, "q_ieg", 0.4, "none", 1, 0, 1.0, qtable=np.zeros((N_STATES, n_actions)))

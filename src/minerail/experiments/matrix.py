@@ -362,13 +362,12 @@ def run_matrix(opts: dict[str, Any]) -> dict[str, Any]:
     t_mins = profiles_figure(cfg, opts["mu0"], out / "min_time.png")
     atomic_write_json(out / "t_min.json", {f"{mu:g}": t for mu, t in t_mins.items()})
     qtables = _qtables(opts, log)
-    raw = cfg.raw
     jobs = []
     for c in opts["controllers"]:
         table = _table_key(c, opts["train_shielded"]) if c.startswith("q_") else None
         for mu in opts["mu0"]:
             for fam in opts["families"]:
-                kw = {"raw_config": raw, "controller": c, "mu0": mu, "family": fam,
+                kw = {"cfg": cfg, "controller": c, "mu0": mu, "family": fam,
                       "scenarios": opts["scenarios"], "seed": opts["seed"],
                       "t_min_s": t_mins[mu]}
                 if table is not None:
@@ -379,7 +378,7 @@ def run_matrix(opts: dict[str, Any]) -> dict[str, Any]:
         for mu in opts["mu0"]:
             for fam in opts["families"]:
                 jobs.append(Job(key=f"sb3:{d}|{mu:g}|{fam}", func=run_sb3_cell,
-                                kwargs={"raw_config": raw, "model_dir": d, "mu0": mu,
+                                kwargs={"cfg": cfg, "model_dir": d, "mu0": mu,
                                         "family": fam, "scenarios": opts["scenarios"],
                                         "seed": opts["seed"], "t_min_s": t_mins[mu]},
                                 units=opts["scenarios"]))

@@ -1,8 +1,9 @@
 """Run independent jobs (one training run per schedule and seed) on the local cores or on Ray.
 
-A job is a top-level function and keyword arguments of plain data; it returns a JSON-able
-result. Jobs are deterministic in their arguments, so the backend never changes results, only
-where and when they are computed. Progress: a job may accept ``progress``, a callable taking
+A job is a top-level function and keyword arguments of picklable data (plain data, a
+:class:`~minerail.config.Config`, a frozen spec); it returns a JSON-able result. Jobs are
+deterministic in their arguments, so the backend never changes results, only where and when
+they are computed. Progress: a job may accept ``progress``, a callable taking
 the number of units (episodes) it finished since the last call; the local backend forwards it
 through a queue, Ray reports per finished job.
 """
@@ -20,6 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from minerail.config import Config
 from minerail.errors import ConfigError
 
 
@@ -180,7 +182,13 @@ def absolute_paths(value: Any, key: str = "") -> Any:
     """``value`` with every path entry (a key in ``_PATH_KEYS`` or ending in ``_dir``, also
     nested in dicts and lists) made absolute against this process's working
     folder: a Ray worker starts in another folder (the cluster's), where a relative path
-    names something else."""
+    names something else. A :class:`~minerail.config.Config` gets its FMU file
+    (``backend.fmu_path``) made absolute."""
+    if isinstance(value, Config):
+        fmu = value.backend.fmu_path
+        if fmu and not os.path.isabs(fmu):
+            return value.replace(**{"backend.fmu_path": os.path.abspath(fmu)})
+        return value
     if isinstance(value, dict):
         return {k: absolute_paths(v, str(k)) for k, v in value.items()}
     if isinstance(value, list | tuple):

@@ -34,6 +34,7 @@ from minerail.envs import env_id_of
 from minerail.errors import ConfigError
 from minerail.experiments import runio
 from minerail.experiments.checkpoint import checkpoint_episode
+from minerail.experiments.greedy import GreedySpec
 from minerail.experiments.manifest import command_line, git_commit, package_versions
 from minerail.experiments.parallel import Job, default_workers, run_jobs
 from minerail.io import (
@@ -193,13 +194,12 @@ def run_name(schedule: str, seed: int) -> str:
     return f"{schedule}-seed{seed}"
 
 
-def train_job(config_raw: dict, schedule: str, episodes: int, seed: int, out_dir: str,
-              progress=None, greedy: dict[str, Any] | None = None) -> dict[str, Any]:
-    """One (schedule, seed) training run; importable top-level so workers can run it."""
-    from minerail.config import from_mapping
+def train_job(cfg: Config, schedule: str, episodes: int, seed: int, out_dir: str,
+              progress=None, greedy: GreedySpec | None = None) -> dict[str, Any]:
+    """One (schedule, seed) training run of ``cfg``; importable top-level so workers can run
+    it."""
     from minerail.experiments.train import train_run
 
-    cfg = from_mapping(config_raw)
     out = Path(out_dir)
     started = time.perf_counter()
     train_run(cfg, schedule=schedule, episodes=episodes, seed=seed, out_dir=out, resume=True,
@@ -210,14 +210,12 @@ def train_job(config_raw: dict, schedule: str, episodes: int, seed: int, out_dir
     return record
 
 
-def group_job(config_raw: dict, runs: list[dict[str, Any]], episodes: int,
-              progress=None, greedy: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Several (schedule, seed) runs stepped together (:func:`train_group`), each marked done
-    as it finishes; importable top-level so workers can run it."""
-    from minerail.config import from_mapping
+def group_job(cfg: Config, runs: list[dict[str, Any]], episodes: int,
+              progress=None, greedy: GreedySpec | None = None) -> dict[str, Any]:
+    """Several (schedule, seed) runs of ``cfg`` stepped together (:func:`train_group`), each
+    marked done as it finishes; importable top-level so workers can run it."""
     from minerail.experiments.train import train_group
 
-    cfg = from_mapping(config_raw)
     started = time.perf_counter()
     records: dict[str, Any] = {}
 
@@ -251,18 +249,19 @@ def warm_up(cfg: Config, schedule: str, jobs: list[Job], greedy: bool = False) -
     if greedy and jobs:
         from minerail.experiments.greedy import warm_up as greedy_warm_up
 
-        greedy_warm_up(cfg.raw, cfg.mdp.action_grid().shape[0])
+        greedy_warm_up(cfg, cfg.mdp.action_grid().shape[0])
 
 
-def training_jobs(pending: list[tuple[str, int, Path]], config_raw: dict, episodes: int,
+def training_jobs(pending: list[tuple[str, int, Path]], cfg: Config, episodes: int,
                   lanes: int, workers: int, backend: str, name: Callable[[str, int], str],
-                  prefix: str = "", greedy: dict[str, Any] | None = None) -> list[Job]:
-    """The jobs that train ``pending`` runs [(schedule, seed, run dir)] of one config: groups of
+                  prefix: str = "", greedy: GreedySpec | None = None) -> list[Job]:
+    """The jobs that train ``pending`` runs [(schedule, seed, run dir)] of ``cfg`` (the workers
+    receive the Config itself): groups of
     ``lanes`` runs stepped together (0: the runs split as evenly as possible over ``workers``
     jobs; on Ray, whose cluster size is not known here, one run per task), round robin so
     that a group mixes schedules. A group of one run is a :func:`train_job` named
     ``name(schedule, seed)``, a larger one a :func:`group_job` named ``prefix + "group<g>"``;
-    ``greedy`` (a GreedySpec dict) adds the greedy evaluation to every run. A job's units are
+    ``greedy`` (a GreedySpec) adds the greedy evaluation to every run. A job's units are
     the episodes its runs have left (a resumed run continues from its checkpoint), so a
     progress count of done + units is the whole run."""
     if not pending:
@@ -279,11 +278,11 @@ def training_jobs(pending: list[tuple[str, int, Path]], config_raw: dict, episod
         if len(group) == 1:
             sc, sd, d = group[0]
             jobs.append(Job(name(sc, sd), train_job,
-                            {"config_raw": config_raw, "schedule": sc, "episodes": episodes,
+                            {"cfg": cfg, "schedule": sc, "episodes": episodes,
                              "seed": sd, "out_dir": str(d), "greedy": greedy}, units=units))
         else:
             jobs.append(Job(f"{prefix}group{g}", group_job,
-                            {"config_raw": config_raw, "episodes": episodes,
+                            {"cfg": cfg, "episodes": episodes,
                              "runs": [{"schedule": sc, "seed": sd, "out_dir": str(d)}
                                       for sc, sd, d in group], "greedy": greedy},
                             units=units))
@@ -314,7 +313,8 @@ def reproduce(cfg: Config, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
             raise ConfigError(f"--resume: the run in {str(out)!r} used another config or "
                               "episode count; resume it with the same --config/--set/--episodes.")
     spec = greedy_spec_of(cfg, opts)
-    if manifest_path.exists() and (read_manifest(out) or {}).get("greedy") != spec:
+    spec_record = None if spec is None else spec.as_dict()
+    if manifest_path.exists() and (read_manifest(out) or {}).get("greedy") != spec_record:
         raise ConfigError(f"--resume: the run in {str(out)!r} used another greedy evaluation; "
                           "resume it with the same --greedy-every/--greedy-scenarios.")
     for sub in ("runs", "figures"):
@@ -332,7 +332,7 @@ def reproduce(cfg: Config, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
         "episodes": opts.episodes,
         "backend": opts.backend,
         "lanes": opts.lanes,
-        "greedy": spec,
+        "greedy": spec_record,
         "options": {"greedy_every": opts.greedy_every,
                     "greedy_scenarios": opts.greedy_scenarios},
         "env_id": env_id_of(cfg),
@@ -345,7 +345,7 @@ def reproduce(cfg: Config, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     atomic_write_json(manifest_path, manifest)
 
     done, pending = pending_runs
-    jobs = training_jobs(pending, cfg.raw, opts.episodes, opts.lanes,
+    jobs = training_jobs(pending, cfg, opts.episodes, opts.lanes,
                          opts.workers or default_workers(), opts.backend, run_name,
                          greedy=spec)
     lanes = any(job.func is group_job for job in jobs)
@@ -399,15 +399,14 @@ def reproduce(cfg: Config, opts: ReproduceOptions, out: Path) -> dict[str, Any]:
     return summary
 
 
-def greedy_spec_of(cfg: Config, opts: ReproduceOptions) -> dict[str, Any] | None:
-    """The run's greedy evaluation as plain data (None: off, or an external simulator, which
-    the compiled greedy loop cannot step)."""
+def greedy_spec_of(cfg: Config, opts: ReproduceOptions) -> GreedySpec | None:
+    """The run's greedy evaluation (None: off, or an external simulator, which the compiled
+    greedy loop cannot step)."""
     from minerail.experiments.greedy import greedy_spec
 
     if cfg.backend.kind != "builtin":
         return None
-    spec = greedy_spec(cfg, opts.greedy_every, opts.greedy_scenarios)
-    return None if spec is None else spec.as_dict()
+    return greedy_spec(cfg, opts.greedy_every, opts.greedy_scenarios)
 
 
 def gather_greedy(out: Path, schedules, seeds) -> None:

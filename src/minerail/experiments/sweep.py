@@ -167,7 +167,7 @@ def _jobs(pending_cells, episodes: int, lanes: int, workers: int | None,
     jobs = []
     for overrides, cfg, pending in pending_cells:
         name = cell_name(overrides)
-        jobs += training_jobs(pending, cfg.raw, episodes, lanes, share, backend,
+        jobs += training_jobs(pending, cfg, episodes, lanes, share, backend,
                               functools.partial(_run_label, name), prefix=f"{name}/")
     return jobs
 

@@ -1,7 +1,7 @@
 """The paper's training loop (Algorithm 2): one run of tabular Q-learning, resumable.
 
 :func:`train_run` is the entry point of ``minerail train`` and of ``minerail reproduce`` (one
-call per schedule and seed, in worker processes; every argument is plain data). Per episode:
+call per schedule and seed, in worker processes, which receive the Config itself). Per episode:
 a new scenario from the run's scenario generator, epsilon from the schedule, then the episode
 on the fused compiled loop (built-in physics) or through the Gymnasium environment (external
 backends, the shield, or ``training.path = "gym"``); both give identical results. Metrics per
@@ -36,6 +36,7 @@ from minerail.errors import ConfigError
 from minerail.experiments import checkpoint as ck
 from minerail.experiments import runio
 from minerail.experiments.fused import N_TRACE, TRACE_FIELDS, FusedTrainer
+from minerail.experiments.greedy import GreedySpec
 from minerail.io import atomic_write_json, check_folder, file_record, read_manifest, write_parquet
 
 if TYPE_CHECKING:
@@ -235,7 +236,7 @@ def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 
               quiet: bool = False, *, path: str | None = None, algo: str = "qlearning",
               shield: bool = False, timesteps: int | None = None,
               progress: Callable[[int], None] | None = None,
-              greedy: dict[str, Any] | None = None,
+              greedy: GreedySpec | None = None,
               start_spread: float | None = None, keep: str | None = None,
               action: str | None = None) -> dict[str, Any]:
     """Train one run and write its folder; return a JSON-able record of it.
@@ -245,7 +246,7 @@ def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 
     ``resume`` the run continues from its last checkpoint (or returns at once if finished)
     and ends with the same files, byte for byte, as an uninterrupted run. ``progress(n)`` is
     called with the number of episodes finished since its last call. ``greedy`` (a
-    :class:`~minerail.experiments.greedy.GreedySpec` as a dict) evaluates the table greedily
+    :class:`~minerail.experiments.greedy.GreedySpec`) evaluates the table greedily
     every K episodes into the run folder's ``greedy/``. ``timesteps``, ``start_spread``,
     ``keep`` and ``action`` are the deep RL agents'
     (:func:`minerail.experiments.deep.train_sb3`).
@@ -295,7 +296,7 @@ def train_group(cfg: Config, runs: Sequence[tuple[str, int, str | Path]] = (),
                 episodes: int | None = 500, resume: bool = False, quiet: bool = False, *,
                 lanes: int | None = None, progress: Callable[[int], None] | None = None,
                 on_run_done: Callable[[dict[str, Any]], None] | None = None,
-                greedy: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+                greedy: GreedySpec | None = None) -> list[dict[str, Any]]:
     """Train several Q-learning runs of one config, ``runs`` = [(schedule, seed, out_dir)],
     stepped together on a :class:`~minerail.experiments.fused.LaneTrainer` (one lane per run,
     at most ``lanes`` at a time; None: all). Every run ends with the same files, byte for
@@ -350,7 +351,8 @@ def train_group(cfg: Config, runs: Sequence[tuple[str, int, str | Path]] = (),
     return [results[i] for i in range(len(specs))]
 
 
-def _train_lanes(group, base, quiet: bool, resume: bool, progress, done, greedy=None) -> None:
+def _train_lanes(group, base, quiet: bool, resume: bool, progress, done,
+                 greedy: GreedySpec | None = None) -> None:
     from minerail.experiments.fused import LaneTrainer
 
     wall0 = time.perf_counter()
@@ -454,10 +456,8 @@ class _Run:
     it continues from the folder's last checkpoint."""
 
     def __init__(self, cfg: Config, n_actions: int, out: Path, ident: dict[str, Any], resume: bool,
-                 progress, greedy: dict[str, Any] | None = None):
-        from minerail.experiments.greedy import GreedySpec
-
-        self.greedy = GreedySpec.from_dict(greedy) if greedy else None
+                 progress, greedy: GreedySpec | None = None):
+        self.greedy = greedy
         t = cfg.training
         self.cfg, self.out, self.ident, self.progress = cfg, out, ident, progress
         self.n_ep = t.episodes
@@ -502,7 +502,7 @@ class _Run:
         if self.greedy is not None and self.greedy.due(episode, self.n_ep):
             from minerail.experiments import greedy
 
-            greedy.save(out, greedy.evaluate(self.cfg.raw, self.agent.q.copy(), self.greedy,
+            greedy.save(out, greedy.evaluate(self.cfg, self.agent.q.copy(), self.greedy,
                                              episode))
         if rows is not None:
             ck.save_trace_part(out, episode, {"rows": rows, "mu0": np.array([sim.mu0])})
@@ -516,7 +516,7 @@ class _Run:
 
 def _train_loop(cfg: Config, trainer, out: Path, ident: dict[str, Any], resume: bool, quiet: bool,
                 progress, wall0: float, shield: bool,
-                greedy: dict[str, Any] | None = None) -> dict[str, Any]:
+                greedy: GreedySpec | None = None) -> dict[str, Any]:
     t = cfg.training
     run = _Run(cfg, trainer.n_actions, out, ident, resume, progress, greedy)
     c0 = time.perf_counter()
