@@ -83,6 +83,10 @@ def test_evaluate_runs_the_greedy_policy(tmp_path, capsys):
     (["train", "--set", "training.alpha=0"], "training.alpha"),
     (["train", "--set", "training.checkpoint_every=-1"], "training.checkpoint_every"),
     (["train", "--set", "training.path='warp'"], "training.path"),
+    (["train", "--timesteps", "10"], "--timesteps is for the deep RL agents"),
+    (["train", "--start-spread", "0.5"], "--start-spread is for the deep RL agents"),
+    (["train", "--keep", "last"], "--keep is for the deep RL agents"),
+    (["train", "--action", "grid"], "--action is for the deep RL agents"),
     (["evaluate", "--qtable", "/nonexistent/q.npz"], "does not exist"),
     (["evaluate"], "--qtable FILE is required"),
 ])
@@ -133,3 +137,35 @@ def test_the_closing_summary_of_a_deep_rl_run_names_its_steps_and_its_files(tmp_
     assert "6,000,019 environment steps; greedy evaluation on 100 new scenarios" in text
     assert "policy.pt" in text and "q_table" not in text and "traces" not in text
     assert "compile/load" not in text and "0 steps" not in text
+
+
+def test_the_command_resolves_a_frozen_spec_per_learner(tmp_path):
+    import dataclasses
+
+    from minerail.agents.sb3 import default_start_spread, default_timesteps
+    from minerail.config import load_config
+    from minerail.errors import ConfigError
+    from minerail.experiments.deep import deep_spec
+    from minerail.experiments.train import tabular_spec
+
+    cfg = load_config("paper")
+    spec = tabular_spec(cfg, tmp_path / "q", "linear", 7, 3)
+    assert spec.path == "fused" and not spec.shield and not spec.resume
+    t = spec.cfg.training
+    assert (t.schedule, t.episodes, t.seed) == ("linear", 7, 3)
+    assert tabular_spec(cfg, tmp_path / "q", shield=True).path == "gym"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.path = "gym"  # type: ignore[misc]
+    with pytest.raises(ConfigError, match="--schedule 'cosine'"):
+        tabular_spec(cfg, tmp_path / "q", "cosine")
+    with pytest.raises(ConfigError, match="fused trainer"):
+        tabular_spec(cfg, tmp_path / "q", path="fused", shield=True)
+    deep = deep_spec(cfg, "ppo", tmp_path / "p")  # the defaults filled in
+    assert (deep.seed, deep.timesteps, deep.start_spread, deep.keep, deep.action) == (
+        0, default_timesteps("ppo"), default_start_spread("ppo"), "best", "continuous")
+    assert deep_spec(cfg, "dqn", tmp_path / "d", 4).action == "grid"
+    for kw, message in (({"timesteps": 0}, "--timesteps = 0"), ({"keep": "median"}, "keep"),
+                        ({"action": "grid"}, "--action"), ({"start_spread": 2.0}, "start_")):
+        with pytest.raises(ConfigError, match=message):
+            deep_spec(cfg, "sac", tmp_path / "s", **kw)
+    assert not (tmp_path / "q").exists() and not (tmp_path / "s").exists()

@@ -71,7 +71,6 @@ def _run(args: argparse.Namespace) -> int:
     )
     from minerail.config import resolve
     from minerail.errors import ConfigError
-    from minerail.experiments.train import train_run
 
     for name in ("episodes", "checkpoint_every", "trace_every", "timesteps"):
         value = getattr(args, name)
@@ -83,6 +82,9 @@ def _run(args: argparse.Namespace) -> int:
     check_count("--timesteps", args.timesteps, 1, 10_000_000_000)
     if args.start_spread is not None and not 0.0 <= args.start_spread <= 1.0:
         raise ConfigError(f"--start-spread = {args.start_spread} must be in [0, 1].")
+    tabular = args.algo == "qlearning"  # the learner, picked once
+    if tabular:
+        _refuse_deep_flags(args)
     overrides = list(args.overrides)
     if args.checkpoint_every is not None:
         overrides.append(f"training.checkpoint_every={args.checkpoint_every}")
@@ -95,13 +97,8 @@ def _run(args: argparse.Namespace) -> int:
     seed = t.seed if args.seed is None else args.seed
     out = args.out if args.out is not None else f"runs/train-{schedule}-seed{seed}"
     check_out_dir(out)
-    if args.resume and args.algo == "qlearning":
-        cfg = _resumed(Path(out), args) or cfg
-        schedule, seed = args.schedule, args.seed
-    result = train_run(cfg, schedule, args.episodes, seed, out, resume=args.resume,
-                       quiet=args.quiet, path=args.path, algo=args.algo, shield=args.shield,
-                       timesteps=args.timesteps, start_spread=args.start_spread,
-                       keep=args.keep, action=args.action)
+    result = (_train_tabular(args, cfg, Path(out), schedule, seed) if tabular
+              else _train_deep(args, cfg, Path(out), schedule, seed))
     if args.json:
         print_json(result)
     elif not args.quiet:
@@ -117,6 +114,57 @@ def _run(args: argparse.Namespace) -> int:
                          "was learned.\n")
         return 1
     return 0
+
+
+#: the deep RL agents' own flags, by attribute, and what the tabular learner does instead
+DEEP_ONLY = {
+    "timesteps": ("--timesteps", "the paper's Q-learning trains for --episodes episodes."),
+    "start_spread": ("--start-spread", "the paper's Q-learning starts every episode at the "
+                     "route's start."),
+    "keep": ("--keep", "a Q-table run keeps its last table."),
+    "action": ("--action", "the paper's Q-learning acts on its grid (mdp.torque_step_nm)."),
+}
+
+
+def _refuse_deep_flags(args: argparse.Namespace) -> None:
+    from minerail.errors import ConfigError
+
+    for name, (flag, instead) in DEEP_ONLY.items():
+        if getattr(args, name) is not None:
+            raise ConfigError(f"{flag} is for the deep RL agents (--algo dqn|ppo|sac); "
+                              f"{instead}")
+
+
+def _train_tabular(args: argparse.Namespace, cfg, out: Path, schedule: str | None,
+                   seed: int | None) -> dict:
+    """The tabular learner: its spec resolved here (on ``--resume`` the settings and config
+    omitted are the run's in ``out``), then trained."""
+    from minerail.experiments.train import tabular_spec, train_tabular
+
+    if args.resume:
+        cfg = _resumed(out, args) or cfg
+        schedule, seed = args.schedule, args.seed
+    spec = tabular_spec(cfg, out, schedule, args.episodes, seed, path=args.path,
+                        shield=args.shield, resume=args.resume)
+    return train_tabular(spec, quiet=args.quiet)
+
+
+def _train_deep(args: argparse.Namespace, cfg, out: Path, schedule: str, seed: int) -> dict:
+    """A deep learner: its spec resolved here (the algorithm's defaults filled in), then
+    trained."""
+    from minerail.errors import ConfigError
+    from minerail.experiments.train import effective_config
+
+    try:
+        from minerail.experiments import deep
+    except ModuleNotFoundError as exc:
+        raise ConfigError(f"--algo {args.algo} needs minerail.experiments.deep and the 'deep' "
+                          f"extra (pip install 'minerail[deep]'); missing: {exc.name}.") from None
+    cfg = effective_config(cfg, schedule, args.episodes, seed)
+    spec = deep.deep_spec(cfg, args.algo, out, timesteps=args.timesteps,
+                          start_spread=args.start_spread, keep=args.keep, action=args.action,
+                          shield=args.shield)
+    return deep.train_deep(spec, quiet=args.quiet)
 
 
 def _resumed(out: Path, args: argparse.Namespace):

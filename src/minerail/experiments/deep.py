@@ -11,12 +11,14 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from minerail.agents.sb3 import (
+    ALGOS,
     DQN_GRID_NM,
     MANIFEST,
     MODEL_FILE,
@@ -70,6 +72,56 @@ def _curve_point(model, cfg: Config, manifest, rngs, env_steps: int,
             "mean_trip_time_s": (float(np.mean([r["trip_time_s"] for r in arrived]))
                                  if arrived else math.nan),
             "episodes": len(rows)}
+
+
+@dataclass(frozen=True)
+class DeepSpec:
+    """One deep RL run of ``minerail train --algo``, resolved (:func:`deep_spec`): the agent,
+    its seed and run folder, the budget in environment steps, the share of training episodes
+    started along the route, the policy kept (``"best"`` or ``"last"``), the action
+    (``"grid"`` or ``"continuous"``) and whether it trains behind the shield."""
+
+    cfg: Config
+    algo: str
+    seed: int
+    out: Path
+    timesteps: int
+    start_spread: float
+    keep: str
+    action: str
+    shield: bool = False
+
+
+def deep_spec(cfg: Config, algo: str, out: str | Path, seed: int | None = None, *,
+              timesteps: int | None = None, start_spread: float | None = None,
+              keep: str | None = None, action: str | None = None,
+              shield: bool = False) -> DeepSpec:
+    """The :class:`DeepSpec` of a run, checked and with the algorithm's defaults filled in
+    (None: ``training.seed``; :func:`~minerail.agents.sb3.default_timesteps`,
+    :func:`~minerail.agents.sb3.default_start_spread`, ``"best"``,
+    :func:`~minerail.agents.sb3.action_kind`)."""
+    if algo not in ALGOS:
+        raise ConfigError(f"--algo {algo!r} is not allowed here; choose one of "
+                          f"{', '.join(ALGOS)}.")
+    steps = default_timesteps(algo) if timesteps is None else int(timesteps)
+    if steps < 1:
+        raise ConfigError(f"--timesteps = {steps} must be at least 1.")
+    keep = keep or "best"
+    if keep not in KEEP_RULES:
+        raise ConfigError(f"keep = {keep!r} is not allowed; choose one of "
+                          f"{', '.join(KEEP_RULES)}.")
+    spread = check_start_spread(default_start_spread(algo) if start_spread is None
+                                else start_spread)
+    return DeepSpec(cfg, algo, cfg.training.seed if seed is None else int(seed), Path(out),
+                    steps, spread, keep, action_kind(algo, action), bool(shield))
+
+
+def train_deep(spec: DeepSpec, *, quiet: bool = False) -> dict[str, Any]:
+    """The deep learners' entry of ``minerail train``: :func:`train_sb3` of ``spec`` with the
+    other settings at their defaults. Returns the run's record."""
+    return train_sb3(spec.cfg, spec.algo, spec.seed, spec.out, spec.timesteps, quiet,
+                     shield=spec.shield, start_spread=spec.start_spread, keep=spec.keep,
+                     action=spec.action)
 
 
 def train_sb3(cfg: Config, algo: str, seed: int = 0, out_dir: str | Path = "runs/sb3",

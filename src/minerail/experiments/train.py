@@ -1,7 +1,10 @@
 """The paper's training loop (Algorithm 2): one run of tabular Q-learning, resumable.
 
-:func:`train_run` is the entry point of ``minerail train`` and of ``minerail reproduce`` (one
-call per schedule and seed, in worker processes, which receive the Config itself). Per episode:
+:func:`train_tabular` is the entry point of ``minerail train`` for the tabular learner (the
+command resolves its :class:`TabularSpec`; the deep learners have their own entry,
+:func:`minerail.experiments.deep.train_deep`) and, through :func:`train_run` and
+:func:`train_group`, of ``minerail reproduce`` (in worker processes, which receive the
+:class:`~minerail.config.Config` itself). Per episode:
 a new scenario from the run's scenario generator, epsilon from the schedule, then the episode
 on the fused compiled loop (built-in physics) or through the Gymnasium environment (external
 backends, the shield, or ``training.path = "gym"``); both give identical results. Metrics per
@@ -18,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -43,9 +47,6 @@ if TYPE_CHECKING:
     from gymnasium.spaces import Discrete
 
     from minerail.envs.mine_loco import MineLocoEnv
-
-ALGOS = ("qlearning", "dqn", "ppo", "sac")
-
 
 # --- the Gymnasium path --------------------------------------------------------------------
 class GymTrainer:
@@ -231,44 +232,57 @@ def run_status(cfg: Config, schedule: str, episodes: int, seed: int, out: str | 
     return ("damaged", bad) if bad else ("ok", None)
 
 
+@dataclass(frozen=True)
+class TabularSpec:
+    """One tabular Q-learning run, resolved (:func:`tabular_spec`): ``cfg`` with the run's
+    schedule, episodes and seed in ``[training]``, the run folder, the training path
+    (``"fused"`` or ``"gym"``), whether it trains behind the shield, whether it continues
+    the folder's run, and its greedy evaluation (None: none)."""
+
+    cfg: Config
+    out: Path
+    path: str
+    shield: bool = False
+    resume: bool = False
+    greedy: GreedySpec | None = None
+
+
+def tabular_spec(cfg: Config, out: str | Path, schedule: str | None = None,
+                 episodes: int | None = None, seed: int | None = None, *,
+                 path: str | None = None, shield: bool = False, resume: bool = False,
+                 greedy: GreedySpec | None = None) -> TabularSpec:
+    """The :class:`TabularSpec` of a run, checked: ``schedule``, ``episodes`` and ``seed``
+    override ``cfg``'s ``[training]`` (None keeps the config's), ``path`` (None:
+    ``training.path``) is resolved with :func:`choose_path`."""
+    cfg = effective_config(cfg, schedule, episodes, seed)
+    return TabularSpec(cfg, Path(out), choose_path(cfg, path, shield), bool(shield),
+                       bool(resume), greedy)
+
+
 def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 500,
               seed: int | None = 0, out_dir: str | Path = "runs/train", resume: bool = False,
-              quiet: bool = False, *, path: str | None = None, algo: str = "qlearning",
-              shield: bool = False, timesteps: int | None = None,
+              quiet: bool = False, *, path: str | None = None, shield: bool = False,
               progress: Callable[[int], None] | None = None,
-              greedy: GreedySpec | None = None,
-              start_spread: float | None = None, keep: str | None = None,
-              action: str | None = None) -> dict[str, Any]:
-    """Train one run and write its folder; return a JSON-able record of it.
+              greedy: GreedySpec | None = None) -> dict[str, Any]:
+    """:func:`train_tabular` of the run these settings make (:func:`tabular_spec`)."""
+    return train_tabular(tabular_spec(cfg, out_dir, schedule, episodes, seed, path=path,
+                                      shield=shield, resume=resume, greedy=greedy),
+                         quiet=quiet, progress=progress)
 
-    ``cfg`` is a Config, a preset name, a TOML path or a raw mapping; ``schedule``,
-    ``episodes`` and ``seed`` override ``[training]`` (None keeps the config's). With
-    ``resume`` the run continues from its last checkpoint (or returns at once if finished)
-    and ends with the same files, byte for byte, as an uninterrupted run. ``progress(n)`` is
-    called with the number of episodes finished since its last call. ``greedy`` (a
-    :class:`~minerail.experiments.greedy.GreedySpec`) evaluates the table greedily
-    every K episodes into the run folder's ``greedy/``. ``timesteps``, ``start_spread``,
-    ``keep`` and ``action`` are the deep RL agents'
-    (:func:`minerail.experiments.deep.train_sb3`).
+
+def train_tabular(spec: TabularSpec, *, quiet: bool = False,
+                  progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Train one Q-learning run and write its folder; return a JSON-able record of it.
+
+    With ``spec.resume`` the run continues from its last checkpoint (or returns at once if
+    finished) and ends with the same files, byte for byte, as an uninterrupted run.
+    ``progress(n)`` is called with the number of episodes finished since its last call.
+    ``spec.greedy`` evaluates the table greedily every K episodes into the run folder's
+    ``greedy/``. (The deep RL agents train through
+    :func:`minerail.experiments.deep.train_deep`.)
     """
-    if algo not in ALGOS:
-        raise ConfigError(f"--algo {algo!r} is not allowed; choose one of {', '.join(ALGOS)}.")
-    cfg = effective_config(cfg, schedule, episodes, seed)
+    cfg, out, shield, resume = spec.cfg, spec.out, spec.shield, spec.resume
     t = cfg.training
-    out = Path(out_dir)
-    if algo != "qlearning":
-        return _train_deep(cfg, algo, t.seed, out, timesteps, quiet, shield, start_spread,
-                           keep, action)
-    if start_spread is not None:
-        raise ConfigError("--start-spread is for the deep RL agents (--algo dqn|ppo|sac); the "
-                          "paper's Q-learning starts every episode at the route's start.")
-    if keep is not None:
-        raise ConfigError("--keep is for the deep RL agents (--algo dqn|ppo|sac); a Q-table "
-                          "run keeps its last table.")
-    if action is not None:
-        raise ConfigError("--action is for the deep RL agents (--algo dqn|ppo|sac); the "
-                          "paper's Q-learning acts on its grid (mdp.torque_step_nm).")
-    run_path = choose_path(cfg, path, shield)
     manifest = _check_out_dir(out, resume)
     ident = runio.run_identity(cfg, shield)
     if manifest is not None:  # resume of a finished run: nothing to do
@@ -280,14 +294,14 @@ def train_run(cfg: Config, schedule: str | None = "ieg", episodes: int | None = 
         return _result(manifest, out)
 
     wall0 = time.perf_counter()
-    trainer = make_trainer(cfg, run_path, shield)
+    trainer = make_trainer(cfg, spec.path, shield)
     backend = getattr(getattr(trainer, "sim", None), "backend", None)
     keep_log_in = getattr(backend, "keep_log_in", None)
     if keep_log_in is not None:  # the FMU's own log stays with the run
         keep_log_in(out)
     try:
         return _train_loop(cfg, trainer, out, ident, resume, quiet, progress, wall0, shield,
-                           greedy)
+                           spec.greedy)
     finally:
         trainer.close()
 
@@ -326,8 +340,9 @@ def train_group(cfg: Config, runs: Sequence[tuple[str, int, str | Path]] = (),
 
     if choose_path(base, None, False) != "fused":
         for i, (run_cfg, out) in enumerate(specs):
-            done(i, train_run(run_cfg, None, None, None, out, resume, quiet, progress=progress,
-                              greedy=greedy))
+            spec = TabularSpec(run_cfg, out, choose_path(run_cfg, None, False), False, resume,
+                               greedy)
+            done(i, train_tabular(spec, quiet=quiet, progress=progress))
         return [results[i] for i in range(len(specs))]
     pending = []
     for i, (run_cfg, out) in enumerate(specs):
@@ -653,19 +668,6 @@ def _result(manifest: dict[str, Any], out: Path) -> dict[str, Any]:
             "path": manifest.get("path"), "summary": manifest.get("summary"),
             "timings": manifest.get("timings"),
             "files": {k: str(out / v) for k, v in manifest.get("files", {}).items()}}
-
-
-def _train_deep(cfg: Config, algo: str, seed: int, out: Path, timesteps: int | None,
-                quiet: bool, shield: bool = False,
-                start_spread: float | None = None, keep: str | None = None,
-                action: str | None = None) -> dict[str, Any]:
-    try:
-        from minerail.experiments import deep
-    except ModuleNotFoundError as exc:
-        raise ConfigError(f"--algo {algo} needs minerail.experiments.deep and the 'deep' extra "
-                          f"(pip install 'minerail[deep]'); missing: {exc.name}.") from None
-    return deep.train_sb3(cfg, algo, seed, out, timesteps, quiet, shield=shield,
-                          start_spread=start_spread, keep=keep or "best", action=action)
 
 
 # --- evaluation of a saved Q-table ---------------------------------------------------------
