@@ -94,8 +94,10 @@ def scale_window(window: tuple[int, int], episodes: int) -> tuple[int, int]:
     return s(window[0]), max(s(window[0]), s(window[1]))
 
 
-def plan(opts: SensitivityOptions) -> list[Level]:
-    """The levels to run, checked before any training (every config is loaded once)."""
+def plan(opts: SensitivityOptions) -> list[tuple[Level, Config | None]]:
+    """The levels to run, each with its Config (the base's and every training level's; None:
+    a level of analysis only), checked before any training: every config is loaded here,
+    once."""
     from minerail.config import load_config, preset_names
 
     if opts.seeds < 2:
@@ -140,11 +142,10 @@ def plan(opts: SensitivityOptions) -> list[Level]:
         levels.append(Level("reward", reading, config=reading))
     for step in opts.action_steps:
         levels.append(Level("action_step", f"{step:g} N m", (f"mdp.torque_step_nm={step}",)))
-    for lv in levels:  # every config loads (and is valid) before any work starts
-        if lv.trains:
-            load_config(lv.config or opts.config, [*opts.overrides, *lv.overrides])
-    del base
-    return levels
+    # every config loads (and is valid) before any work starts
+    return [(lv, base if lv.factor == "base" else
+             load_config(lv.config or opts.config, [*opts.overrides, *lv.overrides])
+             if lv.trains else None) for lv in levels]
 
 
 def level_dir(out: Path, lv: Level) -> Path:
@@ -153,11 +154,11 @@ def level_dir(out: Path, lv: Level) -> Path:
 
 
 def run_sensitivity(opts: SensitivityOptions, out: Path) -> dict[str, Any]:
-    from minerail.config import load_config
     from minerail.experiments.reproduce import ReproduceOptions, reproduce
     from minerail.io import check_folder
 
-    levels = plan(opts)
+    planned = plan(opts)
+    levels = [lv for lv, _ in planned]
     out = check_folder(Path(out), "--out")
     check_folder(out / "levels", "the levels folder")
     for lv in levels:
@@ -165,10 +166,9 @@ def run_sensitivity(opts: SensitivityOptions, out: Path) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     runs: dict[tuple[str, str], Path] = {}
-    for lv in levels:
-        if not (lv.trains or lv.factor == "base"):
+    for lv, cfg in planned:
+        if cfg is None:  # analysis only
             continue
-        cfg = load_config(lv.config or opts.config, [*opts.overrides, *lv.overrides])
         d = level_dir(out, lv)
         ro = ReproduceOptions(seeds=opts.seeds, episodes=lv.episodes or opts.episodes,
                               workers=opts.workers, lanes=opts.lanes, quiet=opts.quiet,
