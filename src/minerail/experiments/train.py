@@ -340,8 +340,7 @@ def train_group(cfg: Config, runs: Sequence[tuple[str, int, str | Path]] = (),
 
     if choose_path(base, None, False) != "fused":
         for i, (run_cfg, out) in enumerate(specs):
-            spec = TabularSpec(run_cfg, out, choose_path(run_cfg, None, False), False, resume,
-                               greedy)
+            spec = tabular_spec(run_cfg, out, resume=resume, greedy=greedy)
             done(i, train_tabular(spec, quiet=quiet, progress=progress))
         return [results[i] for i in range(len(specs))]
     pending = []
