@@ -277,6 +277,8 @@ def test_bad_input(tmp_path):
 def test_near_features_and_reward_scale_in_the_adapter():
     from minerail.envs.sb3_vec import (
         NEAR_FEATURE_NAMES,
+        NEAR_VERSION,
+        NEAR_VERSIONS,
         MineLocoSB3VecEnv,
         near_features,
         near_version,
@@ -287,7 +289,8 @@ def test_near_features_and_reward_scale_in_the_adapter():
               scale_observation=True)
     plain = MineLocoVectorEnv(3, "paper", autoreset_mode="same_step", **kw)
     near = MineLocoSB3VecEnv(3, "paper", reward_scale=0.1, near=True, **kw)
-    assert near.observation_space.shape == (10 + len(NEAR_FEATURE_NAMES),)
+    assert near.observation_space.shape == (10 + NEAR_VERSIONS[NEAR_VERSION],)
+    assert len(NEAR_FEATURE_NAMES) == max(NEAR_VERSIONS.values())
     o_plain, _ = plain.reset(seed=7)
     near.seed(7)
     o_near = near.reset()
@@ -298,7 +301,8 @@ def test_near_features_and_reward_scale_in_the_adapter():
         o_near, r_near, _, _ = near.step_wait()
     assert np.array_equal(o_near[:, :10], o_plain)
     assert np.allclose(r_near, 0.1 * r_plain, rtol=1e-6)
-    assert np.array_equal(o_near, near_features(o_plain, plain._scale_lo, plain._scale, 5.0))
+    assert np.array_equal(o_near, near_features(o_plain, plain._scale_lo, plain._scale,
+                                                plain.cfg.mdp))
     assert near.observation_space.contains(o_near[0])
     # the features in SI: 40 x 5 steps of 10 ms from rest at +240 Nm
     lo, scale = plain._scale_lo, plain._scale
@@ -314,10 +318,10 @@ def test_near_features_and_reward_scale_in_the_adapter():
     assert np.all((under > 0.0) & (under < 0.05))
     assert np.all(-o_near[:, 16] > 100 * under / 20.0)
     # version 1 (manifests written before version 2: near_features true) is the first 6
-    v1 = near_features(o_plain, plain._scale_lo, plain._scale, 5.0, version=1)
+    v1 = near_features(o_plain, plain._scale_lo, plain._scale, plain.cfg.mdp, version=1)
     assert np.array_equal(v1, o_near[:, :16])
     assert (near_version(True), near_version(False), near_version(2)) == (1, 0, 2)
-    for bad in (3, "yes", 1.5):
+    for bad in (4, "yes", 1.5):
         with pytest.raises(ConfigError, match="near_features"):
             near_version(bad)
     with pytest.raises(ConfigError, match="reward_scale"):
@@ -325,6 +329,51 @@ def test_near_features_and_reward_scale_in_the_adapter():
     with pytest.raises(ConfigError, match="near features"):
         MineLocoSB3VecEnv(1, "paper", near=True, observation="continuous",
                           action="continuous")
+
+
+@pytest.mark.parametrize("family", ["sudden", "none", "standing", "leading"])
+def test_near_features_v3_see_the_objective_potentials_target_speed(family):
+    """Version 3's speed over the target: on the paper route (one lower limit at a time, so
+    the observation shows every curve the potential walks) the target computed from the
+    observation is the potential's, 40 |v_target - v| = -Phi - |destination - x|, to the
+    observation's float32 rounding, along a PI episode of each obstacle family."""
+    from minerail.control.baselines import command_of
+    from minerail.control.scripted import make_scripted
+    from minerail.control.sim import Command
+    from minerail.control.task import EP_PHI
+    from minerail.envs import make
+    from minerail.envs.sb3_vec import near_features, observed_target_speed
+
+    cfg = load_config("paper")
+    env = make(cfg, observation="continuous", action="continuous")
+    base = env.unwrapped
+    pol = make_scripted("pi_m0.05", cfg)
+    obs, info = env.reset(seed=1, options={"scenario": family})
+    pol.reset(info)
+    got, want, steps = [], [], 0
+    while True:
+        torque, brake = command_of(pol.act(obs, info))
+        torque = min(max(torque, base.grid.min_nm), base.grid.max_nm)
+        obs, _, terminated, truncated, info = env.step(Command(base.action_of(torque),
+                                                               max(brake, 0.0)))
+        if terminated or truncated:
+            break
+        si = obs.astype(np.float64)[None]
+        vt = observed_target_speed(si, cfg.mdp)[0]
+        got.append(cfg.reward.shaping_speed_c * abs(vt - si[0, 1]))
+        want.append(-base.sim.ep[EP_PHI] - abs(si[0, 8]))
+        steps += 1
+    assert info["end_reason"] == "destination" and steps > 5000
+    assert np.max(np.abs(np.array(got) - np.array(want))) < 1e-4
+    assert np.ptp(got) > 10.0  # the target moved away from the speed and back
+    # the features: tanh of the speed over the target in max bands and in 0.5 m/s
+    lo = np.zeros(10)
+    scale = np.ones(10)
+    si = obs.astype(np.float64)[None]
+    f = near_features(si - 1.0, lo, scale, cfg.mdp, version=3)
+    over = si[0, 1] - observed_target_speed(si, cfg.mdp)[0]
+    assert f.shape == (1, 20)
+    assert np.allclose(f[0, 18:], [np.tanh(over / 0.15), np.tanh(over / 0.5)], atol=1e-6)
 
 
 class _Payload:

@@ -34,18 +34,22 @@ if TYPE_CHECKING:
     import gymnasium as gym
     from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
+    from minerail.control.task import MDPParams
+
 
 NEAR_FEATURE_NAMES = ("dest_5m", "dest_25m", "brake_need", "gap_excess_5m", "next_limit_5m",
-                      "speed_over_next_limit", "speed_over_limit", "speed_fine")
+                      "speed_over_next_limit", "speed_over_limit", "speed_fine",
+                      "speed_over_target", "speed_over_target_coarse")
 # the feature sets by version: a run folder's manifest names the one its policy was trained on
 # (``near_features``: false, true = 1 from before version 2 existed, or the version number)
-NEAR_VERSIONS = {1: 6, 2: 8}
+NEAR_VERSIONS = {1: 6, 2: 8, 3: 10}
 NEAR_VERSION = 2
 
 
 def near_version(value: Any) -> int:
     """The feature-set version of a ``near`` argument or manifest entry: False or 0 none, True
-    the first set (what manifests written before version 2 mean by it), 1 or 2 that set."""
+    the first set (what manifests written before version 2 mean by it), a version number that
+    set."""
     if value is True:
         return 1
     if value is False or value is None:
@@ -56,8 +60,7 @@ def near_version(value: Any) -> int:
                       f"or a version in {sorted(NEAR_VERSIONS)}.")
 
 
-def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray,
-                  s_safe_m: float, band_mps: float = 0.15,
+def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPParams,
                   version: int = NEAR_VERSION) -> np.ndarray:
     """``obs`` (the continuous observation scaled to [-1, 1], one row per lane) with columns
     appended that resolve what matters near a stop and near a limit, all in [-1, 1]. Version 1
@@ -66,9 +69,13 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray,
     [0, 3] m/s^2), the gap beyond s_safe as tanh((gap - s_safe) / 5 m) (1 with no obstacle),
     the distance to the next limit as tanh(d / 5 m) and the speed over it as
     tanh((v - v_next) / 0.5 m/s). Version 2 adds the speed over the current limit in units of
-    the "max" speed band, tanh((v - limit) / ``band_mps``) (``mdp.max_band_mps``: the band
-    where the task pays for holding the speed), and the speed over the highest limit, clipped
-    to [-1, 1].
+    the "max" speed band, tanh((v - limit) / ``mdp.max_band_mps``), and the speed over the
+    highest limit, clipped to [-1, 1]. Version 3 adds the speed over the target speed of the
+    objective's potential as seen from the observation (:func:`observed_target_speed`: the
+    current limit, the braking curve at ``mdp.plan_decel_mps2`` to the next lower limit, the
+    stopping curves to the arrival zone's near edge and to s_safe short of the obstacle) as
+    tanh((v - v_target) / ``mdp.max_band_mps``) and tanh((v - v_target) / 0.5 m/s). ``mdp``:
+    the task's settings (``cfg.mdp``; ``s_safe_m`` for the gap feature).
 
     The fixed affine scaling maps 5 m of a 600 m distance range onto 0.017 of the input and
     the 0.15 m/s band onto 0.0075 (speed bounds +-20 m/s), which a small network cannot
@@ -93,13 +100,47 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray,
     d = si[:, F_DEST_DIST]
     v = si[:, F_SPEED]
     need = np.where(d > 0.0, np.maximum(v, 0.0) ** 2 / (2.0 * np.maximum(d, 0.05)), 3.0)
-    gap = np.where(si[:, F_OBS_PRESENT] > 0.5, np.tanh((si[:, F_GAP] - s_safe_m) / 5.0), 1.0)
+    band_mps = mdp.max_band_mps
+    gap = np.where(si[:, F_OBS_PRESENT] > 0.5, np.tanh((si[:, F_GAP] - mdp.s_safe_m) / 5.0),
+                   1.0)
     cols = [np.tanh(d / 5.0), np.tanh(d / 25.0), np.clip(need, 0.0, 3.0) / 1.5 - 1.0, gap,
             np.tanh(si[:, F_NEXT_DIST] / 5.0), np.tanh((v - si[:, F_NEXT_LIMIT]) / 0.5)]
     if version >= 2:
         v_top = 2.0 / safe[F_LIMIT] + lo[F_LIMIT]  # the highest limit: the feature's bound
         cols += [np.tanh((v - si[:, F_LIMIT]) / band_mps), np.clip(v / v_top, -1.0, 1.0)]
+    if version >= 3:
+        over = v - observed_target_speed(si, mdp)
+        cols += [np.tanh(over / band_mps), np.tanh(over / 0.5)]
     return np.concatenate([o, np.stack(cols, axis=1)], axis=1).astype(np.float32)
+
+
+def observed_target_speed(si: np.ndarray, mdp: MDPParams) -> np.ndarray:
+    """Per row of the continuous observation ``si`` (SI units, unscaled), the target speed of
+    the objective's potential (:func:`minerail.control.rewards.target_speed`) as far as the
+    observation shows the route: the lowest of the current limit, the braking curve at
+    ``mdp.plan_decel_mps2`` to the next lower limit (the observation names only the next
+    section whose limit differs), the stopping curve to the arrival zone's near edge
+    (destination - ``mdp.dest_tolerance_m``) and, with an obstacle on the track, the stopping
+    curve to ``mdp.s_safe_m`` short of it. A curve's distance at or below 0 gives its end
+    speed."""
+    from minerail.envs.features import (
+        F_DEST_DIST,
+        F_GAP,
+        F_LIMIT,
+        F_NEXT_DIST,
+        F_NEXT_LIMIT,
+        F_OBS_PRESENT,
+    )
+
+    two_a = 2.0 * mdp.plan_decel_mps2
+    limit, nxt = si[:, F_LIMIT], si[:, F_NEXT_LIMIT]
+    vt = np.minimum(limit, np.where(
+        nxt < limit, np.sqrt(nxt**2 + two_a * np.maximum(si[:, F_NEXT_DIST], 0.0)), np.inf))
+    vt = np.minimum(vt, np.sqrt(two_a * np.maximum(si[:, F_DEST_DIST] - mdp.dest_tolerance_m,
+                                                   0.0)))
+    gap = np.where(si[:, F_OBS_PRESENT] > 0.5, si[:, F_GAP] - mdp.s_safe_m, np.inf)
+    out: np.ndarray = np.minimum(vt, np.sqrt(two_a * np.maximum(gap, 0.0)))
+    return out
 
 
 def near_space(space: gym.spaces.Space[Any], version: int = NEAR_VERSION) -> gym.spaces.Box:
@@ -145,8 +186,7 @@ class MineLocoSB3VecEnv(VecEnv):
         scaling = self.venv.observation_scaling
         assert scaling is not None  # the near features extend the scaled observation
         lo, factor = scaling
-        m = self.venv.cfg.mdp
-        return near_features(obs, lo, factor, m.s_safe_m, m.max_band_mps, self.near)
+        return near_features(obs, lo, factor, self.venv.cfg.mdp, self.near)
 
     # --- the VecEnv interface ----------------------------------------------------------------
     def reset(self) -> np.ndarray:

@@ -413,7 +413,7 @@ def greedy_lanes(model, manifest: dict[str, Any], cfg: Config, n: int, shield: b
 
     def act(obs: np.ndarray) -> np.ndarray:
         if near:
-            obs = near_features(obs, lo, factor, cfg.mdp.s_safe_m, cfg.mdp.max_band_mps, near)
+            obs = near_features(obs, lo, factor, cfg.mdp, near)
         actions, _ = model.predict(obs, deterministic=True)
         if grid:
             return np.asarray(actions).reshape(n).astype(np.int64)
