@@ -335,8 +335,12 @@ def test_near_features_and_reward_scale_in_the_adapter():
 def test_near_features_v3_see_the_objective_potentials_target_speed(family):
     """Version 3's speed over the target: on the paper route (one lower limit at a time, so
     the observation shows every curve the potential walks) the target computed from the
-    observation is the potential's, 40 |v_target - v| = -Phi - |destination - x|, to the
-    observation's float32 rounding, along a PI episode of each obstacle family."""
+    observation without the approach margin is the potential's, 40 |v_target - v| = -Phi -
+    |destination - x|, to the observation's float32 rounding, along a PI episode of each
+    obstacle family; with the margin (the default, 1 m) its curve reaches the lower limit 1 m
+    before the limit begins."""
+    import dataclasses
+
     from minerail.control.baselines import command_of
     from minerail.control.scripted import make_scripted
     from minerail.control.sim import Command
@@ -345,6 +349,7 @@ def test_near_features_v3_see_the_objective_potentials_target_speed(family):
     from minerail.envs.sb3_vec import near_features, observed_target_speed
 
     cfg = load_config("paper")
+    exact = dataclasses.replace(cfg.mdp, approach_margin_m=0.0)
     env = make(cfg, observation="continuous", action="continuous")
     base = env.unwrapped
     pol = make_scripted("pi_m0.05", cfg)
@@ -359,13 +364,20 @@ def test_near_features_v3_see_the_objective_potentials_target_speed(family):
         if terminated or truncated:
             break
         si = obs.astype(np.float64)[None]
-        vt = observed_target_speed(si, cfg.mdp)[0]
+        vt = observed_target_speed(si, exact)[0]
         got.append(cfg.reward.shaping_speed_c * abs(vt - si[0, 1]))
         want.append(-base.sim.ep[EP_PHI] - abs(si[0, 8]))
         steps += 1
     assert info["end_reason"] == "destination" and steps > 5000
     assert np.max(np.abs(np.array(got) - np.array(want))) < 1e-4
     assert np.ptp(got) > 10.0  # the target moved away from the speed and back
+    # the default margin: 3 m before the curve (limit 1.42 m/s) the curve asks for
+    # sqrt(1.42^2 + 2 x 0.8 x 2) m/s, and the straight's limit 10 m before it
+    row = np.zeros((2, 10))
+    row[:, 2], row[:, 3], row[:, 4], row[:, 8] = 2.83, 1.42, [3.0, 10.0], 100.0
+    assert cfg.mdp.approach_margin_m == 1.0
+    assert np.allclose(observed_target_speed(row, cfg.mdp),
+                       [np.sqrt(1.42**2 + 2 * 0.8 * 2.0), 2.83])
     # the features: tanh of the speed over the target in max bands and in 0.5 m/s
     lo = np.zeros(10)
     scale = np.ones(10)

@@ -72,9 +72,10 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
     the "max" speed band, tanh((v - limit) / ``mdp.max_band_mps``), and the speed over the
     highest limit, clipped to [-1, 1]. Version 3 adds the speed over the target speed of the
     objective's potential as seen from the observation (:func:`observed_target_speed`: the
-    current limit, the braking curve at ``mdp.plan_decel_mps2`` to the next lower limit, the
-    stopping curves to the arrival zone's near edge and to s_safe short of the obstacle) as
-    tanh((v - v_target) / ``mdp.max_band_mps``) and tanh((v - v_target) / 0.5 m/s). ``mdp``:
+    current limit, the braking curve at ``mdp.plan_decel_mps2`` to ``mdp.approach_margin_m``
+    before the next lower limit, the stopping curves to the arrival zone's near edge and to
+    s_safe short of the obstacle) as tanh((v - v_target) / ``mdp.max_band_mps``) and
+    tanh((v - v_target) / 0.5 m/s). ``mdp``:
     the task's settings (``cfg.mdp``; ``s_safe_m`` for the gap feature).
 
     The fixed affine scaling maps 5 m of a 600 m distance range onto 0.017 of the input and
@@ -117,9 +118,12 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
 def observed_target_speed(si: np.ndarray, mdp: MDPParams) -> np.ndarray:
     """Per row of the continuous observation ``si`` (SI units, unscaled), the target speed of
     the objective's potential (:func:`minerail.control.rewards.target_speed`) as far as the
-    observation shows the route: the lowest of the current limit, the braking curve at
-    ``mdp.plan_decel_mps2`` to the next lower limit (the observation names only the next
-    section whose limit differs), the stopping curve to the arrival zone's near edge
+    observation shows the route, with the margin a driver keeps before a curve: the lowest of
+    the current limit, the braking curve at ``mdp.plan_decel_mps2`` to the next lower limit
+    ``mdp.approach_margin_m`` before it begins (the observation names only the next section
+    whose limit differs; the potential's curve ends where the limit begins, the PI's 1 m
+    before, so that a lag of the brake does not carry the speed over the lower limit), the
+    stopping curve to the arrival zone's near edge
     (destination - ``mdp.dest_tolerance_m``) and, with an obstacle on the track, the stopping
     curve to ``mdp.s_safe_m`` short of it. A curve's distance at or below 0 gives its end
     speed."""
@@ -134,8 +138,9 @@ def observed_target_speed(si: np.ndarray, mdp: MDPParams) -> np.ndarray:
 
     two_a = 2.0 * mdp.plan_decel_mps2
     limit, nxt = si[:, F_LIMIT], si[:, F_NEXT_LIMIT]
+    to_next = si[:, F_NEXT_DIST] - mdp.approach_margin_m
     vt = np.minimum(limit, np.where(
-        nxt < limit, np.sqrt(nxt**2 + two_a * np.maximum(si[:, F_NEXT_DIST], 0.0)), np.inf))
+        nxt < limit, np.sqrt(nxt**2 + two_a * np.maximum(to_next, 0.0)), np.inf))
     vt = np.minimum(vt, np.sqrt(two_a * np.maximum(si[:, F_DEST_DIST] - mdp.dest_tolerance_m,
                                                    0.0)))
     gap = np.where(si[:, F_OBS_PRESENT] > 0.5, si[:, F_GAP] - mdp.s_safe_m, np.inf)
