@@ -61,7 +61,7 @@ def test_tiny_training_saves_and_evaluates(algo, tmp_path):
     assert (run / "model.zip").exists() and res["files"]["model"].endswith("model.zip")
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["algo"] == algo and manifest["timesteps"] == 300
-    assert manifest["start_spread"] == 0.5 and manifest["near_features"] == 2
+    assert manifest["start_spread"] == 0.5 and manifest["near_features"] == 3
     assert manifest["kept"]["rule"] == "best"
     policy, _ = deep.load_agent(run)
     assert type(policy).__name__ == {"dqn": "DQNPolicy", "ppo": "ActorCriticPolicy",
@@ -121,8 +121,8 @@ def test_loading_is_weights_only_and_refuses_foreign_folders(tmp_path, monkeypat
     monkeypatch.setattr(torch, "load", spy)
     policy, manifest = deep.load_agent(run)
     assert calls == [True]
-    assert policy.observation_space.shape == (18,)  # near features, version 2
-    obs = np.random.default_rng(0).uniform(-1, 1, (8, 18)).astype(np.float32)
+    assert policy.observation_space.shape == (20,)  # near features, version 3
+    obs = np.random.default_rng(0).uniform(-1, 1, (8, 20)).astype(np.float32)
     assert np.array_equal(policy.predict(obs, deterministic=True)[0],
                           sb3_model.predict(obs, deterministic=True)[0])
     # tampered weights, an unfinished run or someone else's folder are refused

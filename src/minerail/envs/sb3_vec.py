@@ -43,7 +43,7 @@ NEAR_FEATURE_NAMES = ("dest_5m", "dest_25m", "brake_need", "gap_excess_5m", "nex
 # the feature sets by version: a run folder's manifest names the one its policy was trained on
 # (``near_features``: false, true = 1 from before version 2 existed, or the version number)
 NEAR_VERSIONS = {1: 6, 2: 8, 3: 10}
-NEAR_VERSION = 2
+NEAR_VERSION = 3
 
 
 def near_version(value: Any) -> int:
