@@ -49,9 +49,9 @@ def _physics_only(loco, p, adh, track, n_sub, dt, torques):
 @nb.njit(cache=True)
 def _task_only(loco, p, adh, track, n_sub, dt, task, obs, ep, terms, torques):
     total = 0.0
+    lane = (loco, adh, obs, ep, terms)
     for i in range(torques.shape[0]):
-        total += task_step(loco, p, adh, track, n_sub, dt, task, obs, ep, torques[i], 0.0,
-                           terms)[1]
+        total += task_step(lane, p, track, n_sub, dt, task, torques[i], 0.0)[1]
     return total
 
 

@@ -234,9 +234,10 @@ def _compiled_loop(loco, p, adh, track, n_sub, dt, task, obs, ep, terms, sa, cou
     """What a fused training loop does: propose, shield, step, all compiled."""
     end = END_RUNNING
     taken = 0
+    lane = (loco, adh, obs, ep, terms)
     while taken < steps:
         t, b, _ = shielded_command(loco, obs, track, p, adh, sa, counters, 300.0, 0.0)
-        _, _, end, _ = task_step(loco, p, adh, track, n_sub, dt, task, obs, ep, t, b, terms)
+        _, _, end, _ = task_step(lane, p, track, n_sub, dt, task, t, b)
         taken += 1
         if end != END_RUNNING:
             break

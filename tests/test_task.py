@@ -22,6 +22,7 @@ from minerail.control.task import (
     END_SIM_ERROR,
     EP_STEP,
     EPISODE_DTYPE,
+    Outcome,
     new_episode,
     task_params,
     task_post,
@@ -66,9 +67,9 @@ DT = 0.01
 def _terms(state, v_rec, v, limit=2.83, gap=math.inf, end=END_RUNNING, rc=None, x_prev=20.0, x=20.0,
            gap_prev=math.inf):
     out = np.zeros(rw.N_TERMS)
-    total = rw.reward_terms(st.STATE_NAMES.index(state), x_prev, x, v_rec, v, limit, gap_prev,
-                            gap, DT, end, _rc(TA if rc is None else rc), rw.SPEED_MODE,
-                            out)
+    step = rw.Step(x_prev, x, v_rec, v, gap_prev, gap, limit, DT, end, 0.0, 0.0, 0.0)
+    total = rw.reward_terms(st.STATE_NAMES.index(state), step, _rc(TA if rc is None else rc),
+                            rw.SPEED_MODE, out)
     return total, dict(zip(rw.TERM_NAMES, out.tolist(), strict=True))
 
 
@@ -182,8 +183,8 @@ def _post(x, v, v_rec, ok=True, step=10, obs=None, kp=None):
     ep[EP_STEP] = step
     terms = np.zeros(rw.N_TERMS)
     o = empty_obstacle() if obs is None else obs
-    s, r, end = task_post(1.0, x, v, v_rec, ok, 0.01, 50.0, CFG.track.bundle(), 0, o, ep,
-                          TA if kp is None else kp, terms)
+    s, r, end = task_post(Outcome(1.0, x, v, v_rec, ok, 0.01, 50.0, 0), CFG.track.bundle(),
+                          TA if kp is None else kp, (o, ep, terms))
     return s, r, end, terms
 
 
@@ -224,8 +225,8 @@ def test_reverse_end_counts_the_distance_travelled_backwards():
     n = 0
     while end == END_RUNNING:
         x -= 0.02
-        _, _, end = task_post(1.0, x, -2.0, -2.0, True, DT, -50.0, track, 0, o, ep,
-                              TA, terms)
+        _, _, end = task_post(Outcome(1.0, x, -2.0, -2.0, True, DT, -50.0, 0), track, TA,
+                              (o, ep, terms))
         n += 1
     assert end == END_REVERSE
     assert ep[EP_REV_DIST] == pytest.approx(CFG.mdp.reverse_end_m, abs=0.021)
@@ -281,8 +282,9 @@ def test_external_backend_path_matches_the_fused_step():
 def _obj(x, v, limit=2.83, end=END_RUNNING, phi_prev=-5.0, phi=-4.0, closing=0.0, rev=0.0,
          remaining=50.0, task=None):
     out = np.zeros(rw.N_TERMS)
-    total = rw.objective_terms(x, v, limit, DT, end, _rc(TA if task is None else task), out,
-                               remaining, phi_prev, phi, closing, rev)
+    step = rw.Step(x, x, v, v, math.inf, math.inf, limit, DT, end, remaining, closing, rev)
+    total = rw.objective_terms(step, rw.Phi(phi_prev, phi), _rc(TA if task is None else task),
+                               out)
     return total, dict(zip(rw.TERM_NAMES, out.tolist(), strict=True))
 
 

@@ -66,6 +66,7 @@ convention; :data:`COST_NAMES`): ``overspeed`` (m/s over the limit x seconds), `
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -152,6 +153,33 @@ REWARD_DTYPE = np.dtype([
 ])
 
 
+class Step(NamedTuple):
+    """A control step as the reward reads it: from (``x_prev``, ``v_record``) to (``x``, ``v``)
+    on a section with the speed limit ``limit``, lasting ``dt``. Compiled code builds one per
+    step (:func:`minerail.control.task.task_post`; a value, registers after inlining: the
+    trainers' kernels run without reference counting and cannot build a record array)."""
+
+    x_prev: float  # position before the step, m
+    x: float  # ... and after it
+    v_record: float  # speed before the step, m/s
+    v: float  # ... and after it
+    gap_prev: float  # the obstacle gap before the step (inf: none), m
+    gap: float  # ... and after it
+    limit: float  # the speed limit of the section at x, m/s
+    dt: float  # the step's length, s
+    end: int  # the episode end the step caused (minerail.control.ends)
+    remaining_s: float  # the run time a failure leaves unused, s
+    closing_mps: float  # the speed toward the obstacle (a collision's impact speed), >= 0
+    rev_dist: float  # the distance travelled backwards this episode, m
+
+
+class Phi(NamedTuple):
+    """The objective's shaping potential (:func:`potential`) before and after a step."""
+
+    before: float
+    after: float
+
+
 @nb.njit(cache=True, inline="always")
 def speed_term(state, v_record, v_current, c, modes, literal, hold_dv):
     mode = modes[state]
@@ -170,15 +198,18 @@ def speed_term(state, v_record, v_current, c, modes, literal, hold_dv):
 
 
 @nb.njit(cache=True, inline="always")
-def reward_terms(state, x_prev, x, v_record, v_current, limit, gap_prev, gap, dt, end_code, rc,
-                 modes, out, remaining_s=0.0):
-    """Fill ``out`` (``R_*``) with the reward terms of a step from (``x_prev``, ``v_record``)
-    to (``x``, ``v_current``) lasting ``dt``, and return their sum. ``gap_prev`` and ``gap``
-    are the obstacle gaps before and after (inf: none); ``end_code`` is the episode end this
-    step caused (:mod:`minerail.control.ends`); ``rc`` the coefficients (a record of
-    :data:`REWARD_DTYPE`), ``modes`` the speed term's mode per state (:data:`SPEED_MODE`); a
-    failure also pays the ``time`` term's rate for ``remaining_s``, the run time it leaves
-    unused (so that failing early never saves the time an idle locomotive pays)."""
+def reward_terms(state, step, rc, modes, out):
+    """Fill ``out`` (``R_*``) with the eq. 7 readings' reward terms of the step ``step``
+    (:class:`Step`: from (``x_prev``, ``v_record``) to (``x``, ``v``) lasting ``dt``, the
+    obstacle gaps before and after, the section's limit, the episode end it caused) ending in
+    the paper's state ``state``, and return their sum. ``rc``: the coefficients (a record of
+    :data:`REWARD_DTYPE`); ``modes``: the speed term's mode per state (:data:`SPEED_MODE`). A
+    failure also pays the ``time`` term's rate for ``step.remaining_s``, the run time it leaves
+    unused (so that failing early never saves the time an idle locomotive pays); the step's
+    ``closing_mps`` and ``rev_dist`` are the objective's and unread here."""
+    x_prev, x, v_record, v_current = step.x_prev, step.x, step.v_record, step.v
+    limit, gap_prev, gap, dt, end_code = step.limit, step.gap_prev, step.gap, step.dt, step.end
+    remaining_s = step.remaining_s
     literal = rc.literal
     out[R_SPEED] = speed_term(state, v_record, v_current, rc.speed_c, modes, literal,
                               rc.hold_accel_mps2 * dt)
@@ -252,13 +283,17 @@ def potential(x, v, gap, track, sec, rc):
 
 
 @nb.njit(cache=True, inline="always")
-def objective_terms(x, v, limit, dt, end_code, rc, out, remaining_s, phi_prev, phi,
-                    closing_mps, rev_dist):
-    """Fill ``out`` (``R_*``) with the objective's terms of a step to (``x``, ``v``) lasting
-    ``dt`` and return their sum. ``phi_prev``, ``phi``: the potential before and after the step
-    (``phi`` is ignored at an episode end: Phi(terminal) = 0); ``closing_mps``: the speed
-    toward the obstacle (a collision's impact speed); ``rev_dist``: the distance travelled
-    backwards this episode; ``remaining_s``: the run time a failure leaves unused."""
+def objective_terms(step, phi, rc, out):
+    """Fill ``out`` (``R_*``) with the objective's terms of the step ``step`` (:class:`Step`:
+    to (``x``, ``v``) lasting ``dt`` under the section's ``limit``, the episode end it caused,
+    ``closing_mps``: the speed toward the obstacle, a collision's impact speed; ``rev_dist``:
+    the distance travelled backwards this episode; ``remaining_s``: the run time a failure
+    leaves unused) and return their sum. ``phi``: the potential before and after the step
+    (:class:`Phi`; ``phi.after`` is ignored at an episode end: Phi(terminal) = 0). ``rc``: the
+    coefficients (a record of :data:`REWARD_DTYPE`)."""
+    x, v, limit, dt, end_code = step.x, step.v, step.limit, step.dt, step.end
+    remaining_s, closing_mps, rev_dist = step.remaining_s, step.closing_mps, step.rev_dist
+    phi_prev = phi.before
     for i in range(N_TERMS):
         out[i] = 0.0
     out[R_TIME] = -rc.time_cost_per_s * dt
@@ -279,7 +314,7 @@ def objective_terms(x, v, limit, dt, end_code, rc, out, remaining_s, phi_prev, p
         term -= rc.time_cost_per_s * remaining_s
     out[R_TERMINAL] = term
     if end_code == END_RUNNING:
-        out[R_SHAPING] = phi - phi_prev
+        out[R_SHAPING] = phi.after - phi_prev
     else:
         out[R_SHAPING] = -phi_prev
     total = 0.0

@@ -15,6 +15,7 @@ from minerail.control.limits import permitted_speed
 from minerail.control.task import (
     END_NAMES,
     EP_STATE,
+    Outcome,
     TaskSetup,
     new_episode,
     task_params,
@@ -203,8 +204,8 @@ class TaskSim:
         if self.builtin:
             lo = self.loco
             state, reward, end, applied = task_step(
-                lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, t, self.obs, self.ep,
-                float(torque_nm), float(brake_nm), self.terms)
+                (lo.state, lo.adh, self.obs, self.ep, self.terms), lo.p, lo.track_array,
+                lo.n_sub, lo.dt, t, float(torque_nm), float(brake_nm))
             self.time_s, self.position_m, self.speed_mps = lo.state[0], lo.state[1], lo.state[2]
         else:
             applied = task_pre(self.ep, t, float(torque_nm))
@@ -214,8 +215,8 @@ class TaskSim:
             except Exception:  # a crashed external simulator ends the episode as sim_error
                 time_s, x, v, ok = self.time_s, self.position_m, self.speed_mps, False
             state, reward, end = task_post(
-                time_s, x, v, v_record, ok, self.control_dt_s, applied, self.loco.track_array,
-                0, self.obs, self.ep, t, self.terms)
+                Outcome(time_s, x, v, v_record, ok, self.control_dt_s, applied, 0),
+                self.loco.track_array, t, (self.obs, self.ep, self.terms))
             if ok:
                 self.time_s, self.position_m, self.speed_mps = time_s, x, v
         return int(state), float(reward), int(end), float(applied)

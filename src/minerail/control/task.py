@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numba as nb
 import numpy as np
@@ -110,6 +110,33 @@ EPISODE_DTYPE = np.dtype([(name, np.float64) for name in EPISODE_FIELDS])
  EP_COST_STEP) = EPISODE_FIELDS[:22]
 COST_SUM_FIELDS = tuple(f"cost_{name}" for name in rw.COST_NAMES)  # the episode's sums
 COST_STEP_FIELDS = tuple(f"step_cost_{name}" for name in rw.COST_NAMES)  # the last step's
+
+
+class Outcome(NamedTuple):
+    """What the physics made of one control step, as :func:`task_post` reads it: the time,
+    position and speed at its end, the speed at its start, whether it succeeded, its length,
+    the torque applied and a section index near ``x`` to start the search from. Compiled code
+    builds one per step (a value: registers after inlining; the trainers' kernels run without
+    reference counting and cannot build a record array)."""
+
+    t: float  # time at the end of the step, s
+    x: float  # position, m
+    v: float  # speed, m/s
+    v_record: float  # the speed at the start of the step, m/s
+    ok: bool  # the physics succeeded (finite)
+    ctrl_dt: float  # the control step, s
+    applied: float  # the torque applied (after clipping and smoothing), N m
+    sec_hint: int  # a section index near x (0: search from the start)
+
+
+# The rows the task step reads and writes, as plain tuples (a compiled call types one in C; a
+# NamedTuple costs about a microsecond of Python at each call from Python, which only the
+# external backend's step pays, for its Outcome):
+# - task_post's (obs, ep, terms): the obstacle (scenarios.obstacles, N_OBS), the episode
+#   accumulators (a record or 0-d array of EPISODE_DTYPE) and the reward terms of the step
+#   (rewards.TERM_NAMES);
+# - task_step's lane (loco, adh, obs, ep, terms): the physics state (N_STATE) and the adhesion
+#   row before those (envs.vector's LaneRows begin with the same five, a row per lane).
 
 
 @dataclass(frozen=True)
@@ -463,10 +490,16 @@ def _step_costs(e, overspeed, intrusion, collision, overrun):
 
 
 @nb.njit(cache=True, inline="always")
-def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep, task, terms):
+def task_post(outcome, track, task, rows):
     """Everything after the physics of one step, for any backend: obstacle, state, reward,
-    episode end and metrics. ``ep`` and ``task`` are records or 0-d arrays of
-    :data:`EPISODE_DTYPE` and :data:`TASK_DTYPE`. Returns (state index, reward, end code)."""
+    episode end and metrics. ``outcome``: the step's :class:`Outcome`; ``track``: the track's
+    bundle; ``task``: a record or 0-d array of :data:`TASK_DTYPE`; ``rows``: (``obs``, ``ep``,
+    ``terms``), the obstacle, the episode accumulators (a record or 0-d array of
+    :data:`EPISODE_DTYPE`) and the reward terms, all updated. Returns (state index, reward, end
+    code)."""
+    t, x, v, v_record, ok = outcome.t, outcome.x, outcome.v, outcome.v_record, outcome.ok
+    ctrl_dt, applied, sec_hint = outcome.ctrl_dt, outcome.applied, outcome.sec_hint
+    obs, ep, terms = rows
     e = as_record(ep)
     tk = as_record(task)
     e.step += 1.0
@@ -494,19 +527,18 @@ def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
         e.collisions += 1.0
     limit = track[sec].limit
     rc = tk.reward
+    closing = v - obs[O_SPEED] if math.isfinite(gap) else v
+    step = rw.Step(x_prev, x, v_record, v, e.last_gap, gap, limit, ctrl_dt, end,
+                   max(tk.run_time_s - t, 0.0), max(closing, 0.0), e.rev_dist)
     if rc.objective:
         phi = rw.potential(x, v, gap, track, sec, rc)
-        closing = v - obs[O_SPEED] if math.isfinite(gap) else v
-        r = rw.objective_terms(x, v, limit, ctrl_dt, end, rc, terms,
-                               max(tk.run_time_s - t, 0.0), e.phi, phi, max(closing, 0.0),
-                               e.rev_dist)
+        r = rw.objective_terms(step, rw.Phi(e.phi, phi), rc, terms)
         e.phi = phi
     elif e.step <= tk.reward_free_steps:
         _zero(terms)
         r = 0.0
     else:
-        r = rw.reward_terms(state, x_prev, x, v_record, v, limit, e.last_gap, gap, ctrl_dt,
-                            end, rc, tk.modes, terms, max(tk.run_time_s - t, 0.0))
+        r = rw.reward_terms(state, step, rc, tk.modes, terms)
     # the safety cost (every reading): overspeed excess x dt, metres closed on the obstacle
     # inside s_safe, the collision, the overrun
     over = abs(v) - limit
@@ -525,14 +557,22 @@ def task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
 
 
 @nb.njit(cache=True)
-def task_step(loco, p, adh, track, n_sub, dt, task, obs, ep, torque_nm, brake_nm, terms):
-    """One control step on the built-in physics (``task``, ``ep``: 0-d arrays or records of
-    :data:`TASK_DTYPE`, :data:`EPISODE_DTYPE`). Returns (state, reward, end code, applied)."""
+def task_step(lane, p, track, n_sub, dt, task, torque_nm, brake_nm):
+    """One control step on the built-in physics at the commanded ``torque_nm`` and
+    ``brake_nm``. ``lane``: (``loco``, ``adh``, ``obs``, ``ep``, ``terms``), the physics state,
+    the adhesion row, the obstacle, the episode accumulators (a record or 0-d array of
+    :data:`EPISODE_DTYPE`) and the reward terms, all updated; ``p``, ``track``, ``n_sub``,
+    ``dt``: the vehicle and track bundles, the physics substeps and substep; ``task``: a record
+    or 0-d array of :data:`TASK_DTYPE`. A compiled loop builds the lane once, before it: a tuple
+    of arrays built at every step costs a reference count per array each time (some 3 % of a
+    control step, measured). The command stays two numbers: a tuple of floats costs a call from
+    Python typing time at every step. Returns (state, reward, end code, applied)."""
+    loco, adh, obs, ep, terms = lane
     e = as_record(ep)
     tk = as_record(task)
     applied = task_pre(e, tk, torque_nm)
     v_record = loco[S_V]
     ok = advance(loco, p, adh, track, applied, brake_nm, n_sub, dt)
-    state, r, end = task_post(loco[S_T], loco[S_X], loco[S_V], v_record, ok, dt * n_sub, applied,
-                              track, int(loco[S_SEC]), obs, e, tk, terms)
+    state, r, end = task_post(Outcome(loco[S_T], loco[S_X], loco[S_V], v_record, ok, dt * n_sub,
+                                      applied, int(loco[S_SEC])), track, tk, (obs, e, terms))
     return state, r, end, applied

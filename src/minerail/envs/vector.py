@@ -64,6 +64,7 @@ from minerail.control.task import (
     COST_STEP_FIELDS,
     EP_LAST_GAP,
     EPISODE_DTYPE,
+    Outcome,
     task_post,
     task_pre,
 )
@@ -212,9 +213,9 @@ def lanes_step(lane_rows: LaneRows, lanes: np.ndarray, p: np.ndarray, track: np.
         for i in range(n_act):
             k = active[i]
             ln = lanes[k]
-            s, r, e = task_post(locos[k, S_T], locos[k, S_X], locos[k, S_V], ln.v_record, ln.ok,
-                                ctrl_dt, ln.applied, track, int(locos[k, S_SEC]), obs[k], ep[k],
-                                tk, terms[k])
+            s, r, e = task_post(Outcome(locos[k, S_T], locos[k, S_X], locos[k, S_V], ln.v_record,
+                                        ln.ok, ctrl_dt, ln.applied, int(locos[k, S_SEC])),
+                                track, tk, (obs[k], ep[k], terms[k]))
             ln.state = s
             ln.reward += r
             ln.end = e

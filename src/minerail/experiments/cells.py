@@ -85,6 +85,9 @@ def run_episode(policy, shield, loco, p, adh, track, n_sub, dt, task, episode, s
     :class:`~minerail.experiments.fused.Episode`. Returns (end code, steps)."""
     obs, ep, terms = episode
     e = ep[()]
+    # the rows task_step takes, built once (a tuple of arrays built per step costs a reference
+    # count per array each time)
+    lane = (loco, adh, obs, e, terms)
     end = END_RUNNING
     steps = 0
     qtable = policy.mode == MODE_QTABLE
@@ -103,8 +106,7 @@ def run_episode(policy, shield, loco, p, adh, track, n_sub, dt, task, episode, s
             if qtable:  # on the agent's grid, rounded down (the safe side)
                 torque = policy.grid_min + policy.grid_step * grid_action(
                     torque, policy.grid_min, policy.grid_step, n_actions, GRID_FLOOR)
-        state, _, end, _ = task_step(loco, p, adh, track, n_sub, dt, task, obs, e, torque, brake,
-                                     terms)
+        state, _, end, _ = task_step(lane, p, track, n_sub, dt, task, torque, brake)
         steps += 1
         if end != END_RUNNING:
             break

@@ -33,6 +33,7 @@ from minerail.control.task import (
     END_SIM_ERROR,
     END_TIME_LIMIT,
     EPISODE_DTYPE,
+    Outcome,
     task_post,
     task_pre,
 )
@@ -173,8 +174,8 @@ def _post(t, x, v, sec_hint, v_record, ok, ctrl_dt, applied, track, obs, ep, tas
     task's obstacle, state, reward and end (:func:`task_post`, as in :func:`task_step`), the
     reward-term sums (row ``sums_row`` of ``term_sums``) and the grid action applied.
     Returns (next state, reward, end code, applied action)."""
-    s_next, r, end = task_post(t, x, v, v_record, ok, ctrl_dt, applied, track, sec_hint, obs, ep,
-                               task, terms)
+    s_next, r, end = task_post(Outcome(t, x, v, v_record, ok, ctrl_dt, applied, sec_hint), track,
+                               task, (obs, ep, terms))
     for k in range(terms.shape[0]):
         term_sums[sums_row, k] += terms[k]
     return s_next, r, end, applied_action_index(applied, lr.grid_min, lr.grid_step, n_actions)

@@ -181,8 +181,7 @@ def _driver_episode(state, p, track, task, stepping, driver, law):
             applied = tmin + 0.5 * (u + 1.0) * (tmax - tmin)
         else:
             applied = tmin + grid_action(torque, tmin, tstep, n_actions, GRID_FLOOR) * tstep
-        _, r, end, _ = task_step(loco, p, adh, track, n_sub, dt, task, obs, e, applied,
-                                 max(brake, 0.0), terms)
+        _, r, end, _ = task_step(state, p, track, n_sub, dt, task, applied, max(brake, 0.0))
         total += r
         steps += 1
         if end != END_RUNNING:
