@@ -235,8 +235,9 @@ def _compiled_loop(loco, p, adh, track, n_sub, dt, task, obs, ep, terms, sa, cou
     end = END_RUNNING
     taken = 0
     lane = (loco, adh, obs, ep, terms)
+    guard = (sa, counters)
     while taken < steps:
-        t, b, _ = shielded_command(loco, obs, track, p, adh, sa, counters, 300.0, 0.0)
+        t, b, _ = shielded_command(loco, obs, track, p, adh, guard, 300.0, 0.0)
         _, _, end, _ = task_step(lane, p, track, n_sub, dt, task, t, b)
         taken += 1
         if end != END_RUNNING:
@@ -324,7 +325,7 @@ def test_what_the_shield_lets_pass_can_still_stop_by_an_independent_computation(
     obs[O_KIND], obs[O_ACTIVE], obs[O_POS], obs[O_T_CLEAR] = KIND_STANDING, 1.0, x + gap, 1e9
     sa = shield_arrays(cfg, mu0)
     counters = np.zeros(N_COUNTERS)
-    t, b, flag = shielded_command(s, obs, lo.track_array, lo.p, lo.adh, sa, counters,
+    t, b, flag = shielded_command(s, obs, lo.track_array, lo.p, lo.adh, (sa, counters),
                                   proposal, 0.0)
     if flag & FLAG_EMERGENCY:
         return  # the shield said no command of the motor was safe: nothing was claimed

@@ -51,15 +51,15 @@ ahead, exactly s_safe: any moving vehicle then violates the safety distance) is 
 One compiled function, :func:`shielded_command`, serves every caller: the Gymnasium wrapper
 (:class:`ShieldWrapper`, :func:`wrap_env`), the policy wrapper (:class:`ShieldedPolicy`), the
 evaluation loops, and any compiled training loop (signature: loco state, obstacle, track,
-vehicle params, adhesion, packed shield params, counters, proposed torque and brake ->
-(torque, brake, flag)).
+vehicle params, adhesion, the shield (packed shield params, counters), proposed torque and
+brake -> (torque, brake, flag)).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
@@ -149,6 +149,16 @@ FLAG_COLLISION_UNAVOIDABLE = 8  # even braking now cannot stop before the obstac
     SC_LATE_UNRECOVERABLE,  # unrecoverable steps not explained by the appearance (must be 0)
 ) = range(8)
 N_COUNTERS = 8
+
+
+class BrakeStart(NamedTuple):
+    """Where an emergency brake begins (:func:`emergency_stop_ok`): a value compiled code builds
+    per call."""
+
+    x: float  # position, m
+    v: float  # speed, m/s
+    motor: float  # the motor torque applied, from which the smoothing ramps, N m
+    brake: float  # the hydraulic brake applied, N m
 
 
 @dataclass(frozen=True)
@@ -322,10 +332,10 @@ def braking_action(sa, p, track, sec, v, motor_prev, b_prev, h):
 
 
 @nb.njit(cache=True)
-def emergency_stop_ok(sa, p, track, x, v, motor_prev, b_prev, x_auth, check_limits):
-    """Does the emergency brake, begun now at (x, v) with the motor at ``motor_prev`` and the
-    hydraulic brake applying ``b_prev``, stop at or before ``x_auth`` (and, with
-    ``check_limits``, reach every lower limit ahead in time)?
+def emergency_stop_ok(sa, p, track, start, x_auth, check_limits):
+    """Does the emergency brake, begun now at ``start`` (:class:`BrakeStart`: at (x, v) with
+    the motor at ``motor`` and the hydraulic brake applying ``brake``), stop at or before
+    ``x_auth`` (and, with ``check_limits``, reach every lower limit ahead in time)?
 
     Control steps while the motor ramps toward its braking command; once it has settled, the
     deceleration depends on the speed alone and the curve continues in steps of
@@ -333,6 +343,7 @@ def emergency_stop_ok(sa, p, track, x, v, motor_prev, b_prev, x_auth, check_limi
     predicted end (the conservative side). With ``check_limits`` every interval keeps the
     limit at its end and at the start of each section it enters (with a negative deceleration
     those are its highest speeds)."""
+    x, v, motor_prev, b_prev = start.x, start.v, start.motor, start.brake
     if v <= 0.0:
         return x <= x_auth
     dt = sa[SH_DT]
@@ -424,13 +435,16 @@ def continuation_ok(sa, p, adh, track, state, motor, auth, limits):
             return False
         if limits and state[S_V] > track[section_index(track, x, 0)].limit + 1e-12:
             return False
-    return emergency_stop_ok(sa, p, track, state[S_X], state[S_V], motor,
-                             state[S_BRAKE_APPLIED], auth, limits)
+    return emergency_stop_ok(sa, p, track,
+                             BrakeStart(state[S_X], state[S_V], motor, state[S_BRAKE_APPLIED]),
+                             auth, limits)
 
 
 @nb.njit(cache=True)
-def _safe(sa, p, adh, track, loco, scratch, applied, brake, auth):
-    """One step at ``applied`` (predicted by the physics core), then the emergency brake."""
+def _safe(sa, p, adh, track, loco, scratch, command, auth):
+    """One step from ``loco`` at ``command`` = (torque applied, hydraulic brake), predicted by
+    the physics core on ``scratch``, then the emergency brake within ``auth``."""
+    applied, brake = command
     scratch[:] = loco
     ok = advance(scratch, p, adh, track, applied, brake, int(sa[SH_N_SUB]), sa[SH_DT_PHYS])
     if not ok:
@@ -468,19 +482,19 @@ def shield_step(loco, obs, track, p, adh, sa, torque, brake):
     scratch = np.empty(N_STATE)
     auth = _authority(sa, obs, x)
     hi = smooth(prev, min(max(torque, tmin), tmax), thr)
-    if _safe(sa, p, adh, track, loco, scratch, hi, brake, auth):
+    if _safe(sa, p, adh, track, loco, scratch, (hi, brake), auth):
         return torque, brake, 0
     # a safe reference: the motor's share of the emergency brake (adhesion-limited braking)
     _, ref, _, _, _ = braking_action(sa, p, track, section_index(track, x, 0), v, prev,
                                      loco[S_BRAKE_APPLIED], sa[SH_DT])
-    if v > 0.0 and ref != hi and _safe(sa, p, adh, track, loco, scratch, ref, brake, auth):
+    if v > 0.0 and ref != hi and _safe(sa, p, adh, track, loco, scratch, (ref, brake), auth):
         # the safe torques between ref and the proposal form an interval that contains ref:
         # find the safe torque nearest to the proposal
         lo = ref
         far = hi
         for _ in range(10):
             mid = 0.5 * (lo + far)
-            if _safe(sa, p, adh, track, loco, scratch, mid, brake, auth):
+            if _safe(sa, p, adh, track, loco, scratch, (mid, brake), auth):
                 lo = mid
             else:
                 far = mid
@@ -509,10 +523,13 @@ def reset_counters(counters):
 
 
 @nb.njit(cache=True)
-def shielded_command(loco, obs, track, p, adh, sa, counters, torque, brake):
-    """:func:`shield_step` plus the episode's bookkeeping in ``counters`` (``SC_*``): counts
-    interventions, and classifies an unrecoverable situation as unavoidable when it arises at
-    the step the obstacle is first seen, and as a late (shield) failure otherwise."""
+def shielded_command(loco, obs, track, p, adh, shield, torque, brake):
+    """:func:`shield_step` plus the episode's bookkeeping: ``shield`` is (``sa``,
+    ``counters``), the packed parameters (:func:`shield_arrays`) and the episode's counters
+    (``SC_*``), a plain tuple (a compiled call types one in C). Counts interventions, and
+    classifies an unrecoverable situation as unavoidable when it arises at the step the
+    obstacle is first seen, and as a late (shield) failure otherwise."""
+    sa, counters = shield
     first_sight = obs[O_ACTIVE] > 0.0 and counters[SC_SEEN] == 0.0
     if obs[O_ACTIVE] > 0.0:
         counters[SC_SEEN] = 1.0
@@ -581,7 +598,8 @@ class Shield:
     def filter(self, torque_nm: float, brake_nm: float = 0.0) -> tuple[float, float, int]:
         lo = self.sim.loco
         t, b, flag = shielded_command(lo.state, self.sim.obs, lo.track_array, lo.p, lo.adh,
-                                      self.sa, self.counters, float(torque_nm), float(brake_nm))
+                                      (self.sa, self.counters), float(torque_nm),
+                                      float(brake_nm))
         self.last_flag = int(flag)
         return float(t), float(b), int(flag)
 

@@ -202,7 +202,7 @@ def lanes_step(lane_rows: LaneRows, lanes: np.ndarray, p: np.ndarray, track: np.
             tq = ln.torque
             if pr.shield_on:
                 tq, ln.brake, flag = shielded_command(locos[k], obs[k], track, p, adh[k:k + 1],
-                                                      sa[k], counters[k], tq, 0.0)
+                                                      (sa[k], counters[k]), tq, 0.0)
                 if flag != 0:
                     tq = _on_action_space(tq, pr.grid)
             ln.applied = task_pre(ep[k], tk, tq)

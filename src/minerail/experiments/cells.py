@@ -85,9 +85,10 @@ def run_episode(policy, shield, loco, p, adh, track, n_sub, dt, task, episode, s
     :class:`~minerail.experiments.fused.Episode`. Returns (end code, steps)."""
     obs, ep, terms = episode
     e = ep[()]
-    # the rows task_step takes, built once (a tuple of arrays built per step costs a reference
-    # count per array each time)
+    # the rows task_step and the shield take, built once (a tuple of arrays built per step
+    # costs a reference count per array each time)
     lane = (loco, adh, obs, e, terms)
+    guard = (shield.params, shield.counters)
     end = END_RUNNING
     steps = 0
     qtable = policy.mode == MODE_QTABLE
@@ -101,8 +102,7 @@ def run_episode(policy, shield, loco, p, adh, track, n_sub, dt, task, episode, s
             torque, brake = controller_command(policy.cp, policy.cs, policy.sched, track, p,
                                                loco[S_X], loco[S_V], e[EP_LAST_GAP])
         if shield.on:
-            torque, brake, _ = shielded_command(loco, obs, track, p, adh, shield.params,
-                                                shield.counters, torque, brake)
+            torque, brake, _ = shielded_command(loco, obs, track, p, adh, guard, torque, brake)
             if qtable:  # on the agent's grid, rounded down (the safe side)
                 torque = policy.grid_min + policy.grid_step * grid_action(
                     torque, policy.grid_min, policy.grid_step, n_actions, GRID_FLOOR)
