@@ -47,6 +47,16 @@ _END_NODES = 64  # geometric grid nodes in the last grid interval before the des
 _FINE_STEPS = 32  # integration steps per grid interval at low speed (the electric brake's fade)
 # feasibility codes of forward_backward
 FEASIBLE, STALLS, CANNOT_STOP = range(3)
+# forward_backward's settings, one record (a 0-d array): the speeds at the ends, the torques
+# per axle the passes may use and the control step (the electric brake's envelope)
+PROFILE_DTYPE = np.dtype([
+    ("v_start", np.float64),  # speed at the first grid node, m/s
+    ("v_end", np.float64),  # ... and at the last
+    ("torque_max_nm", np.float64),  # largest motor torque (the forward pass)
+    ("electric_nm", np.float64),  # largest electric braking torque (the backward pass)
+    ("hydraulic_nm", np.float64),  # hydraulic brake added to it (0: none)
+    ("dt_control_s", np.float64),
+])
 
 
 @nb.njit(cache=True)
@@ -79,10 +89,14 @@ def max_deceleration(p, adh, track, sec, v, electric_nm, hydraulic_nm, dt_contro
 
 
 @nb.njit(cache=True)
-def forward_backward(p, adh, track, xs, v_start, v_end, torque_max_nm, electric_nm, hydraulic_nm,
-                     dt_control_s):
+def forward_backward(p, adh, track, xs, settings):
     """Squared speeds of the minimum-time profile on grid ``xs`` and a feasibility code
-    (``FEASIBLE``; ``STALLS``: cannot move on; ``CANNOT_STOP``: braking is too weak)."""
+    (``FEASIBLE``; ``STALLS``: cannot move on; ``CANNOT_STOP``: braking is too weak), from
+    ``settings`` (a 0-d array of :data:`PROFILE_DTYPE`: the end speeds, the torques and the
+    control step)."""
+    s = settings[()]
+    v_start, v_end, torque_max_nm = s.v_start, s.v_end, s.torque_max_nm
+    electric_nm, hydraulic_nm, dt_control_s = s.electric_nm, s.hydraulic_nm, s.dt_control_s
     n = xs.shape[0]
     ulim = node_limits(track, xs)
     for i in range(n):
@@ -235,8 +249,14 @@ def minimum_time_profile(cfg: TaskSetup, mu0: float | None = None, use_brake: bo
         near = dest - np.geomspace(1e-7, min(grid_m, 0.5 * (dest - x0)), _END_NODES)
         xs = np.unique(np.concatenate([xs, near[near > x0]]))
         n = xs.shape[0]
-    u, code = forward_backward(p, adh, track, xs, max(m.initial_speed_mps, 0.0), 0.0, tmax,
-                               -tmin, hydraulic, cfg.integrator.dt_control_s)
+    settings = np.zeros((), PROFILE_DTYPE)
+    settings["v_start"] = max(m.initial_speed_mps, 0.0)
+    settings["v_end"] = 0.0
+    settings["torque_max_nm"] = tmax
+    settings["electric_nm"] = -tmin
+    settings["hydraulic_nm"] = hydraulic
+    settings["dt_control_s"] = cfg.integrator.dt_control_s
+    u, code = forward_backward(p, adh, track, xs, settings)
     speed = np.sqrt(np.maximum(u, 0.0))
     dx = np.diff(xs)
     vsum = speed[1:] + speed[:-1]
