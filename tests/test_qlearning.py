@@ -100,7 +100,7 @@ def test_max_tree_equals_plain_scan(row, seed, updates):
     for a, value in updates:
         a %= n
         # an update that lands exactly on value: alpha 1, gamma 0
-        q_update(q, tmax, tcnt, 0, a, float(value), 0, 1.0, 0.0, False)
+        q_update(q, tmax, tcnt, 0, a, float(value), 0, (1.0, 0.0, False))
         assert tmax[0, 1] == q[0].max()
         assert tcnt[0, 1] == int((q[0] == q[0].max()).sum())
         assert greedy_action(q, tmax, tcnt, 0, r1) == greedy_action_scan(q, 0, r2)
@@ -121,7 +121,7 @@ def test_tree_set_stopping_early_leaves_the_bits_of_a_full_rebuild(row, updates)
     tree_build(q, tmax, tcnt)
     ref_max, ref_cnt = new_tree(1, n)
     for a, value in updates:
-        q_update(q, tmax, tcnt, 0, a % n, value, 0, 1.0, 0.0, False)
+        q_update(q, tmax, tcnt, 0, a % n, value, 0, (1.0, 0.0, False))
         tree_build(q, ref_max, ref_cnt)
         assert tmax.tobytes() == ref_max.tobytes() and np.array_equal(tcnt, ref_cnt)
 

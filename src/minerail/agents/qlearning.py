@@ -142,8 +142,15 @@ def select_action(q, tmax, tcnt, s, epsilon, rng):
 
 
 @nb.njit(cache=True, inline="always")
-def q_update(q, tmax, tcnt, s, a, reward, s_next, alpha, gamma, bootstrap):
-    """One Q-learning update in place (paper eq. 2); returns the TD error."""
+def q_update(q, tmax, tcnt, s, a, reward, s_next, learning):
+    """One Q-learning update in place (paper eq. 2) of the table ``q`` and its max tree
+    (``tmax``, ``tcnt``) from the transition (``s``, ``a``, ``reward``, ``s_next``);
+    ``learning`` = (``alpha``, ``gamma``, ``bootstrap``): the learning rate, the discount and
+    whether the target bootstraps from ``s_next`` (not at a true termination, by default). A
+    plain tuple of numbers: from Python it types in C, about 20 ns a call (the table's arrays
+    as a tuple would cost some 130 ns: :meth:`QLearningAgent.update` calls it every step).
+    Returns the TD error."""
+    alpha, gamma, bootstrap = learning
     target = reward
     if bootstrap:
         target += gamma * tmax[s_next, 1]
@@ -247,8 +254,8 @@ class QLearningAgent:
                terminated: bool) -> float:
         bootstrap = self.bootstrap_on_terminal or not terminated
         return float(q_update(self.q, self.tmax, self.tcnt, int(state), int(action),
-                              float(reward), int(next_state), self.alpha, self.gamma,
-                              bootstrap))
+                              float(reward), int(next_state),
+                              (self.alpha, self.gamma, bootstrap)))
 
 
 @dataclass

@@ -205,8 +205,8 @@ def _learn(tb, row0, state, ai, r, s_next, end, lr):
     if end == END_SIM_ERROR or not math.isfinite(r) or abs(r) > lr.extreme_reward:
         return END_SIM_ERROR, True
     if lr.learn:
-        q_update(tb.q, tb.tmax, tb.tcnt, row0 + state, ai, r, row0 + s_next, lr.alpha, lr.gamma,
-                 lr.bootstrap_on_terminal or end == END_RUNNING)
+        q_update(tb.q, tb.tmax, tb.tcnt, row0 + state, ai, r, row0 + s_next,
+                 (lr.alpha, lr.gamma, lr.bootstrap_on_terminal or end == END_RUNNING))
     return end, False
 
 
