@@ -26,18 +26,15 @@ from functools import cache
 
 import pytest
 
-from minerail.config import load_config, preset_names
+from minerail.config import load_config
 from minerail.control.scripted import MARGINS, SCRIPTED
-from minerail.experiments.ranking import scripted_returns
+from minerail.experiments.ranking import FAILURE_ENDS, SEEDS, ranking_cells, scripted_returns
 
-SEEDS = (0, 1, 2, 3)
 NEIGHBOURS = ((0.01, 0.02), (0.05, 0.06), (0.10, 0.11), (0.14, 0.15), (0.15, 0.16),
               (0.29, 0.30))
 ALL_MARGINS = sorted({*MARGINS, *(m for pair in NEIGHBOURS for m in pair)})
 DRIVERS = tuple(dict.fromkeys((*SCRIPTED, *(f"pi_m{m:.2f}" for m in ALL_MARGINS))))
-FAILURE_ENDS = {"collision", "overrun", "rollback", "reverse"}
-CELLS = [(p, None) for p in preset_names() if p != "paper-literal"] + [
-    ("paper", f) for f in ("none", "leading", "standing", "mixed")]
+CELLS = ranking_cells()
 MODES = ("paper", "continuous")
 
 

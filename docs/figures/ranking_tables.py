@@ -13,19 +13,16 @@ episode failed; ``m``: mixed ends.
 
 import sys
 
-from minerail.config import load_config, preset_names
-from minerail.experiments.ranking import scripted_returns
+from minerail.config import load_config
+from minerail.experiments.ranking import FAILURE_ENDS, SEEDS, ranking_cells, scripted_returns
 
-SEEDS = (0, 1, 2, 3)
 COLUMNS = (("PI 0.01", "pi_m0.01"), ("PI 0.05", "pi_m0.05"), ("PI 0.15", "pi_m0.15"),
            ("PI 0.30", "pi_m0.30"), ("0.7 limits", "limits_0.7"), ("0.5 limits", "limits_0.5"),
            ("1 m short", "short_1m"), ("midway", "stop_midway"), ("idle", "idle"),
            ("overrun", "overrun"), ("no obstacle", "ignore_obstacle"),
            ("full", "full_throttle"), ("reverser", "reverser"), ("roll back", "roll_back"),
            ("PI +0.2", "pi_overspeed"))
-FAILURES = {"collision", "overrun", "rollback", "reverse"}
-CELLS = [(p, None) for p in preset_names() if p != "paper-literal"] + [
-    ("paper", f) for f in ("none", "leading", "standing", "mixed")]
+CELLS = ranking_cells()
 
 
 def mark(ends: list[str]) -> str:
@@ -33,7 +30,7 @@ def mark(ends: list[str]) -> str:
         return ""
     if all(e == "truncated" for e in ends):
         return " t"
-    if all(e in FAILURES for e in ends):
+    if all(e in FAILURE_ENDS for e in ends):
         return " f"
     return " m"
 

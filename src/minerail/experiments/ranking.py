@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, cast
 import numba as nb
 import numpy as np
 
-from minerail.config import Config
+from minerail.config import Config, preset_names
 from minerail.control.baselines import CP_BAND as CP_BAND_INDEX
 from minerail.control.baselines import PIController, controller_command, run_policy
 from minerail.control.limits import GRID_FLOOR, grid_action
@@ -36,6 +36,19 @@ from minerail.physics.dynamics import S_T, S_V, S_X, set_reverser
 
 if TYPE_CHECKING:
     from minerail.envs.mine_loco import MineLocoEnv
+
+
+SEEDS = (0, 1, 2, 3)  # the ranking guarantee's seeds (docs/mdp.md, "Ranking")
+FAILURE_ENDS = frozenset({"collision", "overrun", "rollback", "reverse"})
+FAMILIES = ("none", "leading", "standing", "mixed")  # paper's other obstacle families
+
+
+def ranking_cells() -> list[tuple[str, str | None]]:
+    """The cells of the ranking guarantee (tests/test_ranking.py, docs/mdp.md "Ranking"): every
+    preset but ``paper-literal`` on its own obstacle family (None), and ``paper`` with each of
+    the other families."""
+    return [(p, None) for p in preset_names() if p != "paper-literal"] + [
+        ("paper", f) for f in FAMILIES]
 
 
 def scripted_returns(cfg: Config, names=SCRIPTED, seeds=(0, 1, 2, 3), scenario: str | None = None,
