@@ -19,8 +19,19 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, cast
 
+import numba as nb
 import numpy as np
 
+from minerail.control.limits import braking_curve_speed, stopping_curve_speed
+from minerail.envs.features import (
+    F_DEST_DIST,
+    F_GAP,
+    F_LIMIT,
+    F_NEXT_DIST,
+    F_NEXT_LIMIT,
+    F_OBS_PRESENT,
+    F_SPEED,
+)
 from minerail.envs.vector import MineLocoVectorEnv
 from minerail.errors import ConfigError
 
@@ -82,16 +93,6 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
     the 0.15 m/s band onto 0.0075 (speed bounds +-20 m/s), which a small network cannot
     resolve: a stop within 0.5 m of the destination and a speed held within the band are what
     the task asks. Computed from the observation alone, so evaluation applies the same map."""
-    from minerail.envs.features import (
-        F_DEST_DIST,
-        F_GAP,
-        F_LIMIT,
-        F_NEXT_DIST,
-        F_NEXT_LIMIT,
-        F_OBS_PRESENT,
-        F_SPEED,
-    )
-
     if version not in NEAR_VERSIONS:
         raise ConfigError(f"near feature version {version!r} is not one of "
                           f"{sorted(NEAR_VERSIONS)}.")
@@ -123,29 +124,31 @@ def observed_target_speed(si: np.ndarray, mdp: MDPParams) -> np.ndarray:
     ``mdp.approach_margin_m`` before it begins (the observation names only the next section
     whose limit differs; the potential's curve ends where the limit begins, the PI's 1 m
     before, so that a lag of the brake does not carry the speed over the lower limit), the
-    stopping curve to the arrival zone's near edge
-    (destination - ``mdp.dest_tolerance_m``) and, with an obstacle on the track, the stopping
-    curve to ``mdp.s_safe_m`` short of it. A curve's distance at or below 0 gives its end
-    speed."""
-    from minerail.envs.features import (
-        F_DEST_DIST,
-        F_GAP,
-        F_LIMIT,
-        F_NEXT_DIST,
-        F_NEXT_LIMIT,
-        F_OBS_PRESENT,
-    )
-
-    two_a = 2.0 * mdp.plan_decel_mps2
-    limit, nxt = si[:, F_LIMIT], si[:, F_NEXT_LIMIT]
-    to_next = si[:, F_NEXT_DIST] - mdp.approach_margin_m
-    vt = np.minimum(limit, np.where(
-        nxt < limit, np.sqrt(nxt**2 + two_a * np.maximum(to_next, 0.0)), np.inf))
-    vt = np.minimum(vt, np.sqrt(two_a * np.maximum(si[:, F_DEST_DIST] - mdp.dest_tolerance_m,
-                                                   0.0)))
-    gap = np.where(si[:, F_OBS_PRESENT] > 0.5, si[:, F_GAP] - mdp.s_safe_m, np.inf)
-    out: np.ndarray = np.minimum(vt, np.sqrt(two_a * np.maximum(gap, 0.0)))
+    stopping curve to the arrival zone's near edge (destination - ``mdp.dest_tolerance_m``)
+    and, with an obstacle on the track, the stopping curve to ``mdp.s_safe_m`` short of it.
+    The curves are :mod:`minerail.control.limits`' own."""
+    rows = np.ascontiguousarray(si, dtype=np.float64)
+    out = np.empty(rows.shape[0])
+    _observed_targets(rows, np.array([mdp.plan_decel_mps2, mdp.approach_margin_m,
+                                      mdp.dest_tolerance_m, mdp.s_safe_m]), out)
     return out
+
+
+@nb.njit(cache=True)
+def _observed_targets(si: np.ndarray, settings: np.ndarray, out: np.ndarray) -> None:
+    """:func:`observed_target_speed` of each row into ``out``; ``settings``: the planning
+    deceleration, the approach margin, the arrival tolerance and s_safe."""
+    decel, margin, tol, s_safe = settings[0], settings[1], settings[2], settings[3]
+    for i in range(si.shape[0]):
+        limit = si[i, F_LIMIT]
+        vt = limit
+        if si[i, F_NEXT_LIMIT] < limit:
+            vt = min(vt, braking_curve_speed(si[i, F_NEXT_LIMIT], decel,
+                                             si[i, F_NEXT_DIST] - margin))
+        vt = min(vt, stopping_curve_speed(decel, si[i, F_DEST_DIST] - tol))
+        if si[i, F_OBS_PRESENT] > 0.5:
+            vt = min(vt, stopping_curve_speed(decel, si[i, F_GAP] - s_safe))
+        out[i] = vt
 
 
 def near_space(space: gym.spaces.Space[Any], version: int = NEAR_VERSION) -> gym.spaces.Box:
