@@ -275,6 +275,7 @@ def test_bad_input(tmp_path):
 
 
 def test_near_features_and_reward_scale_in_the_adapter():
+    from minerail.control.baselines import planning_deceleration
     from minerail.envs.sb3_vec import (
         NEAR_FEATURE_NAMES,
         NEAR_VERSION,
@@ -301,8 +302,12 @@ def test_near_features_and_reward_scale_in_the_adapter():
         o_near, r_near, _, _ = near.step_wait()
     assert np.array_equal(o_near[:, :10], o_plain)
     assert np.allclose(r_near, 0.1 * r_plain, rtol=1e-6)
+    # version 4 plans the target's curves on the PI's deceleration at the lanes' mu0 (0.4)
+    assert np.array_equal(plain.lane_mu0, [0.4] * 3)
+    decel = planning_deceleration(plain.cfg, 0.4)
     assert np.array_equal(o_near, near_features(o_plain, plain._scale_lo, plain._scale,
-                                                plain.cfg.mdp))
+                                                plain.cfg.mdp, plan_decel=decel))
+    assert np.allclose(o_near[:, 20], 2.0 * decel / 1.6 - 1.0)
     assert near.observation_space.contains(o_near[0])
     # the features in SI: 40 x 5 steps of 10 ms from rest at +240 Nm
     lo, scale = plain._scale_lo, plain._scale
@@ -320,8 +325,16 @@ def test_near_features_and_reward_scale_in_the_adapter():
     # version 1 (manifests written before version 2: near_features true) is the first 6
     v1 = near_features(o_plain, plain._scale_lo, plain._scale, plain.cfg.mdp, version=1)
     assert np.array_equal(v1, o_near[:, :16])
+    # version 3: the same columns with the target's curves at mdp.plan_decel_mps2
+    v3 = near_features(o_plain, plain._scale_lo, plain._scale, plain.cfg.mdp, version=3)
+    assert np.array_equal(v3[:, :18], o_near[:, :18]) and v3.shape == (3, 20)
+    assert np.array_equal(v3, near_features(o_plain, plain._scale_lo, plain._scale,
+                                            plain.cfg.mdp, 4, plain.cfg.mdp.plan_decel_mps2
+                                            )[:, :20])
+    with pytest.raises(ConfigError, match="plan_decel"):
+        near_features(o_plain, plain._scale_lo, plain._scale, plain.cfg.mdp, version=4)
     assert (near_version(True), near_version(False), near_version(2)) == (1, 0, 2)
-    for bad in (4, "yes", 1.5):
+    for bad in (5, "yes", 1.5):
         with pytest.raises(ConfigError, match="near_features"):
             near_version(bad)
     with pytest.raises(ConfigError, match="reward_scale"):
@@ -386,6 +399,32 @@ def test_near_features_v3_see_the_objective_potentials_target_speed(family):
     over = si[0, 1] - observed_target_speed(si, cfg.mdp)[0]
     assert f.shape == (1, 20)
     assert np.allclose(f[0, 18:], [np.tanh(over / 0.15), np.tanh(over / 0.5)], atol=1e-6)
+
+
+def test_near_features_v4_plan_on_the_pis_deceleration_at_each_lanes_mu0():
+    """Version 4's target brakes at the deceleration the PI plans on at the episode's mu0
+    (below the fixed 0.8 m/s^2 on wet rail, twice it on dry), lane by lane."""
+    from minerail.control.baselines import CP_DECEL, make_controller
+    from minerail.envs.features import feature_bounds
+    from minerail.envs.sb3_vec import NearMap, observed_target_speed
+
+    cfg = load_config("paper")
+    mus = np.array([0.1, 0.2, 0.4])
+    decel = NearMap(cfg, (np.zeros(10), np.ones(10)), 4).plan_decel(mus)
+    assert np.array_equal(decel, [make_controller("pi", cfg, m).cp[CP_DECEL] for m in mus])
+    assert decel[0] < 0.8 < decel[1] < decel[2] <= 1.6
+    row = np.zeros((3, 10))
+    row[:, 2], row[:, 3], row[:, 4], row[:, 8] = 2.83, 1.42, 3.0, 100.0
+    assert np.allclose(observed_target_speed(row, cfg.mdp, decel),
+                       np.minimum(np.sqrt(1.42**2 + 2 * decel * 2.0), 2.83))
+    # one lane's features follow its own mu0: the map of a lane alone is its row of all
+    lo, hi = feature_bounds(cfg)
+    factor = 2.0 / (hi.astype(np.float64) - lo)
+    near = NearMap(cfg, (lo.astype(np.float64), factor), 4)
+    obs = (row - lo) * factor - 1.0
+    both = near(obs, mus)
+    assert np.allclose(both[1], near(obs[1:2], mus[1:2])[0])
+    assert not np.allclose(both[0, 18:], both[2, 18:])
 
 
 class _Payload:

@@ -297,14 +297,49 @@ def adhesion_torques(p, adh, share, v_max, q_total, a_drive, a_brake):
 
 
 # --- the Python side ----------------------------------------------------------------------------
+ADHESION_SHARE = 0.85  # the share of the adhesion peak the controllers plan their torques on
+DECEL_SHARE = 0.8  # the share of the braking deceleration their braking curves plan on
+DECEL_MAX_MPS2 = 1.6  # and its cap
+
+
+def adhesion_plan(cfg: TaskSetup, mu0: float, adhesion_share: float = ADHESION_SHARE
+                  ) -> tuple[float, float, float]:
+    """What a driver told the rail's ``mu0`` can plan on: (drive torque, brake torque) per
+    wheelset at ``adhesion_share`` of the Polach peak at the highest limit (the load transfer
+    planned within 0.95 mu0 g), and the deceleration that brake torque (within the electric
+    brake's) and the running resistance give the train."""
+    v, m = cfg.vehicle, cfg.mdp
+    p = v.bundle(getattr(cfg, "consist", None))
+    adh = cfg.adhesion.bundle(float(mu0))
+    r = v.wheel_radius_m
+    m_eff = effective_mass(p)  # the train's
+    a_drive = 2.0 * m.torque_max_nm / r / m_eff
+    a_brake = 2.0 * -m.torque_min_nm / r / m_eff
+    vmax = max(s.speed_limit_mps for s in cfg.track.sections)
+    q_total = normal_load(p, steepest_grade_cos(cfg.track.bundle()))  # the locomotive's weight
+    a_adh = 0.95 * float(mu0) * GRAVITY_MPS2  # plan the load transfer within the adhesion
+    t_drive, t_brake = adhesion_torques(p, adh, adhesion_share, vmax, q_total,
+                                        min(a_drive, a_adh), min(a_brake, a_adh))
+    t_brake_eff = min(t_brake, -m.torque_min_nm)
+    decel = (2.0 * t_brake_eff / r + p[0]["mass"] * p[0]["g"] * p[0]["davis_a"]) / m_eff
+    return float(t_drive), float(t_brake), float(decel)
+
+
+def planning_deceleration(cfg: TaskSetup, mu0: float) -> float:
+    """The deceleration the controllers' braking curves plan on at ``mu0`` (their defaults:
+    ``DECEL_SHARE`` of :func:`adhesion_plan`'s, at most ``DECEL_MAX_MPS2``)."""
+    return min(DECEL_MAX_MPS2, DECEL_SHARE * adhesion_plan(cfg, mu0)[2])
+
+
 class CompiledPolicy:
     """Base of the controllers: packed parameters ``cp`` (retuned per mu0), state ``cs``."""
 
     kind = KIND_PI
     name = "controller"
 
-    def __init__(self, cfg: TaskSetup, mu0: float | None = None, adhesion_share: float = 0.85,
-                 decel_share: float = 0.8, decel_max_mps2: float = 1.6,
+    def __init__(self, cfg: TaskSetup, mu0: float | None = None,
+                 adhesion_share: float = ADHESION_SHARE, decel_share: float = DECEL_SHARE,
+                 decel_max_mps2: float = DECEL_MAX_MPS2,
                  band_mps: float = 0.05, approach_m: float = 0.5, obstacle_margin_m: float = 1.0,
                  hold_brake: bool = True):
         if not 0.0 < adhesion_share <= 1.0:
@@ -336,18 +371,9 @@ class CompiledPolicy:
         cfg, p = self.cfg, self.p
         v, m = cfg.vehicle, cfg.mdp
         self.mu0 = float(mu0)
-        adh = cfg.adhesion.bundle(self.mu0)
         r = v.wheel_radius_m
         m_eff = effective_mass(p)  # the train's
-        a_drive = 2.0 * m.torque_max_nm / r / m_eff
-        a_brake = 2.0 * -m.torque_min_nm / r / m_eff
-        vmax = max(s.speed_limit_mps for s in cfg.track.sections)
-        q_total = normal_load(p, steepest_grade_cos(self.track))  # the locomotive's weight
-        a_adh = 0.95 * self.mu0 * GRAVITY_MPS2  # plan the load transfer within the adhesion
-        t_drive, t_brake = adhesion_torques(p, adh, self.adhesion_share, vmax, q_total,
-                                            min(a_drive, a_adh), min(a_brake, a_adh))
-        t_brake_eff = min(t_brake, -m.torque_min_nm)
-        decel = (2.0 * t_brake_eff / r + p[0]["mass"] * p[0]["g"] * p[0]["davis_a"]) / m_eff
+        t_drive, t_brake, decel = adhesion_plan(cfg, self.mu0, self.adhesion_share)
         cp = self.cp
         cp[:] = 0.0
         cp[CP_KIND] = self.kind

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numba as nb
 import numpy as np
 
+from minerail.control.baselines import DECEL_MAX_MPS2, planning_deceleration
 from minerail.control.limits import braking_curve_speed, stopping_curve_speed
 from minerail.envs.features import (
     F_DEST_DIST,
@@ -50,11 +51,11 @@ if TYPE_CHECKING:
 
 NEAR_FEATURE_NAMES = ("dest_5m", "dest_25m", "brake_need", "gap_excess_5m", "next_limit_5m",
                       "speed_over_next_limit", "speed_over_limit", "speed_fine",
-                      "speed_over_target", "speed_over_target_coarse")
+                      "speed_over_target", "speed_over_target_coarse", "plan_decel")
 # the feature sets by version: a run folder's manifest names the one its policy was trained on
 # (``near_features``: false, true = 1 from before version 2 existed, or the version number)
-NEAR_VERSIONS = {1: 6, 2: 8, 3: 10}
-NEAR_VERSION = 3
+NEAR_VERSIONS = {1: 6, 2: 8, 3: 10, 4: 11}
+NEAR_VERSION = 4
 
 
 def near_version(value: Any) -> int:
@@ -72,7 +73,7 @@ def near_version(value: Any) -> int:
 
 
 def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPParams,
-                  version: int = NEAR_VERSION) -> np.ndarray:
+                  version: int = NEAR_VERSION, plan_decel: Any = None) -> np.ndarray:
     """``obs`` (the continuous observation scaled to [-1, 1], one row per lane) with columns
     appended that resolve what matters near a stop and near a limit, all in [-1, 1]. Version 1
     (six): the distance to the destination as tanh(d / 5 m) and tanh(d / 25 m), the
@@ -86,8 +87,12 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
     current limit, the braking curve at ``mdp.plan_decel_mps2`` to ``mdp.approach_margin_m``
     before the next lower limit, the stopping curves to the arrival zone's near edge and to
     s_safe short of the obstacle) as tanh((v - v_target) / ``mdp.max_band_mps``) and
-    tanh((v - v_target) / 0.5 m/s). ``mdp``:
-    the task's settings (``cfg.mdp``; ``s_safe_m`` for the gap feature).
+    tanh((v - v_target) / 0.5 m/s). Version 4 plans those curves on ``plan_decel`` (per row
+    or one number; m/s^2), the deceleration the PI plans on at the episode's mu0
+    (:func:`minerail.control.baselines.planning_deceleration`: a driver is told the rail's
+    condition, as the PI is), instead of the fixed ``mdp.plan_decel_mps2``, and adds it as
+    ``plan_decel`` / ``DECEL_MAX_MPS2`` mapped onto [-1, 1]. ``mdp``: the task's settings
+    (``cfg.mdp``; ``s_safe_m`` for the gap feature). :class:`NearMap` applies them to lanes.
 
     The fixed affine scaling maps 5 m of a 600 m distance range onto 0.017 of the input and
     the 0.15 m/s band onto 0.0075 (speed bounds +-20 m/s), which a small network cannot
@@ -111,16 +116,26 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
         v_top = 2.0 / safe[F_LIMIT] + lo[F_LIMIT]  # the highest limit: the feature's bound
         cols += [np.tanh((v - si[:, F_LIMIT]) / band_mps), np.clip(v / v_top, -1.0, 1.0)]
     if version >= 3:
-        over = v - observed_target_speed(si, mdp)
+        if version >= 4:
+            if plan_decel is None:
+                raise ConfigError("near features version 4 need the planning deceleration "
+                                  "per lane (plan_decel).")
+            decel = np.broadcast_to(np.asarray(plan_decel, dtype=np.float64), v.shape)
+        else:
+            decel = np.full(v.shape, mdp.plan_decel_mps2)
+        over = v - observed_target_speed(si, mdp, decel)
         cols += [np.tanh(over / band_mps), np.tanh(over / 0.5)]
+    if version >= 4:
+        cols += [np.clip(2.0 * decel / DECEL_MAX_MPS2 - 1.0, -1.0, 1.0)]
     return np.concatenate([o, np.stack(cols, axis=1)], axis=1).astype(np.float32)
 
 
-def observed_target_speed(si: np.ndarray, mdp: MDPParams) -> np.ndarray:
+def observed_target_speed(si: np.ndarray, mdp: MDPParams, decel: Any = None) -> np.ndarray:
     """Per row of the continuous observation ``si`` (SI units, unscaled), the target speed of
     the objective's potential (:func:`minerail.control.rewards.target_speed`) as far as the
     observation shows the route, with the margin a driver keeps before a curve: the lowest of
-    the current limit, the braking curve at ``mdp.plan_decel_mps2`` to the next lower limit
+    the current limit, the braking curve at ``decel`` (m/s^2, per row or one number; None:
+    ``mdp.plan_decel_mps2``, the potential's) to the next lower limit
     ``mdp.approach_margin_m`` before it begins (the observation names only the next section
     whose limit differs; the potential's curve ends where the limit begins, the PI's 1 m
     before, so that a lag of the brake does not carry the speed over the lower limit), the
@@ -129,26 +144,54 @@ def observed_target_speed(si: np.ndarray, mdp: MDPParams) -> np.ndarray:
     The curves are :mod:`minerail.control.limits`' own."""
     rows = np.ascontiguousarray(si, dtype=np.float64)
     out = np.empty(rows.shape[0])
-    _observed_targets(rows, np.array([mdp.plan_decel_mps2, mdp.approach_margin_m,
-                                      mdp.dest_tolerance_m, mdp.s_safe_m]), out)
+    per_row = np.ascontiguousarray(np.broadcast_to(np.asarray(
+        mdp.plan_decel_mps2 if decel is None else decel, dtype=np.float64), out.shape))
+    _observed_targets(rows, per_row, np.array([mdp.approach_margin_m, mdp.dest_tolerance_m,
+                                               mdp.s_safe_m]), out)
     return out
 
 
 @nb.njit(cache=True)
-def _observed_targets(si: np.ndarray, settings: np.ndarray, out: np.ndarray) -> None:
-    """:func:`observed_target_speed` of each row into ``out``; ``settings``: the planning
-    deceleration, the approach margin, the arrival tolerance and s_safe."""
-    decel, margin, tol, s_safe = settings[0], settings[1], settings[2], settings[3]
+def _observed_targets(si: np.ndarray, decel: np.ndarray, settings: np.ndarray,
+                      out: np.ndarray) -> None:
+    """:func:`observed_target_speed` of each row into ``out``; ``decel``: the planning
+    deceleration per row; ``settings``: the approach margin, the arrival tolerance, s_safe."""
+    margin, tol, s_safe = settings[0], settings[1], settings[2]
     for i in range(si.shape[0]):
         limit = si[i, F_LIMIT]
         vt = limit
         if si[i, F_NEXT_LIMIT] < limit:
-            vt = min(vt, braking_curve_speed(si[i, F_NEXT_LIMIT], decel,
+            vt = min(vt, braking_curve_speed(si[i, F_NEXT_LIMIT], decel[i],
                                              si[i, F_NEXT_DIST] - margin))
-        vt = min(vt, stopping_curve_speed(decel, si[i, F_DEST_DIST] - tol))
+        vt = min(vt, stopping_curve_speed(decel[i], si[i, F_DEST_DIST] - tol))
         if si[i, F_OBS_PRESENT] > 0.5:
-            vt = min(vt, stopping_curve_speed(decel, si[i, F_GAP] - s_safe))
+            vt = min(vt, stopping_curve_speed(decel[i], si[i, F_GAP] - s_safe))
         out[i] = vt
+
+
+class NearMap:
+    """The near features (:func:`near_features`) of a vector env's lanes: ``cfg`` the lanes'
+    config, ``scaling`` their observation's (lo, factor), ``version`` the set. Called with
+    the scaled observations and each lane's mu0; keeps the planning deceleration per mu0."""
+
+    def __init__(self, cfg: Any, scaling: tuple[np.ndarray, np.ndarray], version: int):
+        self.cfg, self.version = cfg, near_version(version)
+        self.lo, self.factor = scaling
+        self._decel: dict[float, float] = {}
+
+    def plan_decel(self, mu0: np.ndarray) -> np.ndarray:
+        """:func:`~minerail.control.baselines.planning_deceleration` of each lane's mu0."""
+        out = np.empty(len(mu0))
+        for i, mu in enumerate(np.asarray(mu0, dtype=np.float64).tolist()):
+            d = self._decel.get(mu)
+            if d is None:
+                d = self._decel[mu] = planning_deceleration(self.cfg, mu)
+            out[i] = d
+        return out
+
+    def __call__(self, obs: np.ndarray, mu0: np.ndarray) -> np.ndarray:
+        decel = self.plan_decel(mu0) if self.version >= 4 else None
+        return near_features(obs, self.lo, self.factor, self.cfg.mdp, self.version, decel)
 
 
 def near_space(space: gym.spaces.Space[Any], version: int = NEAR_VERSION) -> gym.spaces.Box:
@@ -184,17 +227,19 @@ class MineLocoSB3VecEnv(VecEnv):
                 raise ConfigError("near features need observation='continuous' and "
                                   "scale_observation=True.")
             obs_space = near_space(obs_space, self.near)
+            scaling = self.venv.observation_scaling
+            assert scaling is not None  # checked above
+            self._near_map = NearMap(self.venv.cfg, scaling, self.near)
         super().__init__(self.venv.num_envs, obs_space, self.venv.single_action_space)
         self._actions: np.ndarray | None = None
         self._discrete = self.venv.discrete_action
 
-    def _obs(self, obs: np.ndarray) -> np.ndarray:
+    def _obs(self, obs: np.ndarray, mu0: np.ndarray | None = None) -> np.ndarray:
+        """The learner's view of ``obs``: with the near features at each lane's mu0 (``mu0``:
+        of the episodes ``obs`` belongs to; None: the lanes' current ones)."""
         if not self.near:
             return obs
-        scaling = self.venv.observation_scaling
-        assert scaling is not None  # the near features extend the scaled observation
-        lo, factor = scaling
-        return near_features(obs, lo, factor, self.venv.cfg.mdp, self.near)
+        return self._near_map(obs, self.venv.lane_mu0 if mu0 is None else mu0)
 
     # --- the VecEnv interface ----------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -222,6 +267,7 @@ class MineLocoSB3VecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async().")
+        ended_mu0 = self.venv.lane_mu0.copy()  # a lane that ends is reset to a new episode
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
         self._actions = None
         dones = terminated | truncated
@@ -230,7 +276,8 @@ class MineLocoSB3VecEnv(VecEnv):
             final = info["final_obs"]
             names = info["end_reason"]
             for k in np.flatnonzero(dones).tolist():
-                infos[k] = {"terminal_observation": self._obs(final[k][None])[0],
+                infos[k] = {"terminal_observation": self._obs(final[k][None],
+                                                              ended_mu0[k:k + 1])[0],
                             "TimeLimit.truncated": bool(truncated[k] and not terminated[k]),
                             "end_reason": str(names[k])}
         return self._obs(obs), (rewards * self.reward_scale).astype(np.float32), dones, infos

@@ -588,6 +588,13 @@ class MineLocoVectorEnv(VectorEnv):
             })
         return info
 
+    @property
+    def lane_mu0(self) -> npt.NDArray[np.float64]:
+        """Each lane's adhesion coefficient mu0 of its current episode (read-only view)."""
+        view = self._mu0.view()
+        view.flags.writeable = False
+        return view
+
     # the settings lanes_step reads from its parameters' record
     @property
     def max_episode_steps(self) -> int:

@@ -404,16 +404,16 @@ def greedy_lanes(model, manifest: dict[str, Any], cfg: Config, n: int, shield: b
                              action_repeat=int(manifest["action_repeat"]),
                              scale_observation=True, shield=shield,
                              max_episode_steps=episode_steps(cfg))
-    from minerail.envs.sb3_vec import near_features, near_version
+    from minerail.envs.sb3_vec import NearMap, near_version
 
     near = near_version(manifest.get("near_features", False))
     scaling = venv.observation_scaling
     assert scaling is not None  # made with scale_observation=True above
-    lo, factor = scaling
+    near_map = NearMap(cfg, scaling, near)
 
     def act(obs: np.ndarray) -> np.ndarray:
         if near:
-            obs = near_features(obs, lo, factor, cfg.mdp, near)
+            obs = near_map(obs, venv.lane_mu0)
         actions, _ = model.predict(obs, deterministic=True)
         if grid:
             return np.asarray(actions).reshape(n).astype(np.int64)
