@@ -36,7 +36,7 @@ from minerail.control.shield import (
 )
 from minerail.control.task import END_LABELS, END_RUNNING, END_TIME_LIMIT, EP_LAST_GAP, task_step
 from minerail.errors import ConfigError
-from minerail.experiments.fused import Episode
+from minerail.experiments.fused import Episode, physics_of
 from minerail.physics.dynamics import S_T, S_V, S_X
 
 FAMILIES = ("none", "sudden", "leading", "standing")
@@ -77,12 +77,14 @@ class Shield(NamedTuple):
 
 
 @nb.njit(cache=True)
-def run_episode(policy, shield, loco, p, adh, track, n_sub, dt, task, episode, state, max_steps):
+def run_episode(policy, shield, physics, task, episode, start):
     """One episode of ``policy`` (:class:`Policy`), optionally behind ``shield``
-    (:class:`Shield`), from the task's reset (state ``state``) on the physics ``loco``, ``p``,
-    ``adh``, ``track``, ``n_sub``, ``dt``: ``task`` a 0-d array of
-    :data:`~minerail.control.task.TASK_DTYPE`, ``episode`` the task's
-    :class:`~minerail.experiments.fused.Episode`. Returns (end code, steps)."""
+    (:class:`Shield`), on ``physics`` (:class:`~minerail.experiments.fused.Physics`) from the
+    task's reset: ``task`` a 0-d array of :data:`~minerail.control.task.TASK_DTYPE`,
+    ``episode`` the task's :class:`~minerail.experiments.fused.Episode`, ``start`` = (the
+    reset's state, the run time in control steps). Returns (end code, steps)."""
+    loco, adh, p, track, n_sub, dt = physics
+    state, max_steps = start
     obs, ep, terms = episode
     e = ep[()]
     # the rows task_step and the shield take, built once (a tuple of arrays built per step
@@ -169,9 +171,8 @@ def run_cell(cfg: Config, controller: str, mu0: float, family: str, scenarios: i
         qrng = prng.seed_state(np.random.SeedSequence([int(seed), 7919, int(i)]))
         policy = Policy(mode, cp, cs, sched, q, tmax, tcnt, qrng, float(grid_min),
                         float(grid_step))
-        end, _ = run_episode(policy, Shield(shield_on, sa, counters), lo.state, lo.p, lo.adh,
-                             lo.track_array, lo.n_sub, lo.dt, sim.task,
-                             Episode(sim.obs, sim.ep, sim.terms), state0, max_steps)
+        end, _ = run_episode(policy, Shield(shield_on, sa, counters), physics_of(lo), sim.task,
+                             Episode(sim.obs, sim.ep, sim.terms), (state0, max_steps))
         st = lo.state  # the compiled loop stepped the arrays; bring TaskSim's view along
         sim.time_s, sim.position_m, sim.speed_mps = float(st[S_T]), float(st[S_X]), float(st[S_V])
         shield = counters_dict(counters) if shield_on else None

@@ -77,6 +77,26 @@ RUN_DTYPE = np.dtype([
 ])
 
 
+class Physics(NamedTuple):
+    """The physics an episode loop steps: the state (``physics.dynamics``' S_* slots) and the
+    adhesion state it writes (one row per lane for lanes), the vehicle's parameters and the
+    packed track it reads, and the substeps per control step and the substep (s)."""
+
+    loco: np.ndarray
+    adh: np.ndarray
+    p: np.ndarray
+    track: np.ndarray
+    n_sub: int
+    dt: float
+
+
+def physics_of(loco, rows: np.ndarray | None = None, adh: np.ndarray | None = None) -> Physics:
+    """The :class:`Physics` of a task simulation's ``loco``; for lanes, their ``rows`` and
+    ``adh`` in place of its own."""
+    return Physics(loco.state if rows is None else rows, loco.adh if adh is None else adh,
+                   loco.p, loco.track_array, loco.n_sub, loco.dt)
+
+
 class Episode(NamedTuple):
     """The task's mutable state of a run (one row per lane for lanes): the obstacle
     (``scenarios.obstacles``), the accumulators (``control.task.EPISODE_DTYPE``) and the
@@ -168,27 +188,31 @@ def _act(tb, row, epsilon, rng, ep, task, lr):
 
 
 @nb.njit(cache=True, inline="always")
-def _post(t, x, v, sec_hint, v_record, ok, ctrl_dt, applied, track, obs, ep, task, terms,
-          term_sums, sums_row, lr, n_actions):
-    """After the physics of a step that ended at time ``t``, position ``x``, speed ``v``: the
-    task's obstacle, state, reward and end (:func:`task_post`, as in :func:`task_step`), the
-    reward-term sums (row ``sums_row`` of ``term_sums``) and the grid action applied.
-    Returns (next state, reward, end code, applied action)."""
-    s_next, r, end = task_post(Outcome(t, x, v, v_record, ok, ctrl_dt, applied, sec_hint), track,
-                               task, (obs, ep, terms))
+def _post(outcome, track, task, lane, sums, lr, n_actions):
+    """After the physics of a step (``outcome``, a :class:`~minerail.control.task.Outcome`):
+    the task's obstacle, state, reward and end (:func:`task_post` on ``lane`` = (obstacle,
+    accumulators, terms), as in :func:`task_step`), the reward-term sums (``sums`` = (sums,
+    row)) and the grid action applied. Returns (next state, reward, end code, applied
+    action)."""
+    s_next, r, end = task_post(outcome, track, task, lane)
+    terms = lane[2]
+    term_sums, sums_row = sums
     for k in range(terms.shape[0]):
         term_sums[sums_row, k] += terms[k]
-    return s_next, r, end, applied_action_index(applied, lr.grid_min, lr.grid_step, n_actions)
+    return s_next, r, end, applied_action_index(outcome.applied, lr.grid_min, lr.grid_step,
+                                                n_actions)
 
 
 @nb.njit(cache=True, inline="always")
-def _record(trace, row, step, t, x, v, applied, proposed, ai, s_next, r, gap):
-    """Row ``row`` of the trace: step ``step`` (from 0)."""
-    trace[row, TR_STEP] = step + 1
-    trace[row, TR_TIME] = t
-    trace[row, TR_POS] = x
-    trace[row, TR_SPEED] = v
-    trace[row, TR_TORQUE] = applied
+def _record(trace, row, outcome, step):
+    """Row ``row`` of the trace: ``step`` = (step from 0, proposed torque, applied action, next
+    state, reward, gap) after the physics' ``outcome``."""
+    k, proposed, ai, s_next, r, gap = step
+    trace[row, TR_STEP] = k + 1
+    trace[row, TR_TIME] = outcome.t
+    trace[row, TR_POS] = outcome.x
+    trace[row, TR_SPEED] = outcome.v
+    trace[row, TR_TORQUE] = outcome.applied
     trace[row, TR_PROPOSED] = proposed
     trace[row, TR_ACTION] = ai
     trace[row, TR_STATE] = s_next
@@ -231,18 +255,21 @@ def _copy(dst, src):
 
 
 @nb.njit(cache=True, _nrt=False)
-def fused_episode(loco, p, adh, track, n_sub, dt, task, episode, learner, table, run, out):
-    """Run one episode from ``run.state`` (after the task's reset) on the physics ``loco``,
-    ``p``, ``adh``, ``track``, ``n_sub``, ``dt``: ``task`` (a 0-d array of
+def fused_episode(physics, task, episode, learner, table, run, out):
+    """Run one episode from ``run.state`` (after the task's reset) on ``physics``
+    (:class:`Physics`): ``task`` (a 0-d array of
     ``control.task.TASK_DTYPE``), ``episode`` (:class:`Episode`), ``learner`` (a 0-d array of
     :data:`LEARNER_DTYPE`), ``table`` (:class:`Table`), ``run`` (a 0-d array of
     :data:`RUN_DTYPE`: ``epsilon``, ``state``, ``max_steps``, ``capture`` in; ``steps``,
     ``end``, ``failed`` out), ``out`` (:class:`Outputs`, row 0). Returns (steps, end, failed)."""
+    loco, adh, p, track, n_sub, dt = physics
     tk = task[()]
     lr = _learner(learner)
     rn = run[()]
     obs, terms = episode.obs, episode.terms
     ep = episode.ep[()]
+    lane = (obs, ep, terms)
+    sums = (out.term_sums, 0)
     q, tmax, tcnt, q_start, rng = table
     if lr.learn:
         _copy(q_start, q)
@@ -261,12 +288,11 @@ def fused_episode(loco, p, adh, track, n_sub, dt, task, episode, learner, table,
         proposed, applied = _act(table, state, epsilon, rng, ep, tk, lr)
         v_record = loco[S_V]
         ok = advance(loco, p, adh, track, applied, 0.0, n_sub, dt)
-        s_next, r, end, ai = _post(loco[S_T], loco[S_X], loco[S_V], int(loco[S_SEC]), v_record,
-                                   ok, ctrl_dt, applied, track, obs, ep, tk, terms, term_sums, 0,
-                                   lr, q.shape[1])
+        outcome = Outcome(loco[S_T], loco[S_X], loco[S_V], v_record, ok, ctrl_dt, applied,
+                          int(loco[S_SEC]))
+        s_next, r, end, ai = _post(outcome, track, tk, lane, sums, lr, q.shape[1])
         if capture:
-            _record(out.trace, steps, steps, loco[S_T], loco[S_X], loco[S_V], applied, proposed,
-                    ai, s_next, r, ep.last_gap)
+            _record(out.trace, steps, outcome, (steps, proposed, ai, s_next, r, ep.last_gap))
         end, failed = _learn(table, 0, state, ai, r, s_next, end, lr)
         state = s_next
         steps += 1
@@ -316,17 +342,17 @@ def _lanes_running(lanes, rows):
 
 
 @nb.njit(cache=True, _nrt=False)
-def fused_lanes(locos, p, adh, track, n_sub, dt, task, episode, learner, table, lanes, out,
-                scratch):
+def fused_lanes(physics, task, episode, learner, table, lanes, out, scratch):
     """:func:`fused_episode` for every lane ``k`` with ``lanes[k].running``, all stepped
     together: the physics of the running lanes is one
     :func:`~minerail.physics.dynamics.integrate_rows` step per control step (vectorised across
     lanes, byte for byte :func:`advance` on each).
 
-    Lane ``k`` owns row ``k`` of ``locos``, ``adh``, ``episode``'s arrays, ``table.rng``,
-    ``out.term_sums`` and ``lanes`` (:data:`RUN_DTYPE` records), rows ``k * n_states`` to
-    ``(k + 1) * n_states`` of the table's arrays (``n_states = q.shape[0] // len(locos)``) and
-    rows ``k * T`` to ``(k + 1) * T`` of ``out.trace`` (``T = trace.shape[0] // len(locos)``).
+    Lane ``k`` owns row ``k`` of ``physics.loco``, ``physics.adh``, ``episode``'s arrays,
+    ``table.rng``, ``out.term_sums`` and ``lanes`` (:data:`RUN_DTYPE` records), rows
+    ``k * n_states`` to ``(k + 1) * n_states`` of the table's arrays (``n_states =
+    q.shape[0] // len(locos)``) and rows ``k * T`` to ``(k + 1) * T`` of ``out.trace``
+    (``T = trace.shape[0] // len(locos)``).
     A lane starts an episode with ``steps = 0`` after the task's reset. ``scratch`` is a
     :class:`LaneScratch`. Compiled without reference counting (it allocates nothing): the
     per-lane row views would otherwise cost more than the learning.
@@ -335,6 +361,7 @@ def fused_lanes(locos, p, adh, track, n_sub, dt, task, episode, learner, table, 
     ``end``, ``failed`` and ``steps`` final): it returns as soon as one has, or at once if none
     is running. The other lanes pause mid-episode and continue on the next call exactly where
     they were."""
+    locos, adh, p, track, n_sub, dt = physics
     tk = task[()]
     lr = _learner(learner)
     obs, eps, terms = episode
@@ -366,13 +393,13 @@ def fused_lanes(locos, p, adh, track, n_sub, dt, task, episode, learner, table, 
             k = rows[i]
             ln = lanes[k]
             r0 = k * n_states
-            t, x, v = locos[k, S_T], locos[k, S_X], locos[k, S_V]
-            s_next, r, e, ai = _post(t, x, v, int(locos[k, S_SEC]), ln.v_record, scratch.ok[k],
-                                     ctrl_dt, torques[k], track, obs[k], eps[k], tk, terms[k],
-                                     term_sums, k, lr, q.shape[1])
+            outcome = Outcome(locos[k, S_T], locos[k, S_X], locos[k, S_V], ln.v_record,
+                              scratch.ok[k], ctrl_dt, torques[k], int(locos[k, S_SEC]))
+            s_next, r, e, ai = _post(outcome, track, tk, (obs[k], eps[k], terms[k]),
+                                     (term_sums, k), lr, q.shape[1])
             if ln.capture:
-                _record(trace, k * trace_len + ln.steps, ln.steps, t, x, v, torques[k],
-                        ln.proposed, ai, s_next, r, eps[k].last_gap)
+                _record(trace, k * trace_len + ln.steps, outcome,
+                        (ln.steps, ln.proposed, ai, s_next, r, eps[k].last_gap))
             e, f = _learn(table, r0, ln.state, ai, r, s_next, e, lr)
             ln.state = s_next
             ln.steps += 1
@@ -455,7 +482,7 @@ class FusedTrainer:
         run["capture"] = bool(capture)
         lo = sim.loco
         steps, end, failed = fused_episode(
-            lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt, sim.task,
+            physics_of(lo), sim.task,
             Episode(sim.obs, sim.ep, sim.terms),
             learner_params(agent, learn, self.extreme_reward, self.grid_min, self.grid_step),
             Table(agent.q, agent.tmax, agent.tcnt, self._q_start, agent.rng), run,
@@ -574,9 +601,8 @@ class LaneTrainer:
             return []
         first = self.lanes[0].sim  # its physics parameters, track and task serve every lane
         lo = first.loco
-        fused_lanes(self.locos, lo.p, self.adh, lo.track_array, lo.n_sub, lo.dt, first.task,
-                    self.episode, self._learner, self.table, self.status, self.out,
-                    self._scratch)
+        fused_lanes(physics_of(lo, self.locos, self.adh), first.task, self.episode,
+                    self._learner, self.table, self.status, self.out, self._scratch)
         done = []
         for lane_ in np.flatnonzero(self._live & ~self.status["running"]):
             lane = int(lane_)

@@ -87,7 +87,7 @@ class TableScorer:
         from minerail.control.shield import N_COUNTERS
         from minerail.control.task import EP_RETURN
         from minerail.experiments.cells import MODE_QTABLE, Policy, Shield, run_episode
-        from minerail.experiments.fused import Episode
+        from minerail.experiments.fused import Episode, physics_of
 
         sim, lo = self.sim, self.sim.loco
         tree_build(q, self.tmax, self.tcnt)
@@ -101,9 +101,9 @@ class TableScorer:
                             self.tmax, self.tcnt, qrng, float(m.torque_min_nm),
                             float(m.torque_step_nm))
             end, steps = run_episode(policy, Shield(False, np.zeros(1), np.zeros(N_COUNTERS)),
-                                     lo.state, lo.p, lo.adh, lo.track_array, lo.n_sub, lo.dt,
-                                     sim.task, Episode(sim.obs, sim.ep, sim.terms), state0,
-                                     self.max_steps)
+                                     physics_of(lo), sim.task,
+                                     Episode(sim.obs, sim.ep, sim.terms),
+                                     (state0, self.max_steps))
             out.append({"return": float(sim.ep[EP_RETURN]), "end": int(end),
                         "steps": int(steps), "time_s": float(lo.state[0])})
         return out
