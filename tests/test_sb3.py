@@ -307,7 +307,6 @@ def test_near_features_and_reward_scale_in_the_adapter():
     decel = planning_deceleration(plain.cfg, 0.4)
     assert np.array_equal(o_near, near_features(o_plain, plain._scale_lo, plain._scale,
                                                 plain.cfg.mdp, plan_decel=decel))
-    assert np.allclose(o_near[:, 20], 2.0 * decel / 1.6 - 1.0)
     assert near.observation_space.contains(o_near[0])
     # the features in SI: 40 x 5 steps of 10 ms from rest at +240 Nm
     lo, scale = plain._scale_lo, plain._scale
@@ -329,8 +328,7 @@ def test_near_features_and_reward_scale_in_the_adapter():
     v3 = near_features(o_plain, plain._scale_lo, plain._scale, plain.cfg.mdp, version=3)
     assert np.array_equal(v3[:, :18], o_near[:, :18]) and v3.shape == (3, 20)
     assert np.array_equal(v3, near_features(o_plain, plain._scale_lo, plain._scale,
-                                            plain.cfg.mdp, 4, plain.cfg.mdp.plan_decel_mps2
-                                            )[:, :20])
+                                            plain.cfg.mdp, 4, plain.cfg.mdp.plan_decel_mps2))
     with pytest.raises(ConfigError, match="plan_decel"):
         near_features(o_plain, plain._scale_lo, plain._scale, plain.cfg.mdp, version=4)
     assert (near_version(True), near_version(False), near_version(2)) == (1, 0, 2)

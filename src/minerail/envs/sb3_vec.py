@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numba as nb
 import numpy as np
 
-from minerail.control.baselines import DECEL_MAX_MPS2, planning_deceleration
+from minerail.control.baselines import planning_deceleration
 from minerail.control.limits import braking_curve_speed, stopping_curve_speed
 from minerail.envs.features import (
     F_DEST_DIST,
@@ -51,10 +51,10 @@ if TYPE_CHECKING:
 
 NEAR_FEATURE_NAMES = ("dest_5m", "dest_25m", "brake_need", "gap_excess_5m", "next_limit_5m",
                       "speed_over_next_limit", "speed_over_limit", "speed_fine",
-                      "speed_over_target", "speed_over_target_coarse", "plan_decel")
+                      "speed_over_target", "speed_over_target_coarse")
 # the feature sets by version: a run folder's manifest names the one its policy was trained on
 # (``near_features``: false, true = 1 from before version 2 existed, or the version number)
-NEAR_VERSIONS = {1: 6, 2: 8, 3: 10, 4: 11}
+NEAR_VERSIONS = {1: 6, 2: 8, 3: 10, 4: 10}
 NEAR_VERSION = 4
 
 
@@ -90,8 +90,10 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
     tanh((v - v_target) / 0.5 m/s). Version 4 plans those curves on ``plan_decel`` (per row
     or one number; m/s^2), the deceleration the PI plans on at the episode's mu0
     (:func:`minerail.control.baselines.planning_deceleration`: a driver is told the rail's
-    condition, as the PI is), instead of the fixed ``mdp.plan_decel_mps2``, and adds it as
-    ``plan_decel`` / ``DECEL_MAX_MPS2`` mapped onto [-1, 1]. ``mdp``: the task's settings
+    condition, as the PI is), instead of the fixed ``mdp.plan_decel_mps2``; the columns are
+    version 3's. (The deceleration itself as an input was tried and dropped: trained at one
+    mu0 it is a constant, and at another mu0 it shifted the policy's output, 51 s per trip
+    over a limit at mu0 0.1, docs/learning.md.) ``mdp``: the task's settings
     (``cfg.mdp``; ``s_safe_m`` for the gap feature). :class:`NearMap` applies them to lanes.
 
     The fixed affine scaling maps 5 m of a 600 m distance range onto 0.017 of the input and
@@ -125,8 +127,6 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
             decel = np.full(v.shape, mdp.plan_decel_mps2)
         over = v - observed_target_speed(si, mdp, decel)
         cols += [np.tanh(over / band_mps), np.tanh(over / 0.5)]
-    if version >= 4:
-        cols += [np.clip(2.0 * decel / DECEL_MAX_MPS2 - 1.0, -1.0, 1.0)]
     return np.concatenate([o, np.stack(cols, axis=1)], axis=1).astype(np.float32)
 
 
