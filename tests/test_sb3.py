@@ -423,6 +423,12 @@ def test_near_features_v4_plan_on_the_pis_deceleration_at_each_lanes_mu0():
     both = near(obs, mus)
     assert np.allclose(both[1], near(obs[1:2], mus[1:2])[0])
     assert not np.allclose(both[0, 18:], both[2, 18:])
+    # its stopping curve ends at the destination (the arrival zone's centre), version 3's at
+    # the zone's near edge, 0.5 m before
+    row[:, 8] = [0.5, 0.2, 0.0]
+    assert np.allclose(observed_target_speed(row, cfg.mdp), 0.0)
+    assert np.allclose(observed_target_speed(row, cfg.mdp, decel, stop_at_centre=True),
+                       np.sqrt(2.0 * decel * row[:, 8]))
 
 
 class _Payload:

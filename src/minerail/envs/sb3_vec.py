@@ -90,10 +90,13 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
     tanh((v - v_target) / 0.5 m/s). Version 4 plans those curves on ``plan_decel`` (per row
     or one number; m/s^2), the deceleration the PI plans on at the episode's mu0
     (:func:`minerail.control.baselines.planning_deceleration`: a driver is told the rail's
-    condition, as the PI is), instead of the fixed ``mdp.plan_decel_mps2``; the columns are
-    version 3's. (The deceleration itself as an input was tried and dropped: trained at one
-    mu0 it is a constant, and at another mu0 it shifted the policy's output, 51 s per trip
-    over a limit at mu0 0.1, docs/learning.md.) ``mdp``: the task's settings
+    condition, as the PI is), instead of the fixed ``mdp.plan_decel_mps2``, and ends the
+    stopping curve at the destination, the arrival zone's centre (ended at the zone's near
+    edge, as the potential's does, a policy stood 0.4 mm short of the zone in 99 of 100 runs
+    at mu0 0.1); the columns are version 3's. (The deceleration itself as an input was tried
+    and dropped: trained at one mu0 it is a constant, and at another mu0 it shifted the
+    policy's output, 51 s per trip over a limit at mu0 0.1, docs/learning.md.) ``mdp``: the
+    task's settings
     (``cfg.mdp``; ``s_safe_m`` for the gap feature). :class:`NearMap` applies them to lanes.
 
     The fixed affine scaling maps 5 m of a 600 m distance range onto 0.017 of the input and
@@ -125,12 +128,13 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
             decel = np.broadcast_to(np.asarray(plan_decel, dtype=np.float64), v.shape)
         else:
             decel = np.full(v.shape, mdp.plan_decel_mps2)
-        over = v - observed_target_speed(si, mdp, decel)
+        over = v - observed_target_speed(si, mdp, decel, stop_at_centre=version >= 4)
         cols += [np.tanh(over / band_mps), np.tanh(over / 0.5)]
     return np.concatenate([o, np.stack(cols, axis=1)], axis=1).astype(np.float32)
 
 
-def observed_target_speed(si: np.ndarray, mdp: MDPParams, decel: Any = None) -> np.ndarray:
+def observed_target_speed(si: np.ndarray, mdp: MDPParams, decel: Any = None,
+                          stop_at_centre: bool = False) -> np.ndarray:
     """Per row of the continuous observation ``si`` (SI units, unscaled), the target speed of
     the objective's potential (:func:`minerail.control.rewards.target_speed`) as far as the
     observation shows the route, with the margin a driver keeps before a curve: the lowest of
@@ -139,14 +143,16 @@ def observed_target_speed(si: np.ndarray, mdp: MDPParams, decel: Any = None) -> 
     ``mdp.approach_margin_m`` before it begins (the observation names only the next section
     whose limit differs; the potential's curve ends where the limit begins, the PI's 1 m
     before, so that a lag of the brake does not carry the speed over the lower limit), the
-    stopping curve to the arrival zone's near edge (destination - ``mdp.dest_tolerance_m``)
+    stopping curve to the arrival zone's near edge (destination - ``mdp.dest_tolerance_m``;
+    with ``stop_at_centre``, to the destination itself)
     and, with an obstacle on the track, the stopping curve to ``mdp.s_safe_m`` short of it.
     The curves are :mod:`minerail.control.limits`' own."""
     rows = np.ascontiguousarray(si, dtype=np.float64)
     out = np.empty(rows.shape[0])
     per_row = np.ascontiguousarray(np.broadcast_to(np.asarray(
         mdp.plan_decel_mps2 if decel is None else decel, dtype=np.float64), out.shape))
-    _observed_targets(rows, per_row, np.array([mdp.approach_margin_m, mdp.dest_tolerance_m,
+    _observed_targets(rows, per_row, np.array([mdp.approach_margin_m,
+                                               0.0 if stop_at_centre else mdp.dest_tolerance_m,
                                                mdp.s_safe_m]), out)
     return out
 
@@ -155,7 +161,8 @@ def observed_target_speed(si: np.ndarray, mdp: MDPParams, decel: Any = None) -> 
 def _observed_targets(si: np.ndarray, decel: np.ndarray, settings: np.ndarray,
                       out: np.ndarray) -> None:
     """:func:`observed_target_speed` of each row into ``out``; ``decel``: the planning
-    deceleration per row; ``settings``: the approach margin, the arrival tolerance, s_safe."""
+    deceleration per row; ``settings``: the approach margin, how far short of the destination
+    the stopping curve ends, s_safe."""
     margin, tol, s_safe = settings[0], settings[1], settings[2]
     for i in range(si.shape[0]):
         limit = si[i, F_LIMIT]
