@@ -61,7 +61,7 @@ def test_tiny_training_saves_and_evaluates(algo, tmp_path):
     assert (run / "model.zip").exists() and res["files"]["model"].endswith("model.zip")
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["algo"] == algo and manifest["timesteps"] == 300
-    assert manifest["start_spread"] == 0.5 and manifest["near_features"] == 3
+    assert manifest["start_spread"] == 0.5 and manifest["near_features"] == 4
     assert manifest["kept"]["rule"] == "best"
     policy, _ = deep.load_agent(run)
     assert type(policy).__name__ == {"dqn": "DQNPolicy", "ppo": "ActorCriticPolicy",
