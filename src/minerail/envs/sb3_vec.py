@@ -96,8 +96,8 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
     at mu0 0.1); the columns are version 3's. (The deceleration itself as an input was tried
     and dropped: trained at one mu0 it is a constant, and at another mu0 it shifted the
     policy's output, 51 s per trip over a limit at mu0 0.1, docs/learning.md.) ``mdp``: the
-    task's settings
-    (``cfg.mdp``; ``s_safe_m`` for the gap feature). :class:`NearMap` applies them to lanes.
+    task's settings (``cfg.mdp``; ``s_safe_m`` for the gap feature). :class:`NearMap` applies
+    them to a vector env's lanes.
 
     The fixed affine scaling maps 5 m of a 600 m distance range onto 0.017 of the input and
     the 0.15 m/s band onto 0.0075 (speed bounds +-20 m/s), which a small network cannot
@@ -120,15 +120,12 @@ def near_features(obs: np.ndarray, lo: np.ndarray, scale: np.ndarray, mdp: MDPPa
     if version >= 2:
         v_top = 2.0 / safe[F_LIMIT] + lo[F_LIMIT]  # the highest limit: the feature's bound
         cols += [np.tanh((v - si[:, F_LIMIT]) / band_mps), np.clip(v / v_top, -1.0, 1.0)]
-    if version >= 3:
-        if version >= 4:
-            if plan_decel is None:
-                raise ConfigError("near features version 4 need the planning deceleration "
-                                  "per lane (plan_decel).")
-            decel = np.broadcast_to(np.asarray(plan_decel, dtype=np.float64), v.shape)
-        else:
-            decel = np.full(v.shape, mdp.plan_decel_mps2)
-        over = v - observed_target_speed(si, mdp, decel, stop_at_centre=version >= 4)
+    if version >= 4 and plan_decel is None:
+        raise ConfigError("near features version 4 need the planning deceleration per lane "
+                          "(plan_decel).")
+    if version >= 3:  # version 3 plans on mdp.plan_decel_mps2, the potential's
+        over = v - observed_target_speed(si, mdp, plan_decel if version >= 4 else None,
+                                         stop_at_centre=version >= 4)
         cols += [np.tanh(over / band_mps), np.tanh(over / 0.5)]
     return np.concatenate([o, np.stack(cols, axis=1)], axis=1).astype(np.float32)
 
@@ -144,8 +141,8 @@ def observed_target_speed(si: np.ndarray, mdp: MDPParams, decel: Any = None,
     whose limit differs; the potential's curve ends where the limit begins, the PI's 1 m
     before, so that a lag of the brake does not carry the speed over the lower limit), the
     stopping curve to the arrival zone's near edge (destination - ``mdp.dest_tolerance_m``;
-    with ``stop_at_centre``, to the destination itself)
-    and, with an obstacle on the track, the stopping curve to ``mdp.s_safe_m`` short of it.
+    with ``stop_at_centre``, to the destination itself) and, with an obstacle on the track,
+    the stopping curve to ``mdp.s_safe_m`` short of it.
     The curves are :mod:`minerail.control.limits`' own."""
     rows = np.ascontiguousarray(si, dtype=np.float64)
     out = np.empty(rows.shape[0])
